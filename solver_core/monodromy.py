@@ -1,0 +1,197 @@
+"""Monodromy solving and the trace test for slices L·Φ(x) = 0 of a parametrised variety.
+
+Monodromy (DESIGN §5): start from one point x0 and linear forms L0 through Φ(x0); move
+L0 around loops L0 → L1 → L2 → L0 of random complex vertices; endpoints that are new
+solutions join the set and are sent around every loop in turn. The number of solutions
+is not known in advance: completeness is certified by the trace test, which tracks the
+set along the pencil ℓ_i + s·ℓ' to s = ±1 and checks that the centroid of the points
+Φ(x)/ℓ'(Φ(x)) (the chart in which the slices are parallel) is affine-linear in s.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .tracker import DEFAULT, Code, track
+
+
+def complex_normal(rng, *shape):
+    """Standard complex Gaussian entries (the generic choices of every construction)."""
+    return (rng.standard_normal(shape) + 1j * rng.standard_normal(shape)) / np.sqrt(2)
+
+
+def random_forms_through(rng, d, phi):
+    """d random complex linear forms vanishing at the feature vector phi."""
+    R = complex_normal(rng, d, phi.shape[0])
+    u = complex_normal(rng, phi.shape[0])
+    return R - np.outer(R @ phi, u) / (u @ phi)
+
+
+def is_degenerate(system, x, tol=1e-8):
+    """True where Φ(x) ≈ 0 relative to the size of x (e.g. the T ≡ 0 family).
+
+    Such points solve L·Φ = 0 for every L; they are never valid slice points.
+    """
+    x = np.atleast_2d(x)
+    phi = system.features(x)
+    xn = np.max(np.abs(x), axis=1)
+    # Φ is cubic for the trifocal system: compare with |x|^3 (monomials: degree ≤ 3 too)
+    return np.max(np.abs(phi), axis=1) <= tol * np.maximum(xn, 1.0) ** 3
+
+
+class PointSet:
+    """Numerically distinct points (relative tolerance on the ∞-norm)."""
+
+    def __init__(self, n, tol=1e-7):
+        self.tol = tol
+        self.points = np.zeros((0, n), np.complex128)
+        self._tree = None
+        self._pending = []
+
+    def __len__(self):
+        return len(self.points) + len(self._pending)
+
+    def _flush(self):
+        if self._pending:
+            self.points = np.vstack([self.points] + self._pending)
+            self._pending = []
+            self._tree = None
+
+    def _tree_of(self):
+        self._flush()
+        if self._tree is None and len(self.points):
+            self._tree = cKDTree(np.hstack([self.points.real, self.points.imag]))
+        return self._tree
+
+    def add(self, X):
+        """Add the rows of X that are new; returns their indices into .points."""
+        X = np.atleast_2d(X)
+        tree = self._tree_of()
+        start = len(self.points)
+        new = []
+        for x in X:
+            y = np.concatenate([x.real, x.imag])
+            r = self.tol * max(1.0, np.max(np.abs(x)))
+            if tree is not None and tree.query_ball_point(y, r, p=np.inf):
+                continue
+            if any(np.max(np.abs(x - z)) <= r for z in new):
+                continue
+            new.append(x)
+        if new:
+            self._pending.append(np.array(new))
+            self._flush()
+        return list(range(start, start + len(new)))
+
+
+def distinct(X, tol=1e-7):
+    """True when the rows of X are pairwise distinct at relative tolerance tol."""
+    s = PointSet(X.shape[1], tol)
+    return len(s.add(X)) == len(X)
+
+
+@dataclass
+class MonodromyResult:
+    points: np.ndarray  # (N, n) solutions of L0·Φ = 0
+    L0: np.ndarray
+    paths: int  # paths tracked (each loop edge counts once per point)
+    failed: int  # paths that did not end SUCCESS (or ended degenerate)
+    loops: int
+    trace_residual: float
+    certified: bool
+    history: list = field(default_factory=list)  # (paths so far, points so far)
+
+
+def _segment(system, X, La, Lb, options, threads):
+    """Track X from La to Lb (straight segment; generic complex endpoints)."""
+    r = track(system, La, Lb - La, X, options, threads=threads)
+    ok = r.codes == Code.SUCCESS
+    ok &= ~is_degenerate(system, r.x) if ok.any() else ok
+    return r.x, ok
+
+
+def trace_test(system, L0, X, rng, options=DEFAULT, threads=1, ell=None):
+    """Relative trace residual of the slice points X of L0 (small: X is complete).
+
+    Returns (residual, n_failed_paths). residual = |c(1) − 2c(0) + c(−1)| / max |c(s)|
+    for the centroids c(s) of Φ/ℓ'(Φ) over the points moved to the slice L0 + s·ℓ'.
+    """
+    X = np.atleast_2d(X)
+    d, nf = L0.shape
+    if ell is None:
+        ell = complex_normal(rng, nf)
+    shift = np.outer(np.ones(d), ell)
+    cents = []
+    failed = 0
+    for sgn in (-1.0, 1.0):
+        r = track(system, L0, sgn * shift, X, options, threads=threads)
+        failed += int(np.sum(r.codes != Code.SUCCESS))
+        phi = system.features(r.x)
+        cents.append(np.mean(phi / (phi @ ell)[:, None], axis=0))
+    phi0 = system.features(X)
+    c0 = np.mean(phi0 / (phi0 @ ell)[:, None], axis=0)
+    size = max(np.max(np.abs(c)) for c in (cents[0], c0, cents[1]))
+    return float(np.max(np.abs(cents[1] - 2 * c0 + cents[0])) / size), failed
+
+
+def monodromy_solve(system, rng, *, n_loops=3, max_loops=12, trace_tol=1e-8,
+                    options=DEFAULT, threads=1, progress=None, max_paths=None):
+    """All solutions of a random slice L0·Φ = 0, certified by the trace test.
+
+    Each of n_loops loops carries every known point once; new points are queued for
+    every loop. When no loop has pending points the trace test runs; if it fails, one
+    more loop is added (up to max_loops). progress(points, paths) is called per batch.
+    """
+    d = system.d
+    x0 = system.chart.project(complex_normal(rng, system.n))
+    phi0 = system.features(x0[None])[0]
+    L0 = random_forms_through(rng, d, phi0)
+    sols = PointSet(system.n)
+    sols.add(x0[None])
+    loops = []
+    pending = []  # per loop: indices not yet sent around it
+
+    def add_loop():
+        loops.append((complex_normal(rng, d, system.n_features),
+                      complex_normal(rng, d, system.n_features)))
+        pending.append(list(range(len(sols))))
+
+    for _ in range(n_loops):
+        add_loop()
+    paths = failed = 0
+    history = []
+    trace_res = np.inf
+    while True:
+        while any(pending):
+            for li, (L1, L2) in enumerate(loops):
+                idx = pending[li]
+                if not idx:
+                    continue
+                pending[li] = []
+                X = sols.points[idx]
+                alive = np.ones(len(X), bool)
+                for La, Lb in ((L0, L1), (L1, L2), (L2, L0)):
+                    Xn, ok = _segment(system, X[alive], La, Lb, options, threads)
+                    paths += int(alive.sum())
+                    failed += int((~ok).sum())
+                    X[alive] = Xn
+                    alive[np.flatnonzero(alive)[~ok]] = False
+                new = sols.add(X[alive])
+                for lj in range(len(loops)):
+                    pending[lj].extend(new)
+                history.append((paths, len(sols)))
+                if progress:
+                    progress(len(sols), paths)
+                if max_paths and paths >= max_paths:
+                    break
+            if max_paths and paths >= max_paths:
+                break
+        trace_res, tfail = trace_test(system, L0, sols.points, rng, options, threads)
+        paths += 2 * len(sols)
+        failed += tfail
+        if (trace_res <= trace_tol and tfail == 0) or len(loops) >= max_loops or (
+                max_paths and paths >= max_paths):
+            break
+        add_loop()
+    return MonodromyResult(sols.points.copy(), L0, paths, failed, len(loops),
+                           trace_res, bool(trace_res <= trace_tol and tfail == 0), history)

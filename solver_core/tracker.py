@@ -1,0 +1,563 @@
+"""Path tracker for parameter homotopies H(x, s) = (P + s·Q)·Φ(x), s: 0 → 1.
+
+Predictor: third-order Taylor series of the path, computed from Taylor arithmetic on Φ
+with one LU per step (every order reuses it). Step control: a trust region from the
+ratios of Taylor coefficients (an estimate of the distance to the nearest branch point,
+where paths meet) and an error target on the first Newton correction. Corrector: two
+Newton updates on one LU; a step is accepted only if the first update is small and the
+second contracts strongly, which rejects predictions that landed near another path.
+Endpoint: Newton polish to a relative residual ≤ polish_tol, and a condition number.
+
+Budgets (steps, wall-clock deadline) are enforced inside the kernel because a signal
+cannot interrupt numba. Paths are independent, so results do not depend on how they
+are split across threads; the kernels release the GIL and threads (not OpenMP, which
+aborts in forked children such as RQ work-horses) run them in parallel.
+"""
+
+import math
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, replace
+from enum import IntEnum
+
+import numpy as np
+from numba import njit
+
+from .clock import deadline_after, monotonic
+from .system import (
+    features,
+    features_series,
+    fold_jacobian,
+    residual_and_jacobian,
+    unfold_step,
+)
+
+
+class Code(IntEnum):
+    """Why a path stopped. Only SUCCESS endpoints are regular solutions at s = 1."""
+
+    SUCCESS = 0
+    AT_INFINITY = 1  # |x| exceeded x_max: the path diverges
+    STEP_SIZE_TOO_SMALL = 2  # step size below h_min before the end zone
+    MAX_STEPS = 3
+    SINGULAR_ENDPOINT = 4  # reached (or stalled next to) s = 1 with a singular Jacobian
+    ACCURACY_LIMIT = 5  # at s = 1 but Newton cannot reach polish_tol
+    TIME_LIMIT = 6  # the wall-clock deadline passed while tracking
+    NOT_STARTED = 7  # the deadline passed before this path started
+    SINGULAR_START = 8  # the start point is not a regular solution at s = 0
+
+
+# plain ints for the kernels (numba does not unify IntEnum members with int)
+_SUCCESS = 0
+_AT_INFINITY = 1
+_STEP_SIZE_TOO_SMALL = 2
+_MAX_STEPS = 3
+_SINGULAR_ENDPOINT = 4
+_ACCURACY_LIMIT = 5
+_TIME_LIMIT = 6
+_NOT_STARTED = 7
+_SINGULAR_START = 8
+
+# option vector layout (kernels take arrays, not objects)
+_FIELDS = (
+    "h_init", "h_min", "h_max", "trust_fraction", "predictor_tol", "max_first_update",
+    "max_contraction", "newton_tol", "max_steps", "x_max", "cond_max", "polish_tol",
+    "polish_iters", "end_zone",
+)
+(H_INIT, H_MIN, H_MAX, TRUST, PRED_TOL, MAX_UPD1, MAX_CONTR, NEWTON_TOL, MAX_STEPS,
+ X_MAX, COND_MAX, POLISH_TOL, POLISH_ITERS, END_ZONE) = range(len(_FIELDS))
+_DEADLINE = len(_FIELDS)  # appended by track()
+
+
+@dataclass(frozen=True)
+class TrackerOptions:
+    """Tracker parameters. Use the presets DEFAULT / FAST / CONSERVATIVE or replace()."""
+
+    h_init: float = 0.05
+    h_min: float = 1e-12
+    h_max: float = 0.5
+    trust_fraction: float = 0.7  # step ≤ this × estimated distance to a branch point
+    predictor_tol: float = 1e-3  # target size of the first Newton update (relative)
+    max_first_update: float = 0.05  # larger first update: reject (possible path jump)
+    max_contraction: float = 0.3  # |Δ2|/|Δ1| above this: not in the quadratic basin
+    newton_tol: float = 1e-5  # |Δ2| must be below this (relative) to accept a step
+    max_steps: int = 2000
+    x_max: float = 1e8
+    cond_max: float = 1e11
+    polish_tol: float = 1e-12
+    polish_iters: int = 6
+    end_zone: float = 1e-3  # stalls with 1 − s below this count as singular endpoints
+
+    def to_array(self, deadline=math.inf):
+        a = np.empty(len(_FIELDS) + 1, np.float64)
+        for i, f in enumerate(_FIELDS):
+            a[i] = float(getattr(self, f))
+        a[_DEADLINE] = deadline
+        return a
+
+    def to_dict(self):
+        return asdict(self)
+
+
+DEFAULT = TrackerOptions()
+FAST = replace(DEFAULT, trust_fraction=1.0, newton_tol=1e-4)
+CONSERVATIVE = replace(DEFAULT, predictor_tol=1e-5, max_first_update=1e-2,
+                       trust_fraction=0.3, max_contraction=0.1, newton_tol=1e-7,
+                       h_init=0.01, max_steps=20000)
+PRESETS = {"default": DEFAULT, "fast": FAST, "conservative": CONSERVATIVE}
+
+
+# ----------------------------------------------------------------------------------
+# small dense complex linear algebra (d ≤ ~16: hand-written beats LAPACK call overhead)
+
+
+@njit(cache=True, nogil=True)
+def lu_factor(A, piv):
+    """In-place LU with partial pivoting. Returns min|u_ii| / max|u_ii| (0: singular)."""
+    d = A.shape[0]
+    umin = np.inf
+    umax = 0.0
+    for k in range(d):
+        p = k
+        best = abs(A[k, k])
+        for r in range(k + 1, d):
+            v = abs(A[r, k])
+            if v > best:
+                best = v
+                p = r
+        piv[k] = p
+        if p != k:
+            for c in range(d):
+                t = A[k, c]
+                A[k, c] = A[p, c]
+                A[p, c] = t
+        if best == 0.0:
+            return 0.0
+        umin = min(umin, best)
+        umax = max(umax, best)
+        inv = 1.0 / A[k, k]
+        for r in range(k + 1, d):
+            f = A[r, k] * inv
+            A[r, k] = f
+            if f != 0:
+                for c in range(k + 1, d):
+                    A[r, c] -= f * A[k, c]
+    return umin / umax
+
+
+@njit(cache=True, nogil=True)
+def lu_solve(A, piv, b, out):
+    """out ← A⁻¹ b for an lu_factor()ed A (b is left unchanged)."""
+    d = A.shape[0]
+    for i in range(d):
+        out[i] = b[i]
+    for k in range(d):
+        p = piv[k]
+        if p != k:
+            t = out[k]
+            out[k] = out[p]
+            out[p] = t
+    for i in range(d):
+        v = out[i]
+        for j in range(i):
+            v -= A[i, j] * out[j]
+        out[i] = v
+    for i in range(d - 1, -1, -1):
+        v = out[i]
+        for j in range(i + 1, d):
+            v -= A[i, j] * out[j]
+        out[i] = v / A[i, i]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _norm(v):
+    r = 0.0
+    for i in range(v.shape[0]):
+        a = abs(v[i])
+        if a > r:
+            r = a
+    return r
+
+
+@njit(cache=True, nogil=True)
+def _matvec(A, x, out):
+    for a in range(A.shape[0]):
+        v = 0j
+        for e in range(A.shape[1]):
+            v += A[a, e] * x[e]
+        out[a] = v
+
+
+@njit(cache=True, nogil=True)
+def _relative_residual(L, phi, F):
+    """max_a |F_a| / Σ_e |L_ae Φ_e|: a backward error, independent of scaling."""
+    r = 0.0
+    for a in range(L.shape[0]):
+        den = 0.0
+        for e in range(L.shape[1]):
+            den += abs(L[a, e] * phi[e])
+        if den == 0.0:
+            return np.inf
+        r = max(r, abs(F[a]) / den)
+    return r
+
+
+@njit(cache=True, nogil=True)
+def _condition(Ju, L, phi, xnorm, LU, piv, col, tmp):
+    """Condition of the solution: ‖(D⁻¹J)⁻¹‖_∞ / max(1, |x|), D_a = Σ_e |L_ae Φ_e|.
+
+    The relative change of x per relative perturbation of the equations: O(1)..O(1e6)
+    at regular solutions, infinite at singular ones (even when d = 1, unlike the plain
+    matrix condition number).
+    """
+    d = Ju.shape[0]
+    for a in range(d):
+        w = 0.0
+        for e in range(L.shape[1]):
+            w += abs(L[a, e] * phi[e])
+        if w == 0.0:
+            return np.inf
+        for c in range(d):
+            LU[a, c] = Ju[a, c] / w
+    if lu_factor(LU, piv) == 0.0:
+        return np.inf
+    rows = np.zeros(d)
+    for c in range(d):
+        for r in range(d):
+            tmp[r] = 0j
+        tmp[c] = 1.0
+        lu_solve(LU, piv, tmp, col)
+        for r in range(d):
+            rows[r] += abs(col[r])
+    return rows.max() / max(1.0, xnorm)
+
+
+# ----------------------------------------------------------------------------------
+# the kernel
+
+
+@njit(cache=True, nogil=True)
+def _track_one(kind, E, red, pivot_of, fold_coef, P, Q, x0, opts, x, info, ws, wi):
+    """Track one path from x0 at s = 0 to s = 1. Writes x and info; returns a Code.
+
+    info: [steps, rejected, s_reached, relative_residual, condition, |x|_∞].
+    ws/wi: complex/int workspace (see _workspace_sizes).
+    """
+    n = x0.shape[0]
+    d = red.shape[0]
+    m, nf = P.shape
+    K = 3
+    # carve the workspace
+    o = 0
+    phi = ws[o : o + nf]; o += nf
+    F = ws[o : o + m]; o += m
+    rhs = ws[o : o + m]; o += m
+    tmp = ws[o : o + m]; o += m
+    du = ws[o : o + d]; o += d
+    dx = ws[o : o + n]; o += n
+    xp = ws[o : o + n]; o += n
+    xt = ws[o : o + n]; o += n
+    xs = ws[o : o + (K + 1) * n].reshape((K + 1, n)); o += (K + 1) * n
+    ser = ws[o : o + (K + 1) * nf].reshape((K + 1, nf)); o += (K + 1) * nf
+    Jx = ws[o : o + m * n].reshape((m, n)); o += m * n
+    LUa = ws[o : o + d * d].reshape((d, d)); o += d * d
+    LUb = ws[o : o + d * d].reshape((d, d)); o += d * d
+    Ls = ws[o : o + m * nf].reshape((m, nf)); o += m * nf
+    Ls1 = ws[o : o + m * nf].reshape((m, nf)); o += m * nf
+    scratch = ws[o:]
+    piva = wi[0:d]
+    pivb = wi[d : 2 * d]
+
+    h_min = opts[H_MIN]
+    h_max = opts[H_MAX]
+    trust = opts[TRUST]
+    pred_tol = opts[PRED_TOL]
+    max_upd1 = opts[MAX_UPD1]
+    max_contr = opts[MAX_CONTR]
+    newton_tol = opts[NEWTON_TOL]
+    max_steps = int(opts[MAX_STEPS])
+    x_max = opts[X_MAX]
+    deadline = opts[_DEADLINE]
+
+    for i in range(n):
+        x[i] = x0[i]
+    for i in range(info.shape[0]):
+        info[i] = 0.0
+    s = 0.0
+    h = opts[H_INIT]
+    for a in range(m):
+        for e in range(nf):
+            Ls[a, e] = P[a, e]
+    residual_and_jacobian(kind, E, Ls, x, phi, F, Jx, scratch)
+    fold_jacobian(Jx, red, pivot_of, fold_coef, LUa)
+    if lu_factor(LUa, piva) < 1e-14:
+        info[2] = s
+        return _SINGULAR_START
+    steps = 0
+    rejected = 0
+    code = -1
+    while code < 0:
+        if s >= 1.0:
+            break
+        if steps + rejected >= max_steps:
+            code = _MAX_STEPS
+            break
+        if monotonic() > deadline:
+            code = _TIME_LIMIT
+            break
+        # --- Taylor coefficients of the path at (x, s), one LU for all orders
+        _matvec(Q, phi, tmp)
+        for a in range(m):
+            rhs[a] = -tmp[a]
+        lu_solve(LUa, piva, rhs, du)
+        for i in range(n):
+            xs[0, i] = x[i]
+        unfold_step(du, red, pivot_of, fold_coef, xs[1])
+        for k in range(2, K + 1):
+            for i in range(n):
+                xs[k, i] = 0j
+            features_series(kind, E, xs, k, ser, scratch)
+            # order k of (Ls + h Q) Φ(x(h)) = 0 with x_k unknown (its term is J x_k)
+            _matvec(Ls, ser[k], rhs)
+            _matvec(Q, ser[k - 1], tmp)
+            for a in range(m):
+                rhs[a] = -(rhs[a] + tmp[a])
+            lu_solve(LUa, piva, rhs, du)
+            unfold_step(du, red, pivot_of, fold_coef, xs[k])
+        n1 = _norm(xs[1])
+        n2 = _norm(xs[2])
+        n3 = _norm(xs[3])
+        # distance to the nearest singularity of the path (where paths meet), from
+        # the decay of the Taylor coefficients; robust to one vanishing coefficient
+        # the decay of the Taylor coefficients; coefficients at rounding level carry no
+        # information (a stationary path has only noise there)
+        xnorm = _norm(x)
+        scale = max(1.0, xnorm)
+        noise = 1e-12 * scale
+        rho = np.inf
+        if n3 > noise:
+            rho = math.sqrt(n1 / n3)
+        elif n2 > noise:
+            rho = n1 / n2
+        h_trust = trust * rho
+        # --- predict / correct, shrinking h until the corrector accepts
+        while True:
+            hh = min(h, h_trust, h_max)
+            if hh < h_min:
+                code = _SINGULAR_ENDPOINT if 1.0 - s < opts[END_ZONE] else _STEP_SIZE_TOO_SMALL
+                break
+            s1 = s + hh
+            if s1 > 1.0 - 1e-14:
+                s1 = 1.0
+                hh = 1.0 - s
+            for i in range(n):
+                xp[i] = x[i] + hh * (xs[1, i] + hh * (xs[2, i] + hh * xs[3, i]))
+            for a in range(m):
+                for e in range(nf):
+                    Ls1[a, e] = P[a, e] + s1 * Q[a, e]
+            residual_and_jacobian(kind, E, Ls1, xp, phi, F, Jx, scratch)
+            fold_jacobian(Jx, red, pivot_of, fold_coef, LUb)
+            ok = lu_factor(LUb, pivb) > 1e-15
+            upd1 = np.inf
+            if ok:
+                for a in range(m):
+                    rhs[a] = -F[a]
+                lu_solve(LUb, pivb, rhs, du)
+                unfold_step(du, red, pivot_of, fold_coef, dx)
+                upd1 = _norm(dx)
+                ok = upd1 <= max_upd1 * scale
+            if ok:
+                for i in range(n):
+                    xt[i] = xp[i] + dx[i]
+                features(kind, E, xt, phi)
+                _matvec(Ls1, phi, F)
+                for a in range(m):
+                    rhs[a] = -F[a]
+                lu_solve(LUb, pivb, rhs, du)
+                unfold_step(du, red, pivot_of, fold_coef, dx)
+                upd2 = _norm(dx)
+                # in the quadratic basin (strong contraction) and accurate enough; the
+                # path only has to be followed closely, s = 1 gets a full polish
+                ok = (upd2 <= max_contr * upd1 or upd2 <= 1e-14 * scale) and upd2 <= newton_tol * scale
+            if ok:
+                for i in range(n):
+                    x[i] = xt[i] + dx[i]
+                features(kind, E, x, phi)
+                s = s1
+                steps += 1
+                # swap LU buffers: the corrector's LU serves the next predictor
+                LUa, LUb = LUb, LUa
+                piva, pivb = pivb, piva
+                for a in range(m):
+                    for e in range(nf):
+                        Ls[a, e] = Ls1[a, e]
+                if upd1 > 0.0:
+                    fac = 0.9 * (pred_tol * scale / upd1) ** 0.25
+                    fac = min(2.0, max(0.5, fac))
+                else:
+                    fac = 2.0
+                h = hh * fac
+                if _norm(x) > x_max:
+                    code = _AT_INFINITY
+                break
+            rejected += 1
+            h = hh * 0.5
+            if steps + rejected >= max_steps:
+                code = _MAX_STEPS
+                break
+    info[0] = steps
+    info[1] = rejected
+    info[2] = s
+    info[5] = _norm(x)
+    if code >= 0 and code != _SINGULAR_ENDPOINT:
+        return code
+    # --- endpoint: polish with fresh Jacobians at s = 1, then classify
+    for a in range(m):
+        for e in range(nf):
+            Ls1[a, e] = P[a, e] + Q[a, e]
+    res = np.inf
+    for it in range(int(opts[POLISH_ITERS]) + 1):
+        residual_and_jacobian(kind, E, Ls1, x, phi, F, Jx, scratch)
+        res = _relative_residual(Ls1, phi, F)
+        if res <= opts[POLISH_TOL] * 1e-2 or it == int(opts[POLISH_ITERS]):
+            break
+        fold_jacobian(Jx, red, pivot_of, fold_coef, LUb)
+        if lu_factor(LUb, pivb) == 0.0:
+            break
+        for a in range(m):
+            rhs[a] = -F[a]
+        lu_solve(LUb, pivb, rhs, du)
+        unfold_step(du, red, pivot_of, fold_coef, dx)
+        for i in range(n):
+            x[i] += dx[i]
+        if _norm(dx) <= 1e-16 * max(1.0, _norm(x)):
+            residual_and_jacobian(kind, E, Ls1, x, phi, F, Jx, scratch)
+            res = _relative_residual(Ls1, phi, F)
+            break
+    fold_jacobian(Jx, red, pivot_of, fold_coef, LUa)
+    cond = _condition(LUa, Ls1, phi, _norm(x), LUb, pivb, du, rhs[:d])
+    info[3] = res
+    info[4] = cond
+    info[5] = _norm(x)
+    if code == _SINGULAR_ENDPOINT or cond > opts[COND_MAX]:
+        return _SINGULAR_ENDPOINT
+    if res > opts[POLISH_TOL]:
+        return _ACCURACY_LIMIT
+    if info[5] > x_max:
+        return _AT_INFINITY
+    return _SUCCESS
+
+
+N_INFO = 6
+
+
+def _workspace_sizes(n, d, m, nf):
+    K = 3
+    nc = (nf + 3 * m + d + 3 * n + (K + 1) * n + (K + 1) * nf + m * n + 2 * d * d
+          + 2 * m * nf + max(27 * 14 + 200, nf * n + 8, 18 * (K + 1) + 8))
+    return nc, 2 * d
+
+
+@njit(cache=True, nogil=True)
+def _track_range(kind, E, red, pivot_of, fold_coef, P, Q, X0, opts, start, stop,
+                 X, codes, info, ws, wi):
+    deadline = opts[_DEADLINE]
+    for p in range(start, stop):
+        if monotonic() > deadline:
+            for r in range(p, stop):
+                codes[r] = _NOT_STARTED
+                for i in range(X0.shape[1]):
+                    X[r, i] = X0[r, i]
+            return
+        codes[p] = _track_one(kind, E, red, pivot_of, fold_coef, P, Q, X0[p], opts, X[p],
+                              info[p], ws, wi)
+
+
+# ----------------------------------------------------------------------------------
+# Python driver
+
+
+@dataclass
+class TrackResult:
+    """Endpoints and diagnostics of a batch of paths (row p ↔ start point p)."""
+
+    x: np.ndarray  # (npaths, n) endpoints (full coordinates)
+    codes: np.ndarray  # (npaths,) Code values
+    steps: np.ndarray
+    rejected: np.ndarray
+    s_reached: np.ndarray
+    residual: np.ndarray  # relative residual at s = 1 (inf if not reached)
+    condition: np.ndarray
+    seconds: float
+
+    @property
+    def success(self):
+        return self.codes == Code.SUCCESS
+
+    def counts(self):
+        """{code name: number of paths} for the codes that occurred."""
+        names, counts = np.unique(self.codes, return_counts=True)
+        return {Code(int(c)).name.lower(): int(k) for c, k in zip(names, counts)}
+
+
+def default_threads():
+    """Threads for tracking: TRIFOCAL_THREADS, else the CPUs this process may use."""
+    env = os.environ.get("TRIFOCAL_THREADS")
+    if env:
+        return max(1, int(env))
+    return max(1, len(os.sched_getaffinity(0)))
+
+
+def track(system, P, Q, X0, options=DEFAULT, threads=1, time_limit=None, deadline=None):
+    """Track every row of X0 (solutions at s = 0) along (P + sQ)·Φ(x) = 0 to s = 1.
+
+    threads > 1 splits the paths into contiguous chunks run in parallel; the result is
+    identical for any number of threads. time_limit (seconds) or an absolute deadline
+    (time.monotonic()) bound the call: late paths end TIME_LIMIT / NOT_STARTED.
+    """
+    import time
+
+    P = np.ascontiguousarray(P, np.complex128)
+    Q = np.ascontiguousarray(Q, np.complex128)
+    X0 = np.ascontiguousarray(np.atleast_2d(X0), np.complex128)
+    npaths, n = X0.shape
+    assert n == system.n and P.shape == Q.shape == (system.d, system.n_features)
+    if deadline is None:
+        deadline = deadline_after(time_limit)
+    opts = options.to_array(deadline)
+    X = np.empty_like(X0)
+    codes = np.full(npaths, Code.NOT_STARTED, np.int64)
+    info = np.zeros((npaths, N_INFO))
+    info[:, 3] = np.inf
+    nc, ni = _workspace_sizes(n, system.d, system.d, system.n_features)
+    ch = system.chart
+    args = (system.kind, system.exponents, ch.red_index, ch.pivot_of, ch.fold_coef, P, Q,
+            X0, opts)
+    t0 = time.perf_counter()
+    threads = max(1, min(int(threads), npaths))
+    bounds = np.linspace(0, npaths, threads + 1).astype(int)
+
+    def run(c):
+        ws = np.zeros(nc, np.complex128)
+        wi = np.zeros(ni, np.int64)
+        _track_range(*args, bounds[c], bounds[c + 1], X, codes, info, ws, wi)
+
+    if threads == 1:
+        run(0)
+    else:
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(run, range(threads)))
+    return TrackResult(X, codes, info[:, 0].astype(int), info[:, 1].astype(int),
+                       info[:, 2], info[:, 3], info[:, 4], time.perf_counter() - t0)
+
+
+def gamma_homotopy(L0, L1, gamma):
+    """(P, Q) for L(s) = (1 − s)·γ·L0 + s·L1 (the gamma trick)."""
+    L0 = np.asarray(L0, np.complex128)
+    L1 = np.asarray(L1, np.complex128)
+    return gamma * L0, L1 - gamma * L0
+
+
+def random_gamma(rng):
+    """A random unit complex number (the gamma trick's generic constant)."""
+    return np.exp(2j * np.pi * rng.random())
