@@ -67,19 +67,26 @@ class PointSet:
     def add(self, X):
         """Add the rows of X that are new; returns their indices into .points."""
         X = np.atleast_2d(X)
+        if len(X) == 0:
+            return []
+        Y = np.hstack([X.real, X.imag])
+        r = self.tol * np.maximum(1.0, np.max(np.abs(X), axis=1))
+        keep = np.ones(len(X), bool)
         tree = self._tree_of()
+        if tree is not None:
+            hits = tree.query_ball_point(Y, r, p=np.inf)
+            keep &= np.array([not h for h in hits])
+        # duplicates inside the batch: keep the first of each cluster
+        idx = np.flatnonzero(keep)
+        if len(idx) > 1:
+            sub = cKDTree(Y[idx])
+            for a, hits in enumerate(sub.query_ball_point(Y[idx], r[idx], p=np.inf)):
+                if keep[idx[a]] and any(b < a and keep[idx[b]] for b in hits):
+                    keep[idx[a]] = False
         start = len(self.points)
-        new = []
-        for x in X:
-            y = np.concatenate([x.real, x.imag])
-            r = self.tol * max(1.0, np.max(np.abs(x)))
-            if tree is not None and tree.query_ball_point(y, r, p=np.inf):
-                continue
-            if any(np.max(np.abs(x - z)) <= r for z in new):
-                continue
-            new.append(x)
-        if new:
-            self._pending.append(np.array(new))
+        new = X[keep]
+        if len(new):
+            self._pending.append(new)
             self._flush()
         return list(range(start, start + len(new)))
 

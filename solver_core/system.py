@@ -44,6 +44,8 @@ class Chart:
     pivot_of: np.ndarray  # (d,) full index of the pivot it moves, or -1
     fold_coef: np.ndarray  # (d,) d x_pivot / d x_reduced = -c_v / c_pivot
     blocks: tuple  # ((start, stop, coef ndarray), ...) for checks and projection
+    pivots: np.ndarray  # (#patches,) full index of each pivot coordinate
+    pivot_offset: np.ndarray  # (#patches,) 1 / c_pivot: x_p = offset + Σ fold·x_v
 
     @property
     def d(self):
@@ -52,12 +54,13 @@ class Chart:
     @classmethod
     def free(cls, n):
         return cls(n, np.arange(n, dtype=np.int64), -np.ones(n, np.int64),
-                   np.zeros(n, np.complex128), ())
+                   np.zeros(n, np.complex128), (), np.zeros(0, np.int64),
+                   np.zeros(0, np.complex128))
 
     @classmethod
     def patches(cls, n, blocks):
         """blocks: sequence of (start, stop, coef) with coef·x[start:stop] = 1."""
-        red, piv, fold = [], [], []
+        red, piv, fold, pivots, offset = [], [], [], [], []
         covered = np.zeros(n, bool)
         norm_blocks = []
         for start, stop, coef in blocks:
@@ -65,6 +68,8 @@ class Chart:
             assert coef.shape == (stop - start,)
             covered[start:stop] = True
             p = start + int(np.argmax(np.abs(coef)))  # best-conditioned pivot
+            pivots.append(p)
+            offset.append(1.0 / coef[p - start])
             for v in range(start, stop):
                 if v != p:
                     red.append(v)
@@ -78,7 +83,8 @@ class Chart:
                 fold.append(0.0)
         order = np.argsort(red, kind="stable")
         return cls(n, np.asarray(red, np.int64)[order], np.asarray(piv, np.int64)[order],
-                   np.asarray(fold, np.complex128)[order], tuple(norm_blocks))
+                   np.asarray(fold, np.complex128)[order], tuple(norm_blocks),
+                   np.asarray(pivots, np.int64), np.asarray(offset, np.complex128))
 
     def residual(self, x):
         """Max |c·x_block − 1| over the patches (0 on the chart)."""
@@ -358,3 +364,17 @@ def unfold_step(du, red_index, pivot_of, fold_coef, dx):
         p = pivot_of[c]
         if p >= 0:
             dx[p] += fold_coef[c] * du[c]
+
+
+@njit(cache=True, nogil=True)
+def snap_to_chart(x, red_index, pivot_of, fold_coef, pivots, pivot_offset):
+    """Recompute the pivot coordinates so that x lies on the patches exactly.
+
+    Many unfolded steps accumulate rounding off the patch; this keeps it at 1e-16.
+    """
+    for b in range(pivots.shape[0]):
+        x[pivots[b]] = pivot_offset[b]
+    for c in range(red_index.shape[0]):
+        p = pivot_of[c]
+        if p >= 0:
+            x[p] += fold_coef[c] * x[red_index[c]]

@@ -29,6 +29,7 @@ from .system import (
     features_series,
     fold_jacobian,
     residual_and_jacobian,
+    snap_to_chart,
     unfold_step,
 )
 
@@ -237,7 +238,8 @@ def _condition(Ju, L, phi, xnorm, LU, piv, col, tmp):
 
 
 @njit(cache=True, nogil=True)
-def _track_one(kind, E, red, pivot_of, fold_coef, P, Q, x0, opts, x, info, ws, wi):
+def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts, x, info,
+               ws, wi):
     """Track one path from x0 at s = 0 to s = 1. Writes x and info; returns a Code.
 
     info: [steps, rejected, s_reached, relative_residual, condition, |x|_∞].
@@ -382,6 +384,7 @@ def _track_one(kind, E, red, pivot_of, fold_coef, P, Q, x0, opts, x, info, ws, w
             if ok:
                 for i in range(n):
                     x[i] = xt[i] + dx[i]
+                snap_to_chart(x, red, pivot_of, fold_coef, pivots, offset)
                 features(kind, E, x, phi)
                 s = s1
                 steps += 1
@@ -430,6 +433,7 @@ def _track_one(kind, E, red, pivot_of, fold_coef, P, Q, x0, opts, x, info, ws, w
         unfold_step(du, red, pivot_of, fold_coef, dx)
         for i in range(n):
             x[i] += dx[i]
+        snap_to_chart(x, red, pivot_of, fold_coef, pivots, offset)
         if _norm(dx) <= 1e-16 * max(1.0, _norm(x)):
             residual_and_jacobian(kind, E, Ls1, x, phi, F, Jx, scratch)
             res = _relative_residual(Ls1, phi, F)
@@ -459,8 +463,8 @@ def _workspace_sizes(n, d, m, nf):
 
 
 @njit(cache=True, nogil=True)
-def _track_range(kind, E, red, pivot_of, fold_coef, P, Q, X0, opts, start, stop,
-                 X, codes, info, ws, wi):
+def _track_range(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, X0, opts,
+                 start, stop, X, codes, info, ws, wi):
     deadline = opts[_DEADLINE]
     for p in range(start, stop):
         if monotonic() > deadline:
@@ -469,8 +473,8 @@ def _track_range(kind, E, red, pivot_of, fold_coef, P, Q, X0, opts, start, stop,
                 for i in range(X0.shape[1]):
                     X[r, i] = X0[r, i]
             return
-        codes[p] = _track_one(kind, E, red, pivot_of, fold_coef, P, Q, X0[p], opts, X[p],
-                              info[p], ws, wi)
+        codes[p] = _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, X0[p],
+                              opts, X[p], info[p], ws, wi)
 
 
 # ----------------------------------------------------------------------------------
@@ -531,8 +535,8 @@ def track(system, P, Q, X0, options=DEFAULT, threads=1, time_limit=None, deadlin
     info[:, 3] = np.inf
     nc, ni = _workspace_sizes(n, system.d, system.d, system.n_features)
     ch = system.chart
-    args = (system.kind, system.exponents, ch.red_index, ch.pivot_of, ch.fold_coef, P, Q,
-            X0, opts)
+    args = (system.kind, system.exponents, ch.red_index, ch.pivot_of, ch.fold_coef,
+            ch.pivots, ch.pivot_offset, P, Q, X0, opts)
     t0 = time.perf_counter()
     threads = max(1, min(int(threads), npaths))
     bounds = np.linspace(0, npaths, threads + 1).astype(int)
