@@ -10,6 +10,7 @@ import ctypes
 import time
 
 import llvmlite.binding as llvm
+import numba
 from llvmlite import ir
 from numba import njit, types
 from numba.core.extending import intrinsic
@@ -51,6 +52,10 @@ def _clock_gettime_monotonic(typingctx):
 def monotonic():
     """Seconds on the same clock as time.monotonic(), from inside a kernel."""
     return _clock_gettime_monotonic()
+
+
+if numba.config.DISABLE_JIT:  # intrinsics do not run as Python (debugging the kernels)
+    monotonic = time.monotonic  # noqa: F811
 
 
 def deadline_after(seconds):

@@ -181,9 +181,9 @@ def _rotation_partials(a, b, c, d, dR):
 
 
 @njit(cache=True, nogil=True)
-def _rotation_series(qs, K, Rs):
-    """Taylor coefficients Rs[k] of R(q(h)) for q(h) = Σ qs[k] h^k, k ≤ K."""
-    for k in range(K + 1):
+def _rotation_series(qs, k_lo, K, Rs):
+    """Taylor coefficients Rs[k], k_lo ≤ k ≤ K, of R(q(h)) for q(h) = Σ qs[k] h^k."""
+    for k in range(k_lo, K + 1):
         aa = bb = cc = dd = ab = ac = ad = bc = bd = cd = 0j
         for l in range(k + 1):
             a0, b0, c0, d0 = qs[l, 0], qs[l, 1], qs[l, 2], qs[l, 3]
@@ -303,15 +303,22 @@ def residual_and_jacobian(kind, E, L, x, phi, F, Jx, work):
                 Jx[a, v] = g
 
 
+SERIES_WORK = 18 * 8  # complex scratch of features_series for orders ≤ 7
+
+
 @njit(cache=True, nogil=True)
-def features_series(kind, E, xs, K, out, work):
-    """out[k] ← k-th Taylor coefficient of Φ(Σ_l xs[l] h^l), k = 0..K."""
+def features_series(kind, E, xs, k_lo, K, out, work):
+    """out[k] ← k-th Taylor coefficient of Φ(Σ_l xs[l] h^l), for k_lo ≤ k ≤ K.
+
+    Incremental: orders below k_lo must be unchanged since the previous call with the
+    same work array (the trifocal branch caches the rotation series there).
+    """
     if kind == KIND_TRIFOCAL:
-        R2s = work[0 : 9 * (K + 1)].reshape((K + 1, 3, 3))
-        R3s = work[9 * (K + 1) : 18 * (K + 1)].reshape((K + 1, 3, 3))
-        _rotation_series(xs[:, 0:4], K, R2s)
-        _rotation_series(xs[:, 4:8], K, R3s)
-        for k in range(K + 1):
+        R2s = work[0 : 9 * 8].reshape((8, 3, 3))
+        R3s = work[9 * 8 : 18 * 8].reshape((8, 3, 3))
+        _rotation_series(xs[:, 0:4], k_lo, K, R2s)
+        _rotation_series(xs[:, 4:8], k_lo, K, R3s)
+        for k in range(k_lo, K + 1):
             for i in range(3):
                 for j in range(3):
                     for kk in range(3):
@@ -322,8 +329,8 @@ def features_series(kind, E, xs, K, out, work):
                         out[k, 9 * i + 3 * j + kk] = v
     else:
         n = xs.shape[1]
-        acc = work[: K + 1]
-        tmp = work[K + 1 : 2 * (K + 1)]
+        acc = np.empty(K + 1, np.complex128)
+        tmp = np.empty(K + 1, np.complex128)
         for e in range(E.shape[0]):
             acc[:] = 0j
             acc[0] = 1.0
@@ -335,7 +342,7 @@ def features_series(kind, E, xs, K, out, work):
                             v += acc[l] * xs[k - l, j]
                         tmp[k] = v
                     acc[:] = tmp[:]
-            for k in range(K + 1):
+            for k in range(k_lo, K + 1):
                 out[k, e] = acc[k]
 
 
@@ -378,3 +385,43 @@ def snap_to_chart(x, red_index, pivot_of, fold_coef, pivots, pivot_offset):
         p = pivot_of[c]
         if p >= 0:
             x[p] += fold_coef[c] * x[red_index[c]]
+
+
+def trifocal_patches(system):
+    """(α, β, γ) of a trifocal system's chart."""
+    return tuple(coef for _, _, coef in system.chart.blocks)
+
+
+def alternative_trifocal_system(system, k=1):
+    """The same projective system on other (deterministic, generic) patches.
+
+    A path whose projective solution passes near the chart's hyperplane at infinity
+    (α·q2 → 0, seen as |q2| → ∞ with t3 → 0 at finite T) is followed in this chart
+    instead; convert_chart maps points both ways.
+    """
+    import zlib
+
+    seed = zlib.crc32(b"".join(np.ascontiguousarray(c).tobytes()
+                               for c in trifocal_patches(system))) + k
+    rng = np.random.default_rng(seed)
+    cn = lambda m: rng.standard_normal(m) + 1j * rng.standard_normal(m)  # noqa: E731
+    return trifocal_system(cn(4), cn(4), cn(6))
+
+
+def convert_chart(X, dst):
+    """Map trifocal points (any patches) to dst's patches, the tensor up to scale.
+
+    q2' = q2/a, q3' = q3/b, t2' = k b² t2, t3' = k a² t3 (a = α'·q2, b = β'·q3) gives
+    T' = k·T, so every solution of L·vec(T) = 0 stays a solution.
+    """
+    X = np.array(np.atleast_2d(X), np.complex128)
+    al, be, ga = trifocal_patches(dst)
+    a = X[:, Q2] @ al
+    b = X[:, Q3] @ be
+    Y = np.empty_like(X)
+    Y[:, Q2] = X[:, Q2] / a[:, None]
+    Y[:, Q3] = X[:, Q3] / b[:, None]
+    Y[:, T2] = X[:, T2] * (b**2)[:, None]
+    Y[:, T3] = X[:, T3] * (a**2)[:, None]
+    Y[:, 8:14] /= (Y[:, 8:14] @ ga)[:, None]
+    return Y

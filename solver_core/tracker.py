@@ -29,6 +29,7 @@ from .system import (
     features_series,
     fold_jacobian,
     residual_and_jacobian,
+    SERIES_WORK,
     snap_to_chart,
     unfold_step,
 )
@@ -63,10 +64,11 @@ _SINGULAR_START = 8
 _FIELDS = (
     "h_init", "h_min", "h_max", "trust_fraction", "predictor_tol", "max_first_update",
     "max_contraction", "newton_tol", "max_steps", "x_max", "cond_max", "polish_tol",
-    "polish_iters", "end_zone",
+    "polish_iters", "end_zone", "order",
 )
 (H_INIT, H_MIN, H_MAX, TRUST, PRED_TOL, MAX_UPD1, MAX_CONTR, NEWTON_TOL, MAX_STEPS,
- X_MAX, COND_MAX, POLISH_TOL, POLISH_ITERS, END_ZONE) = range(len(_FIELDS))
+ X_MAX, COND_MAX, POLISH_TOL, POLISH_ITERS, END_ZONE, ORDER) = range(len(_FIELDS))
+MAX_ORDER = 7
 _DEADLINE = len(_FIELDS)  # appended by track()
 
 
@@ -84,10 +86,15 @@ class TrackerOptions:
     newton_tol: float = 1e-5  # |Δ2| must be below this (relative) to accept a step
     max_steps: int = 2000
     x_max: float = 1e8
-    cond_max: float = 1e11
+    cond_max: float = 1e8
     polish_tol: float = 1e-12
     polish_iters: int = 6
     end_zone: float = 1e-3  # stalls with 1 − s below this count as singular endpoints
+    order: int = 3  # Taylor predictor order (2..7); every order reuses the step's LU
+
+    def __post_init__(self):
+        if not 2 <= self.order <= MAX_ORDER:
+            raise ValueError(f"order must be in 2..{MAX_ORDER}")
 
     def to_array(self, deadline=math.inf):
         a = np.empty(len(_FIELDS) + 1, np.float64)
@@ -248,7 +255,8 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
     n = x0.shape[0]
     d = red.shape[0]
     m, nf = P.shape
-    K = 3
+    K = int(opts[ORDER])
+    KM = MAX_ORDER
     # carve the workspace
     o = 0
     phi = ws[o : o + nf]; o += nf
@@ -259,8 +267,9 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
     dx = ws[o : o + n]; o += n
     xp = ws[o : o + n]; o += n
     xt = ws[o : o + n]; o += n
-    xs = ws[o : o + (K + 1) * n].reshape((K + 1, n)); o += (K + 1) * n
-    ser = ws[o : o + (K + 1) * nf].reshape((K + 1, nf)); o += (K + 1) * nf
+    xs = ws[o : o + (KM + 1) * n].reshape((KM + 1, n)); o += (KM + 1) * n
+    ser = ws[o : o + (KM + 1) * nf].reshape((KM + 1, nf)); o += (KM + 1) * nf
+    serwork = ws[o : o + SERIES_WORK]; o += SERIES_WORK
     Jx = ws[o : o + m * n].reshape((m, n)); o += m * n
     LUa = ws[o : o + d * d].reshape((d, d)); o += d * d
     LUb = ws[o : o + d * d].reshape((d, d)); o += d * d
@@ -295,6 +304,8 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
     if lu_factor(LUa, piva) < 1e-14:
         info[2] = s
         return _SINGULAR_START
+    phi_norm = _norm(phi)
+    phi_drop = 0.5
     steps = 0
     rejected = 0
     code = -1
@@ -318,7 +329,8 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
         for k in range(2, K + 1):
             for i in range(n):
                 xs[k, i] = 0j
-            features_series(kind, E, xs, k, ser, scratch)
+            # orders k − 1 (now with x_{k−1}) and k (with x_k = 0 so far)
+            features_series(kind, E, xs, k - 1 if k > 2 else 0, k, ser, serwork)
             # order k of (Ls + h Q) Φ(x(h)) = 0 with x_k unknown (its term is J x_k)
             _matvec(Ls, ser[k], rhs)
             _matvec(Q, ser[k - 1], tmp)
@@ -326,21 +338,19 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
                 rhs[a] = -(rhs[a] + tmp[a])
             lu_solve(LUa, piva, rhs, du)
             unfold_step(du, red, pivot_of, fold_coef, xs[k])
-        n1 = _norm(xs[1])
-        n2 = _norm(xs[2])
-        n3 = _norm(xs[3])
         # distance to the nearest singularity of the path (where paths meet), from
-        # the decay of the Taylor coefficients; robust to one vanishing coefficient
         # the decay of the Taylor coefficients; coefficients at rounding level carry no
         # information (a stationary path has only noise there)
+        n1 = _norm(xs[1])
         xnorm = _norm(x)
         scale = max(1.0, xnorm)
         noise = 1e-12 * scale
         rho = np.inf
-        if n3 > noise:
-            rho = math.sqrt(n1 / n3)
-        elif n2 > noise:
-            rho = n1 / n2
+        for k in range(K, 1, -1):
+            nk = _norm(xs[k])
+            if nk > noise:
+                rho = (n1 / nk) ** (1.0 / (k - 1))
+                break
         h_trust = trust * rho
         # --- predict / correct, shrinking h until the corrector accepts
         while True:
@@ -353,7 +363,10 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
                 s1 = 1.0
                 hh = 1.0 - s
             for i in range(n):
-                xp[i] = x[i] + hh * (xs[1, i] + hh * (xs[2, i] + hh * xs[3, i]))
+                v = xs[K, i]
+                for k in range(K - 1, -1, -1):
+                    v = xs[k, i] + hh * v
+                xp[i] = v
             for a in range(m):
                 for e in range(nf):
                     Ls1[a, e] = P[a, e] + s1 * Q[a, e]
@@ -381,11 +394,15 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
                 # in the quadratic basin (strong contraction) and accurate enough; the
                 # path only has to be followed closely, s = 1 gets a full polish
                 ok = (upd2 <= max_contr * upd1 or upd2 <= 1e-14 * scale) and upd2 <= newton_tol * scale
+                # a jump onto a family where Φ ≡ 0 (for the trifocal system: T ≡ 0, both
+                # quaternions isotropic) solves every L; Φ cannot collapse in one step
+                ok = ok and _norm(phi) >= phi_drop * phi_norm
             if ok:
                 for i in range(n):
                     x[i] = xt[i] + dx[i]
                 snap_to_chart(x, red, pivot_of, fold_coef, pivots, offset)
                 features(kind, E, x, phi)
+                phi_norm = _norm(phi)
                 s = s1
                 steps += 1
                 # swap LU buffers: the corrector's LU serves the next predictor
@@ -395,7 +412,7 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
                     for e in range(nf):
                         Ls[a, e] = Ls1[a, e]
                 if upd1 > 0.0:
-                    fac = 0.9 * (pred_tol * scale / upd1) ** 0.25
+                    fac = 0.9 * (pred_tol * scale / upd1) ** (1.0 / (K + 1))
                     fac = min(2.0, max(0.5, fac))
                 else:
                     fac = 2.0
@@ -418,23 +435,34 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
     for a in range(m):
         for e in range(nf):
             Ls1[a, e] = P[a, e] + Q[a, e]
+    # at least two Newton updates: a small residual alone does not mean an accurate
+    # root (at a double root the residual is the square of the error); linear
+    # convergence of the updates (ratio ≈ 1/2) marks a singular endpoint
     res = np.inf
-    for it in range(int(opts[POLISH_ITERS]) + 1):
+    prev = np.inf
+    linear = False
+    polish_iters = max(2, int(opts[POLISH_ITERS]))
+    for it in range(polish_iters + 1):
         residual_and_jacobian(kind, E, Ls1, x, phi, F, Jx, scratch)
         res = _relative_residual(Ls1, phi, F)
-        if res <= opts[POLISH_TOL] * 1e-2 or it == int(opts[POLISH_ITERS]):
+        if (it >= 2 and res <= opts[POLISH_TOL] * 1e-2) or it == polish_iters:
             break
         fold_jacobian(Jx, red, pivot_of, fold_coef, LUb)
         if lu_factor(LUb, pivb) == 0.0:
+            linear = True
             break
         for a in range(m):
             rhs[a] = -F[a]
         lu_solve(LUb, pivb, rhs, du)
         unfold_step(du, red, pivot_of, fold_coef, dx)
+        upd = _norm(dx)
+        xsc = max(1.0, _norm(x))
+        linear = it >= 1 and upd > 1e-10 * xsc and upd > 0.2 * prev
+        prev = upd
         for i in range(n):
             x[i] += dx[i]
         snap_to_chart(x, red, pivot_of, fold_coef, pivots, offset)
-        if _norm(dx) <= 1e-16 * max(1.0, _norm(x)):
+        if upd <= 1e-16 * xsc:
             residual_and_jacobian(kind, E, Ls1, x, phi, F, Jx, scratch)
             res = _relative_residual(Ls1, phi, F)
             break
@@ -443,7 +471,7 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
     info[3] = res
     info[4] = cond
     info[5] = _norm(x)
-    if code == _SINGULAR_ENDPOINT or cond > opts[COND_MAX]:
+    if code == _SINGULAR_ENDPOINT or cond > opts[COND_MAX] or linear:
         return _SINGULAR_ENDPOINT
     if res > opts[POLISH_TOL]:
         return _ACCURACY_LIMIT
@@ -456,9 +484,9 @@ N_INFO = 6
 
 
 def _workspace_sizes(n, d, m, nf):
-    K = 3
-    nc = (nf + 3 * m + d + 3 * n + (K + 1) * n + (K + 1) * nf + m * n + 2 * d * d
-          + 2 * m * nf + max(27 * 14 + 200, nf * n + 8, 18 * (K + 1) + 8))
+    K = MAX_ORDER
+    nc = (nf + 3 * m + d + 3 * n + (K + 1) * n + (K + 1) * nf + SERIES_WORK + m * n
+          + 2 * d * d + 2 * m * nf + max(27 * 14 + 200, nf * n + 8))
     return nc, 2 * d
 
 
@@ -493,6 +521,8 @@ class TrackResult:
     residual: np.ndarray  # relative residual at s = 1 (inf if not reached)
     condition: np.ndarray
     seconds: float
+    retried: int = 0  # paths tracked a second time (conservative options)
+    rechart: int = 0  # of those, paths rescued in another affine chart
 
     @property
     def success(self):
@@ -512,12 +542,14 @@ def default_threads():
     return max(1, len(os.sched_getaffinity(0)))
 
 
-def track(system, P, Q, X0, options=DEFAULT, threads=1, time_limit=None, deadline=None):
+def track(system, P, Q, X0, options=DEFAULT, threads=1, time_limit=None, deadline=None,
+          retry=True):
     """Track every row of X0 (solutions at s = 0) along (P + sQ)·Φ(x) = 0 to s = 1.
 
     threads > 1 splits the paths into contiguous chunks run in parallel; the result is
     identical for any number of threads. time_limit (seconds) or an absolute deadline
     (time.monotonic()) bound the call: late paths end TIME_LIMIT / NOT_STARTED.
+    retry: lost paths are tracked again on the same homotopy (see _retry_failed).
     """
     import time
 
@@ -551,8 +583,58 @@ def track(system, P, Q, X0, options=DEFAULT, threads=1, time_limit=None, deadlin
     else:
         with ThreadPoolExecutor(threads) as pool:
             list(pool.map(run, range(threads)))
-    return TrackResult(X, codes, info[:, 0].astype(int), info[:, 1].astype(int),
-                       info[:, 2], info[:, 3], info[:, 4], time.perf_counter() - t0)
+    result = TrackResult(X, codes, info[:, 0].astype(int), info[:, 1].astype(int),
+                         info[:, 2], info[:, 3], info[:, 4], time.perf_counter() - t0)
+    if retry:
+        _retry_failed(system, P, Q, X0, result, deadline, threads)
+    result.seconds = time.perf_counter() - t0
+    return result
+
+
+# codes worth a second attempt (the path itself is fine, the tracker lost it)
+_RETRYABLE = (Code.STEP_SIZE_TOO_SMALL, Code.MAX_STEPS, Code.AT_INFINITY)
+
+
+def _retry_failed(system, P, Q, X0, result, deadline, threads):
+    """Re-track lost paths on the same homotopy (same γ: endpoints keep their starts).
+
+    First with CONSERVATIVE options, then (trifocal) in another affine chart of the
+    same projective system, for paths that ran off to the chart's infinity.
+    """
+    from .system import KIND_TRIFOCAL, alternative_trifocal_system, convert_chart
+
+    bad = np.flatnonzero(np.isin(result.codes, _RETRYABLE))
+    if len(bad) == 0:
+        return
+    r = track(system, P, Q, X0[bad], CONSERVATIVE, threads=threads, deadline=deadline,
+              retry=False)
+    _merge(result, bad, r, r.x)
+    result.retried += len(bad)
+    if system.kind != KIND_TRIFOCAL:
+        return
+    for k in (1, 2):
+        bad = np.flatnonzero(np.isin(result.codes, _RETRYABLE))
+        if len(bad) == 0:
+            return
+        alt = alternative_trifocal_system(system, k)
+        r = track(alt, P, Q, convert_chart(X0[bad], alt), DEFAULT, threads=threads,
+                  deadline=deadline, retry=False)
+        back = np.where(r.codes[:, None] == Code.SUCCESS, convert_chart(r.x, system), r.x)
+        _merge(result, bad, r, back)
+        result.rechart += int(np.sum(r.codes == Code.SUCCESS))
+
+
+def _merge(result, idx, r, x):
+    """Take the retry's outcome for paths idx where it did better (success)."""
+    for j, p in enumerate(idx):
+        if r.codes[j] == Code.SUCCESS or result.codes[p] != Code.SUCCESS:
+            result.x[p] = x[j]
+            result.codes[p] = r.codes[j]
+            result.steps[p] += r.steps[j]
+            result.rejected[p] += r.rejected[j]
+            result.s_reached[p] = r.s_reached[j]
+            result.residual[p] = r.residual[j]
+            result.condition[p] = r.condition[j]
 
 
 def gamma_homotopy(L0, L1, gamma):

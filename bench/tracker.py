@@ -1,0 +1,88 @@
+"""Tracker benchmark: a generic 4912-path parameter homotopy from the stored witness set.
+
+Prints JSON: paths, failures by status, steps per path (median/p95), µs per path on 1
+thread and on 2, whether all endpoints are distinct; with --build, the wall time of a
+full witness-set build. Run: python bench/tracker.py [--seed N] [--preset NAME] [--build]
+"""
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from solver_core.monodromy import complex_normal, distinct  # noqa: E402
+from solver_core.tracker import PRESETS, gamma_homotopy, random_gamma, track  # noqa: E402
+from solver_core.witness_set import (  # noqa: E402
+    build_witness_set,
+    load_witness_set,
+    relative_residuals,
+)
+
+
+def machine():
+    return {"cpu": platform.processor() or platform.machine(),
+            "cores": len(os.sched_getaffinity(0)), "python": platform.python_version()}
+
+
+def homotopy_bench(seed, preset, repeats):
+    ws = load_witness_set()
+    system = ws.system
+    rng = np.random.default_rng(seed)
+    L1 = complex_normal(rng, *ws.L.shape)
+    P, Q = gamma_homotopy(ws.L, L1, random_gamma(rng))
+    opts = PRESETS[preset]
+    track(system, P, Q, ws.points[:2], opts)  # JIT (cached on disk after the first run)
+    out = {}
+    for threads in (1, 2):
+        times = []
+        for _ in range(repeats):
+            r = track(system, P, Q, ws.points, opts, threads=threads)
+            times.append(r.seconds)
+        out[f"us_per_path_{threads}_thread"] = round(1e6 * float(np.median(times)) / len(P[0]) /
+                                                     (ws.degree / len(P[0])), 1)
+        out[f"wall_s_{threads}_thread"] = round(float(np.median(times)), 3)
+    ok = r.success
+    steps = r.steps + r.rejected
+    out.update({
+        "paths": int(ws.degree),
+        "status_counts": r.counts(),
+        "failed_paths": int((~ok).sum()),
+        "endpoints_distinct": bool(distinct(r.x[ok])),
+        "max_relative_residual": float(relative_residuals(system, P + Q, r.x[ok]).max()),
+        "median_steps": float(np.median(r.steps)),
+        "p95_steps": float(np.percentile(r.steps, 95)),
+        "median_rejected": float(np.median(r.rejected)),
+        "median_steps_incl_rejected": float(np.median(steps)),
+        "max_condition": float(r.condition[ok].max()),
+    })
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--preset", default="default", choices=sorted(PRESETS))
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--build", action="store_true", help="also time a full witness build")
+    args = ap.parse_args()
+    res = {"benchmark": "tracker", "seed": args.seed, "preset": args.preset,
+           "machine": machine()}
+    res["homotopy"] = homotopy_bench(args.seed, args.preset, args.repeats)
+    if args.build:
+        t0 = time.perf_counter()
+        ws = build_witness_set(seed=args.seed)
+        res["build"] = {"degree": ws.degree, "paths": ws.paths,
+                        "failed_paths": ws.build_stats.failed,
+                        "wall_s": round(time.perf_counter() - t0, 1),
+                        "trace_test_residual": ws.trace_residual}
+    print(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()

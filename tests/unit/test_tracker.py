@@ -1,0 +1,145 @@
+"""Path tracker on small systems with known answers, status codes, budgets, threads."""
+
+import multiprocessing as mp
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from solver_core.monodromy import complex_normal
+from solver_core.system import monomial_system
+from solver_core.tracker import (
+    CONSERVATIVE,
+    DEFAULT,
+    FAST,
+    PRESETS,
+    Code,
+    TrackerOptions,
+    gamma_homotopy,
+    random_gamma,
+    track,
+)
+
+QUADRATIC = monomial_system([[2], [1], [0]])  # features x², x, 1
+START = np.array([[1.0], [-1.0]])  # roots of x² − 1
+L_START = np.array([[1.0, 0.0, -1.0]])
+
+
+def _univariate(target, rng, options=DEFAULT):
+    P, Q = gamma_homotopy(L_START, np.array([target], float), random_gamma(rng))
+    return track(QUADRATIC, P, Q, START, options)
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_two_regular_roots(rng, preset):
+    r = _univariate([2.0, -3.0, 1.0], rng, PRESETS[preset])  # 2x² − 3x + 1: 1 and 1/2
+    assert list(r.codes) == [Code.SUCCESS, Code.SUCCESS]
+    assert np.allclose(sorted(r.x.ravel().real), [0.5, 1.0], atol=1e-14)
+    assert np.all(np.abs(r.x.imag) < 1e-14)
+    assert np.all(r.residual <= 1e-12) and np.all(r.condition < 100)
+
+
+def test_path_to_infinity(rng):
+    r = _univariate([0.0, 1.0, -2.0], rng)  # degree drops: x − 2 has one root
+    codes = sorted(r.codes)
+    assert codes == [Code.SUCCESS, Code.AT_INFINITY]
+    ok = r.codes == Code.SUCCESS
+    assert abs(r.x[ok][0, 0] - 2.0) < 1e-13
+
+
+def test_singular_endpoint(rng):
+    r = _univariate([1.0, -2.0, 1.0], rng)  # (x − 1)²: both paths meet at a double root
+    assert list(r.codes) == [Code.SINGULAR_ENDPOINT] * 2, (r.codes, r.condition)
+    assert np.allclose(r.x.ravel(), 1.0, atol=1e-5)
+
+
+def test_bezout_system_all_roots(rng):
+    """Total-degree homotopy for two random conics and a cubic pair: all 6 roots."""
+    exps = [(a, b) for a in range(4) for b in range(4) if a + b <= 3]
+    sy = monomial_system(exps)
+    col = {e: i for i, e in enumerate(exps)}
+    # target: a random quadric and a random cubic in (x, y): Bézout number 6
+    L1 = complex_normal(rng, 2, len(exps))
+    for e in exps:
+        if sum(e) == 3:
+            L1[0, col[e]] = 0
+    # start: x² − 1, y³ − 1
+    L0 = np.zeros((2, len(exps)), complex)
+    L0[0, col[(2, 0)]], L0[0, col[(0, 0)]] = 1, -1
+    L0[1, col[(0, 3)]], L0[1, col[(0, 0)]] = 1, -1
+    starts = np.array([[a, np.exp(2j * np.pi * k / 3)] for a in (1, -1) for k in range(3)])
+    r = track(sy, *gamma_homotopy(L0, L1, random_gamma(rng)), starts)
+    assert np.all(r.codes == Code.SUCCESS)
+    F = sy.features(r.x) @ L1.T
+    assert np.abs(F).max() < 1e-12 * np.abs(L1).max() * np.abs(sy.features(r.x)).max()
+    d = np.abs(r.x[:, None, :] - r.x[None, :, :]).max(axis=2) + np.eye(6)
+    assert d.min() > 1e-6  # six distinct roots
+
+
+def test_max_steps_and_time_limit(rng):
+    P, Q = gamma_homotopy(L_START, np.array([[2.0, -3.0, 1.0]]), random_gamma(rng))
+    r = track(QUADRATIC, P, Q, START, replace(DEFAULT, max_steps=2), retry=False)
+    assert set(r.codes) == {Code.MAX_STEPS}
+    # the retry (same homotopy, conservative options) recovers the lost paths
+    r = track(QUADRATIC, P, Q, START, replace(DEFAULT, max_steps=2))
+    assert set(r.codes) == {Code.SUCCESS} and r.retried == 2
+    assert np.allclose(sorted(r.x.ravel().real), [0.5, 1.0], atol=1e-14)
+    r = track(QUADRATIC, P, Q, START, deadline=time.monotonic() - 1)
+    assert set(r.codes) == {Code.NOT_STARTED}
+    assert np.array_equal(r.x, START.astype(complex))
+
+
+def test_time_limit_inside_a_path(rng):
+    """A path that cannot finish (tiny steps forever) stops at the wall-clock deadline."""
+    slow = replace(CONSERVATIVE, h_max=1e-9, h_init=1e-9, max_steps=10**9)
+    P, Q = gamma_homotopy(L_START, np.array([[2.0, -3.0, 1.0]]), random_gamma(rng))
+    t0 = time.monotonic()
+    r = track(QUADRATIC, P, Q, START, slow, time_limit=0.3)
+    assert time.monotonic() - t0 < 3.0
+    assert Code.TIME_LIMIT in set(r.codes)
+    assert set(r.codes) <= {Code.TIME_LIMIT, Code.NOT_STARTED}
+
+
+def test_options_validation():
+    with pytest.raises(ValueError):
+        TrackerOptions(order=1)
+    assert FAST.trust_fraction >= DEFAULT.trust_fraction >= CONSERVATIVE.trust_fraction
+
+
+def _trifocal_batch(seed):
+    from solver_core.witness_set import load_witness_set
+
+    ws = load_witness_set()
+    rng = np.random.default_rng(seed)
+    P, Q = gamma_homotopy(ws.L, complex_normal(rng, 11, 27), random_gamma(rng))
+    return ws, P, Q
+
+
+def test_threads_give_identical_results():
+    ws, P, Q = _trifocal_batch(7)
+    X = ws.points[:64]
+    a = track(ws.system, P, Q, X, threads=1)
+    b = track(ws.system, P, Q, X, threads=2)
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.codes, b.codes)
+    assert np.array_equal(a.steps, b.steps)
+
+
+def _child(q):
+    ws, P, Q = _trifocal_batch(7)
+    r = track(ws.system, P, Q, ws.points[:8], threads=2)
+    q.put(int(np.sum(r.codes == Code.SUCCESS)))
+
+
+def test_tracking_in_a_forked_child():
+    """RQ work-horses are forked children: threaded tracking must work there."""
+    _trifocal_batch(7)[0].system  # load (and JIT) in the parent first, as a worker does
+    ws, P, Q = _trifocal_batch(7)
+    track(ws.system, P, Q, ws.points[:2], threads=2)
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    p = ctx.Process(target=_child, args=(q,))
+    p.start()
+    p.join(120)
+    assert p.exitcode == 0
+    assert q.get(timeout=5) == 8
