@@ -80,8 +80,8 @@ class TrackerOptions:
     h_min: float = 1e-12
     h_max: float = 0.5
     trust_fraction: float = 0.7  # step ≤ this × estimated distance to a branch point
-    predictor_tol: float = 1e-3  # target size of the first Newton update (relative)
-    max_first_update: float = 0.05  # larger first update: reject (possible path jump)
+    predictor_tol: float = 1e-2  # target size of the first Newton update (relative)
+    max_first_update: float = 0.1  # larger first update: reject (possible path jump)
     max_contraction: float = 0.3  # |Δ2|/|Δ1| above this: not in the quadratic basin
     newton_tol: float = 1e-5  # |Δ2| must be below this (relative) to accept a step
     max_steps: int = 2000
@@ -108,7 +108,7 @@ class TrackerOptions:
 
 
 DEFAULT = TrackerOptions()
-FAST = replace(DEFAULT, trust_fraction=1.0, newton_tol=1e-4)
+FAST = replace(DEFAULT, predictor_tol=3e-2, trust_fraction=1.0, newton_tol=1e-4)
 CONSERVATIVE = replace(DEFAULT, predictor_tol=1e-5, max_first_update=1e-2,
                        trust_fraction=0.3, max_contraction=0.1, newton_tol=1e-7,
                        h_init=0.01, max_steps=20000)
@@ -119,6 +119,12 @@ PRESETS = {"default": DEFAULT, "fast": FAST, "conservative": CONSERVATIVE}
 # small dense complex linear algebra (d ≤ ~16: hand-written beats LAPACK call overhead)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _cabs1(z):
+    """|Re z| + |Im z|: within √2 of |z| and no square root (pivoting, step norms)."""
+    return abs(z.real) + abs(z.imag)
+
+
 @njit(cache=True, nogil=True)
 def lu_factor(A, piv):
     """In-place LU with partial pivoting. Returns min|u_ii| / max|u_ii| (0: singular)."""
@@ -127,9 +133,9 @@ def lu_factor(A, piv):
     umax = 0.0
     for k in range(d):
         p = k
-        best = abs(A[k, k])
+        best = _cabs1(A[k, k])
         for r in range(k + 1, d):
-            v = abs(A[r, k])
+            v = _cabs1(A[r, k])
             if v > best:
                 best = v
                 p = r
@@ -181,7 +187,7 @@ def lu_solve(A, piv, b, out):
 def _norm(v):
     r = 0.0
     for i in range(v.shape[0]):
-        a = abs(v[i])
+        a = _cabs1(v[i])
         if a > r:
             r = a
     return r
@@ -382,18 +388,27 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
                 upd1 = _norm(dx)
                 ok = upd1 <= max_upd1 * scale
             if ok:
+                # chord updates on the same LU until accurate enough; each must contract
+                # strongly (quadratic basin), else the prediction may sit near another
+                # path. The path only has to be followed closely; s = 1 gets a polish.
                 for i in range(n):
                     xt[i] = xp[i] + dx[i]
-                features(kind, E, xt, phi)
-                _matvec(Ls1, phi, F)
-                for a in range(m):
-                    rhs[a] = -F[a]
-                lu_solve(LUb, pivb, rhs, du)
-                unfold_step(du, red, pivot_of, fold_coef, dx)
-                upd2 = _norm(dx)
-                # in the quadratic basin (strong contraction) and accurate enough; the
-                # path only has to be followed closely, s = 1 gets a full polish
-                ok = (upd2 <= max_contr * upd1 or upd2 <= 1e-14 * scale) and upd2 <= newton_tol * scale
+                prev = upd1
+                for _ in range(3):
+                    features(kind, E, xt, phi)
+                    _matvec(Ls1, phi, F)
+                    for a in range(m):
+                        rhs[a] = -F[a]
+                    lu_solve(LUb, pivb, rhs, du)
+                    unfold_step(du, red, pivot_of, fold_coef, dx)
+                    upd = _norm(dx)
+                    ok = upd <= max_contr * prev or upd <= 1e-14 * scale
+                    if not ok or upd <= newton_tol * scale:
+                        break
+                    for i in range(n):
+                        xt[i] += dx[i]
+                    prev = upd
+                ok = ok and upd <= newton_tol * scale
                 # a jump onto a family where Φ ≡ 0 (for the trifocal system: T ≡ 0, both
                 # quaternions isotropic) solves every L; Φ cannot collapse in one step
                 ok = ok and _norm(phi) >= phi_drop * phi_norm
