@@ -44,8 +44,7 @@ def homotopy_bench(seed, preset, repeats):
         for _ in range(repeats):
             r = track(system, P, Q, ws.points, opts, threads=threads)
             times.append(r.seconds)
-        out[f"us_per_path_{threads}_thread"] = round(1e6 * float(np.median(times)) / len(P[0]) /
-                                                     (ws.degree / len(P[0])), 1)
+        out[f"us_per_path_{threads}_thread"] = round(1e6 * float(np.median(times)) / ws.degree, 1)
         out[f"wall_s_{threads}_thread"] = round(float(np.median(times)), 3)
     ok = r.success
     steps = r.steps + r.rejected
@@ -60,8 +59,33 @@ def homotopy_bench(seed, preset, repeats):
         "median_rejected": float(np.median(r.rejected)),
         "median_steps_incl_rejected": float(np.median(steps)),
         "max_condition": float(r.condition[ok].max()),
+        "retried_paths": int(r.retried),
+        "rescued_in_other_chart": int(r.rechart),
     })
     return out
+
+
+_COLD = """
+import time; t0 = time.perf_counter()
+import numpy as np
+from solver_core.tracker import track, gamma_homotopy
+from solver_core.witness_set import load_witness_set
+ws = load_witness_set()
+rng = np.random.default_rng(0)
+L1 = rng.standard_normal(ws.L.shape) + 1j * rng.standard_normal(ws.L.shape)
+r = track(ws.system, *gamma_homotopy(ws.L, L1, 1.0), ws.points[:1])
+print(time.perf_counter() - t0)
+"""
+
+
+def second_process_start():
+    """Seconds for a fresh interpreter to import, load the set and track one path."""
+    import subprocess
+
+    root = os.path.join(os.path.dirname(__file__), "..")
+    p = subprocess.run([sys.executable, "-c", _COLD], capture_output=True, text=True,
+                       cwd=root, check=True)
+    return round(float(p.stdout.strip().splitlines()[-1]), 3)
 
 
 def main():
@@ -74,6 +98,7 @@ def main():
     res = {"benchmark": "tracker", "seed": args.seed, "preset": args.preset,
            "machine": machine()}
     res["homotopy"] = homotopy_bench(args.seed, args.preset, args.repeats)
+    res["second_process_start_s"] = second_process_start()
     if args.build:
         t0 = time.perf_counter()
         ws = build_witness_set(seed=args.seed)

@@ -25,6 +25,7 @@ from numba import njit
 
 from .clock import deadline_after, monotonic
 from .system import (
+    FASTMATH,
     features,
     features_series,
     fold_jacobian,
@@ -64,10 +65,10 @@ _SINGULAR_START = 8
 _FIELDS = (
     "h_init", "h_min", "h_max", "trust_fraction", "predictor_tol", "max_first_update",
     "max_contraction", "newton_tol", "max_steps", "x_max", "cond_max", "polish_tol",
-    "polish_iters", "end_zone", "order",
+    "polish_iters", "end_zone", "order", "pade",
 )
 (H_INIT, H_MIN, H_MAX, TRUST, PRED_TOL, MAX_UPD1, MAX_CONTR, NEWTON_TOL, MAX_STEPS,
- X_MAX, COND_MAX, POLISH_TOL, POLISH_ITERS, END_ZONE, ORDER) = range(len(_FIELDS))
+ X_MAX, COND_MAX, POLISH_TOL, POLISH_ITERS, END_ZONE, ORDER, PADE) = range(len(_FIELDS))
 MAX_ORDER = 7
 _DEADLINE = len(_FIELDS)  # appended by track()
 
@@ -91,6 +92,7 @@ class TrackerOptions:
     polish_iters: int = 6
     end_zone: float = 1e-3  # stalls with 1 − s below this count as singular endpoints
     order: int = 3  # Taylor predictor order (2..7); every order reuses the step's LU
+    pade: bool = False  # predict with the Padé [order−1/1] approximant instead
 
     def __post_init__(self):
         if not 2 <= self.order <= MAX_ORDER:
@@ -119,13 +121,13 @@ PRESETS = {"default": DEFAULT, "fast": FAST, "conservative": CONSERVATIVE}
 # small dense complex linear algebra (d ≤ ~16: hand-written beats LAPACK call overhead)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=FASTMATH)
 def _cabs1(z):
     """|Re z| + |Im z|: within √2 of |z| and no square root (pivoting, step norms)."""
     return abs(z.real) + abs(z.imag)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def lu_factor(A, piv):
     """In-place LU with partial pivoting. Returns min|u_ii| / max|u_ii| (0: singular)."""
     d = A.shape[0]
@@ -159,7 +161,7 @@ def lu_factor(A, piv):
     return umin / umax
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def lu_solve(A, piv, b, out):
     """out ← A⁻¹ b for an lu_factor()ed A (b is left unchanged)."""
     d = A.shape[0]
@@ -183,7 +185,7 @@ def lu_solve(A, piv, b, out):
         out[i] = v / A[i, i]
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=FASTMATH)
 def _norm(v):
     r = 0.0
     for i in range(v.shape[0]):
@@ -193,7 +195,7 @@ def _norm(v):
     return r
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def _matvec(A, x, out):
     for a in range(A.shape[0]):
         v = 0j
@@ -202,7 +204,7 @@ def _matvec(A, x, out):
         out[a] = v
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def _relative_residual(L, phi, F):
     """max_a |F_a| / Σ_e |L_ae Φ_e|: a backward error, independent of scaling."""
     r = 0.0
@@ -216,7 +218,7 @@ def _relative_residual(L, phi, F):
     return r
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def _condition(Ju, L, phi, xnorm, LU, piv, col, tmp):
     """Condition of the solution: ‖(D⁻¹J)⁻¹‖_∞ / max(1, |x|), D_a = Σ_e |L_ae Φ_e|.
 
@@ -250,7 +252,7 @@ def _condition(Ju, L, phi, xnorm, LU, piv, col, tmp):
 # the kernel
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts, x, info,
                ws, wi):
     """Track one path from x0 at s = 0 to s = 1. Writes x and info; returns a Code.
@@ -262,6 +264,7 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
     d = red.shape[0]
     m, nf = P.shape
     K = int(opts[ORDER])
+    pade = opts[PADE] != 0.0
     KM = MAX_ORDER
     # carve the workspace
     o = 0
@@ -368,11 +371,28 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
             if s1 > 1.0 - 1e-14:
                 s1 = 1.0
                 hh = 1.0 - s
-            for i in range(n):
-                v = xs[K, i]
-                for k in range(K - 1, -1, -1):
-                    v = xs[k, i] + hh * v
-                xp[i] = v
+            if pade:
+                # Padé [K−1/1] per coordinate: models the nearest pole of the path
+                for i in range(n):
+                    v = xs[K - 1, i]
+                    for k in range(K - 2, -1, -1):
+                        v = xs[k, i] + hh * v
+                    num = xs[K - 1, i]
+                    b = 0j
+                    if _cabs1(num) > noise:
+                        b = xs[K, i] / num
+                    hk = hh ** (K - 1)
+                    den = 1.0 - b * hh
+                    if _cabs1(den) > 0.25:
+                        xp[i] = v + hk * (num / den - num)
+                    else:
+                        xp[i] = v + hk * hh * xs[K, i]
+            else:
+                for i in range(n):
+                    v = xs[K, i]
+                    for k in range(K - 1, -1, -1):
+                        v = xs[k, i] + hh * v
+                    xp[i] = v
             for a in range(m):
                 for e in range(nf):
                     Ls1[a, e] = P[a, e] + s1 * Q[a, e]
@@ -505,7 +525,7 @@ def _workspace_sizes(n, d, m, nf):
     return nc, 2 * d
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def _track_range(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, X0, opts,
                  start, stop, X, codes, info, ws, wi):
     deadline = opts[_DEADLINE]
