@@ -23,10 +23,6 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-# Reassociation lets LLVM vectorise the complex multiply-add reductions; no flag that
-# assumes the absence of inf/NaN (the tracker relies on both).
-FASTMATH = {"reassoc", "contract", "arcp", "nsz"}
-
 KIND_MONOMIAL = 0
 KIND_TRIFOCAL = 1
 
@@ -150,7 +146,7 @@ def monomial_system(exponents):
 # quaternion → rotation (unnormalised), its partials and Taylor series
 
 
-@njit(cache=True, nogil=True, inline="always", fastmath=FASTMATH)
+@njit(cache=True, nogil=True, inline="always")
 def _rotation(a, b, c, d, R):
     R[0, 0] = a * a + b * b - c * c - d * d
     R[0, 1] = 2.0 * (b * c - a * d)
@@ -163,7 +159,7 @@ def _rotation(a, b, c, d, R):
     R[2, 2] = a * a - b * b - c * c + d * d
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True)
 def _rotation_partials(a, b, c, d, dR):
     """dR[p] = ∂R/∂q_p (each linear in q)."""
     # ∂/∂a
@@ -184,7 +180,7 @@ def _rotation_partials(a, b, c, d, dR):
     dR[3, 2, 0] = 2 * b; dR[3, 2, 1] = 2 * c; dR[3, 2, 2] = 2 * d
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True)
 def _rotation_series(qs, k_lo, K, Rs):
     """Taylor coefficients Rs[k], k_lo ≤ k ≤ K, of R(q(h)) for q(h) = Σ qs[k] h^k."""
     for k in range(k_lo, K + 1):
@@ -210,7 +206,7 @@ def _rotation_series(qs, k_lo, K, Rs):
 # features, Jacobians and Taylor series
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True)
 def features(kind, E, x, phi):
     """phi ← Φ(x)."""
     if kind == KIND_TRIFOCAL:
@@ -231,7 +227,7 @@ def features(kind, E, x, phi):
             phi[e] = v
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True)
 def residual_and_jacobian(kind, E, L, x, phi, F, Jx, work):
     """phi ← Φ(x), F ← L·Φ(x), Jx ← L·∂Φ/∂x  (full coordinates, m × n).
 
@@ -310,7 +306,7 @@ def residual_and_jacobian(kind, E, L, x, phi, F, Jx, work):
 SERIES_WORK = 18 * 8  # complex scratch of features_series for orders ≤ 7
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True)
 def features_series(kind, E, xs, k_lo, K, out, work):
     """out[k] ← k-th Taylor coefficient of Φ(Σ_l xs[l] h^l), for k_lo ≤ k ≤ K.
 
@@ -350,7 +346,7 @@ def features_series(kind, E, xs, k_lo, K, out, work):
                 out[k, e] = acc[k]
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True)
 def fold_jacobian(Jx, red_index, pivot_of, fold_coef, Ju):
     """Ju ← Jx restricted to the chart (chain rule through the pivot coordinates)."""
     m = Jx.shape[0]
@@ -366,7 +362,7 @@ def fold_jacobian(Jx, red_index, pivot_of, fold_coef, Ju):
                 Ju[a, c] = Jx[a, v]
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True)
 def unfold_step(du, red_index, pivot_of, fold_coef, dx):
     """dx ← the full-coordinate step of a chart step du (stays on the patches)."""
     dx[:] = 0j
@@ -377,7 +373,7 @@ def unfold_step(du, red_index, pivot_of, fold_coef, dx):
             dx[p] += fold_coef[c] * du[c]
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True)
 def snap_to_chart(x, red_index, pivot_of, fold_coef, pivots, pivot_offset):
     """Recompute the pivot coordinates so that x lies on the patches exactly.
 

@@ -25,7 +25,6 @@ from numba import njit
 
 from .clock import deadline_after, monotonic
 from .system import (
-    FASTMATH,
     features,
     features_series,
     fold_jacobian,
@@ -121,13 +120,13 @@ PRESETS = {"default": DEFAULT, "fast": FAST, "conservative": CONSERVATIVE}
 # small dense complex linear algebra (d ≤ ~16: hand-written beats LAPACK call overhead)
 
 
-@njit(cache=True, nogil=True, inline="always", fastmath=FASTMATH)
+@njit(cache=True, nogil=True, inline="always")
 def _cabs1(z):
     """|Re z| + |Im z|: within √2 of |z| and no square root (pivoting, step norms)."""
     return abs(z.real) + abs(z.imag)
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True)
 def lu_factor(A, piv):
     """In-place LU with partial pivoting. Returns min|u_ii| / max|u_ii| (0: singular)."""
     d = A.shape[0]
@@ -161,7 +160,7 @@ def lu_factor(A, piv):
     return umin / umax
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True)
 def lu_solve(A, piv, b, out):
     """out ← A⁻¹ b for an lu_factor()ed A (b is left unchanged)."""
     d = A.shape[0]
@@ -185,7 +184,7 @@ def lu_solve(A, piv, b, out):
         out[i] = v / A[i, i]
 
 
-@njit(cache=True, nogil=True, inline="always", fastmath=FASTMATH)
+@njit(cache=True, nogil=True, inline="always")
 def _norm(v):
     r = 0.0
     for i in range(v.shape[0]):
@@ -195,7 +194,7 @@ def _norm(v):
     return r
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True)
 def _matvec(A, x, out):
     for a in range(A.shape[0]):
         v = 0j
@@ -204,7 +203,7 @@ def _matvec(A, x, out):
         out[a] = v
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True)
 def _relative_residual(L, phi, F):
     """max_a |F_a| / Σ_e |L_ae Φ_e|: a backward error, independent of scaling."""
     r = 0.0
@@ -218,7 +217,7 @@ def _relative_residual(L, phi, F):
     return r
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True)
 def _condition(Ju, L, phi, xnorm, LU, piv, col, tmp):
     """Condition of the solution: ‖(D⁻¹J)⁻¹‖_∞ / max(1, |x|), D_a = Σ_e |L_ae Φ_e|.
 
@@ -252,7 +251,7 @@ def _condition(Ju, L, phi, xnorm, LU, piv, col, tmp):
 # the kernel
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True)
 def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts, x, info,
                ws, wi):
     """Track one path from x0 at s = 0 to s = 1. Writes x and info; returns a Code.
@@ -525,7 +524,7 @@ def _workspace_sizes(n, d, m, nf):
     return nc, 2 * d
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True)
 def _track_range(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, X0, opts,
                  start, stop, X, codes, info, ws, wi):
     deadline = opts[_DEADLINE]

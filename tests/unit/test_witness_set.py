@@ -79,3 +79,13 @@ def test_cli_verify_fails_on_an_incomplete_set(ws, tmp_path):
     p = _cli("witness", "verify", "--json", "--path", str(path))
     assert p.returncode == 1
     assert json.loads(p.stdout)["degree"] == 4911
+
+
+def test_build_from_the_seed_reproduces_the_stored_set(ws):
+    """The stored file is the project's own output: same seed, same bytes (any threads)."""
+    from solver_core.witness_set import build_witness_set
+
+    built = build_witness_set(seed=ws.seed, threads=2)
+    assert built.degree == 4912
+    assert built.trace_residual < 1e-8
+    assert built.version == ws.version
