@@ -46,6 +46,52 @@ def _witness_verify(args):
     return 0 if out["ok"] else 1
 
 
+def _solve(args):
+    from .payload import InputError
+    from .solve import solve
+
+    try:
+        with open(args.file, "rb") as f:
+            text = f.read()
+        res = solve(text, method=args.method, seed=args.seed, threads=args.threads)
+    except InputError as e:
+        print(json.dumps({"error": "invalid input", "errors": e.errors}), file=sys.stderr)
+        return 2
+    out = res.to_json()
+    if args.real_only:
+        out["solutions"] = [s for s in out["solutions"] if s["real"]]
+    print(json.dumps(out, indent=None if args.compact else 1))
+    return 0 if out["status"] == "complete" else 1
+
+
+def _degrees(args):
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from .degrees import count_solutions, select, theorem6_markdown
+    from .witness_set import load_witness_set
+
+    problems = select(args.problems)
+    t0 = time.perf_counter()
+    rows = []
+    bar = tqdm(problems, desc="problems", file=sys.stderr, disable=args.quiet)
+    for p in bar:
+        bar.set_postfix(problem=p.name)
+        rows.append(count_solutions(p, args.instances, args.seed, threads=args.threads))
+    seconds = time.perf_counter() - t0
+    print(f"{'problem':<22}{'paper':>7}  found per instance   match")
+    for r in rows:
+        found = ", ".join(str(x["found"]) for x in r["runs"])
+        print(f"{r['problem']:<22}{r['degree']:>7}  {found:<20} {'yes' if r['match'] else 'NO'}")
+    if args.out:
+        md = theorem6_markdown(rows, args.seed, load_witness_set().version, seconds)
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(md)
+        print(f"wrote {args.out}", file=sys.stderr)
+    return 0 if all(r["match"] for r in rows) else 1
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="trifocal", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -62,12 +108,30 @@ def build_parser():
     v.add_argument("--path", default=None)
     v.add_argument("--threads", type=int, default=None)
     v.set_defaults(func=_witness_verify)
+
+    s = sub.add_parser("solve", help="solve one payload (JSON file) and print the result")
+    s.add_argument("file")
+    s.add_argument("--method", choices=("auto", "optimal", "witness"), default=None)
+    s.add_argument("--seed", type=int, default=None, help="overrides options.seed")
+    s.add_argument("--real-only", action="store_true", help="print real solutions only")
+    s.add_argument("--compact", action="store_true", help="one-line JSON")
+    s.add_argument("--threads", type=int, default=None)
+    s.set_defaults(func=_solve)
+
+    d = sub.add_parser("degrees", help="reproduce Theorem 6 on random complex instances")
+    d.add_argument("--instances", type=int, default=2)
+    d.add_argument("--problems", nargs="*", default=None, help="names, e.g. 1PPP+4PPL")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--out", default="results/theorem6.md", help="markdown report ('' = none)")
+    d.add_argument("--threads", type=int, default=None)
+    d.add_argument("--quiet", action="store_true")
+    d.set_defaults(func=_degrees)
     return p
 
 
 def main(argv=None):
     args = build_parser().parse_args(argv)
-    if getattr(args, "seed", 0) is None:
+    if args.command == "witness" and getattr(args, "seed", 0) is None:
         from .witness_set import DEFAULT_SEED
 
         args.seed = DEFAULT_SEED

@@ -66,9 +66,15 @@ class PointSet:
 
     def add(self, X):
         """Add the rows of X that are new; returns their indices into .points."""
+        start = len(self.points)
+        keep = self.add_mask(X)
+        return list(range(start, start + int(keep.sum())))
+
+    def add_mask(self, X):
+        """Add the rows of X that are new; returns the mask of rows that were added."""
         X = np.atleast_2d(X)
         if len(X) == 0:
-            return []
+            return np.zeros(0, bool)
         Y = np.hstack([X.real, X.imag])
         r = self.tol * np.maximum(1.0, np.max(np.abs(X), axis=1))
         keep = np.ones(len(X), bool)
@@ -83,12 +89,11 @@ class PointSet:
             for a, hits in enumerate(sub.query_ball_point(Y[idx], r[idx], p=np.inf)):
                 if keep[idx[a]] and any(b < a and keep[idx[b]] for b in hits):
                     keep[idx[a]] = False
-        start = len(self.points)
         new = X[keep]
         if len(new):
             self._pending.append(new)
             self._flush()
-        return list(range(start, start + len(new)))
+        return keep
 
 
 def distinct(X, tol=1e-7):

@@ -681,3 +681,67 @@ def gamma_homotopy(L0, L1, gamma):
 def random_gamma(rng):
     """A random unit complex number (the gamma trick's generic constant)."""
     return np.exp(2j * np.pi * rng.random())
+
+
+# ----------------------------------------------------------------------------------
+# overdetermined refinement (all stacked rows, not only the randomised 11)
+
+
+@njit(cache=True, nogil=True)
+def _refine_kernel(kind, E, red, pivot_of, fold_coef, pivots, offset, Rows, X, iters, res):
+    """Gauss–Newton on Rows·Φ(x) = 0 (k ≥ d rows) for each row of X, in place.
+
+    Normal equations JᴴJ δ = −Jᴴ F on the chart; res[p] ← the final relative residual.
+    Isolated exact solutions converge quadratically to ~1e-16; near-solutions do not.
+    """
+    k = Rows.shape[0]
+    n = X.shape[1]
+    d = red.shape[0]
+    nf = Rows.shape[1]
+    phi = np.zeros(nf, np.complex128)
+    F = np.zeros(k, np.complex128)
+    Jx = np.zeros((k, n), np.complex128)
+    Ju = np.zeros((k, d), np.complex128)
+    N = np.zeros((d, d), np.complex128)
+    g = np.zeros(d, np.complex128)
+    du = np.zeros(d, np.complex128)
+    dx = np.zeros(n, np.complex128)
+    piv = np.zeros(d, np.int64)
+    work = np.zeros(27 * 14 + 200 + nf * n, np.complex128)
+    for p in range(X.shape[0]):
+        x = X[p]
+        for it in range(iters + 1):
+            residual_and_jacobian(kind, E, Rows, x, phi, F, Jx, work)
+            res[p] = _relative_residual(Rows, phi, F)
+            if it == iters:
+                break
+            fold_jacobian(Jx, red, pivot_of, fold_coef, Ju)
+            for a in range(d):
+                v = 0j
+                for r in range(k):
+                    v += Ju[r, a].conjugate() * F[r]
+                g[a] = -v
+                for b in range(d):
+                    v = 0j
+                    for r in range(k):
+                        v += Ju[r, a].conjugate() * Ju[r, b]
+                    N[a, b] = v
+            if lu_factor(N, piv) == 0.0:
+                break
+            lu_solve(N, piv, g, du)
+            unfold_step(du, red, pivot_of, fold_coef, dx)
+            for i in range(n):
+                x[i] += dx[i]
+            snap_to_chart(x, red, pivot_of, fold_coef, pivots, offset)
+
+
+def refine(system, rows, X, iters=3):
+    """Refine points X against all rows (Gauss–Newton); returns (X, relative residual)."""
+    X = np.array(np.atleast_2d(X), np.complex128)
+    res = np.full(len(X), np.inf)
+    ch = system.chart
+    if len(X):
+        _refine_kernel(system.kind, system.exponents, ch.red_index, ch.pivot_of,
+                       ch.fold_coef, ch.pivots, ch.pivot_offset,
+                       np.ascontiguousarray(rows, np.complex128), X, iters, res)
+    return X, res

@@ -1,0 +1,84 @@
+"""Reproduce Theorem 6: solve random complex instances of each problem and count.
+
+Random complex data is generic with probability 1, so the number of solutions found
+must equal the algebraic degree in the paper's table on every instance.
+"""
+
+import os
+import platform
+import time
+import zlib
+
+import numpy as np
+
+from .problems import PROBLEMS, REGISTRY
+from .solve import solve_canonical
+
+
+def random_complex_instance(problem, rng):
+    """Canonical (kind, views) with complex Gaussian points and lines."""
+    return [(k, tuple(rng.standard_normal(3) + 1j * rng.standard_normal(3) for _ in range(3)))
+            for k in problem.kinds]
+
+
+def instance_seed(seed, problem, i):
+    """Seed of instance i of a problem: reruns of one row reproduce it exactly."""
+    return zlib.crc32(f"{seed}:{problem.name}:{i}".encode())
+
+
+def count_solutions(problem, instances=2, seed=0, threads=None):
+    """One row of the reproduction: found counts and diagnostics per instance."""
+    runs = []
+    for i in range(instances):
+        s = instance_seed(seed, problem, i)
+        rng = np.random.default_rng(s)
+        res = solve_canonical(problem, random_complex_instance(problem, rng), seed=s,
+                              threads=threads, time_limit_s=600)
+        runs.append({"seed": s, "found": res.n_solutions, "status": res.status,
+                     "failed_paths": res.stats["failed_paths"], "stages": res.stages,
+                     "seconds": res.stats["seconds"]})
+    return {"problem": problem.name, "degree": problem.degree, "runs": runs,
+            "match": all(r["found"] == problem.degree for r in runs)}
+
+
+def select(names=None):
+    if not names:
+        return list(PROBLEMS)
+    return [REGISTRY[n] for n in names]
+
+
+def theorem6_markdown(rows, seed, witness_version, seconds):
+    """results/theorem6.md: the table with seeds, machine and timing."""
+    ok = sum(r["match"] for r in rows)
+    n_inst = sum(len(r["runs"]) for r in rows)
+    lines = [
+        "# Theorem 6 reproduced",
+        "",
+        f"{ok} of {len(rows)} problems: found == paper degree on every instance "
+        f"({n_inst} random complex instances in all).",
+        "",
+        "Method: witness method (4912 paths from the stored witness set "
+        f"`{witness_version}`, gamma trick), filters in_L_special → physical → tight "
+        "(residual ≤ 1e-10) → distinct. Data: complex Gaussian points and lines; "
+        f"instance seed = crc32(\"{seed}:<problem>:<i>\"), also the homotopy's seed.",
+        "",
+        f"Machine: {platform.machine()}, {len(os.sched_getaffinity(0))} cores, "
+        f"Python {platform.python_version()}; total {seconds:.0f} s wall "
+        f"({time.strftime('%Y-%m-%d')}). Command: `trifocal degrees --instances "
+        f"{len(rows[0]['runs']) if rows else 0}`.",
+        "",
+        "| problem | paper degree | found per instance | match | failed paths | "
+        "in_L_special / physical / tight | seconds per instance | seeds |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        found = ", ".join(str(x["found"]) for x in r["runs"])
+        failed = ", ".join(str(x["failed_paths"]) for x in r["runs"])
+        st = "; ".join(f"{x['stages']['in_L_special']}/{x['stages']['physical']}/"
+                       f"{x['stages']['tight']}" for x in r["runs"])
+        secs = ", ".join(f"{x['seconds']:.1f}" for x in r["runs"])
+        seeds = ", ".join(str(x["seed"]) for x in r["runs"])
+        lines.append(f"| {r['problem']} | {r['degree']} | {found} | "
+                     f"{'yes' if r['match'] else '**no**'} | {failed} | {st} | {secs} | "
+                     f"{seeds} |")
+    return "\n".join(lines) + "\n"
