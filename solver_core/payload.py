@@ -1,0 +1,502 @@
+"""Validation and normalisation of the solve input (decoded JSON) into an Instance.
+
+Input: {"correspondences": [{"type": "PPL", "views": [[x, y, w], [x, y], [a, b, c]]}, ...],
+        "intrinsics": null | [K_A, K_B, K_C],
+        "options": {"method": ..., "seed": ..., "real_only": ..., "time_limit_s": ...}}
+Views are in the user's order; relabelling onto one of the 66 problems is recorded in the
+Instance, never applied to the stored views. Every malformed input gives InputError,
+with one {"loc", "msg"} per problem found, never any other exception.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from solver_core.problems import ALL_KINDS, ProblemError, Relabelling, relabel
+
+__all__ = [
+    "DEFAULT_TIME_LIMIT_S",
+    "METHODS",
+    "MAX_CORRESPONDENCES",
+    "MAX_TIME_LIMIT_S",
+    "InputError",
+    "Instance",
+    "parse_payload",
+    "parse_payload_json",
+]
+
+DEFAULT_TIME_LIMIT_S = float(os.environ.get("TRIFOCAL_TIME_LIMIT_S", "60"))
+MAX_TIME_LIMIT_S = 3600.0
+METHODS = ("auto", "optimal", "witness")
+
+# Each correspondence has codimension >= 1 and a minimal set sums to 11.
+MAX_CORRESPONDENCES = 11
+
+# K with a larger condition number is singular for double-precision purposes.
+_MAX_COND = 1e12
+
+_TOP_KEYS = ("correspondences", "intrinsics", "options")
+_ITEM_KEYS = ("type", "views")
+_OPTION_KEYS = ("method", "seed", "real_only", "time_limit_s")
+
+
+class InputError(ValueError):
+    """Invalid input; errors is a list of {"loc": str, "msg": str}, one per problem found."""
+
+    def __init__(self, errors):
+        self.errors = [{"loc": str(e["loc"]), "msg": str(e["msg"])} for e in errors]
+        super().__init__("; ".join(f"{e['loc']}: {e['msg']}" for e in self.errors))
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Instance:
+    """One validated solve request.
+
+    views[i] holds correspondence i's three 3-vectors in the USER's view order: float64,
+    calibrated (K^-1 x for points, K^T l for lines) and scaled so that the entry of
+    largest magnitude is +-1. Arrays are read-only.
+    """
+
+    kinds: tuple[str, ...]
+    views: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
+    relabelling: Relabelling
+    method: str
+    seed: int
+    seed_derived: bool
+    real_only: bool
+    time_limit_s: float
+    intrinsics: tuple | None
+
+    @property
+    def problem(self):
+        """The canonical Problem (one of the 66)."""
+        return self.relabelling.problem
+
+    @property
+    def view_order(self) -> tuple[int, int, int]:
+        """view_order[k] = user view used as canonical view k."""
+        return self.relabelling.view_order
+
+    def canonical_correspondences(self) -> list:
+        """[(canonical_kind, (v_ref, v_u, v_v))] in the user's correspondence order, each
+        view triple reordered by view_order."""
+        o = self.view_order
+        return [
+            (ck, (v[o[0]], v[o[1]], v[o[2]]))
+            for ck, v in zip(self.relabelling.canonical_kinds, self.views, strict=True)
+        ]
+
+    def data_hash(self) -> str:
+        """Hex sha256 of the solve-relevant data (kinds, normalised views, method,
+        real_only, time_limit_s), not the seed: the default seed and job identity."""
+        return _data_hash(self.kinds, self.views, self.method, self.real_only, self.time_limit_s)
+
+
+def _data_hash(kinds, views, method, real_only, time_limit_s) -> str:
+    h = hashlib.sha256(b"trifocal-data-v1\0")
+    head = {
+        "kinds": list(kinds),
+        "method": method,
+        "real_only": bool(real_only),
+        # float.hex is exact: 60 and 60.0 hash alike, 60.000000001 does not.
+        "time_limit_s": float(time_limit_s).hex(),
+    }
+    h.update(json.dumps(head, sort_keys=True, separators=(",", ":")).encode())
+    h.update(b"\0")
+    # Every vector has 3 entries and len(kinds) is in the header: fixed framing.
+    for triple in views:
+        for v in triple:
+            h.update(np.ascontiguousarray(v, dtype="<f8").tobytes())
+    return h.hexdigest()
+
+
+# ----------------------------------------------------------------------------------
+# Small validators (each appends to errs and returns None on failure)
+# ----------------------------------------------------------------------------------
+
+
+def _what(x) -> str:
+    """JSON-ish name of a value's type, for messages (never its repr: it may be huge)."""
+    if x is None:
+        return "null"
+    if isinstance(x, bool):
+        return "a boolean"
+    if isinstance(x, (int, float)):
+        return "a number"
+    if isinstance(x, str):
+        return "a string"
+    if isinstance(x, (list, tuple)):
+        return "a list"
+    if isinstance(x, dict):
+        return "an object"
+    return f"a {type(x).__name__}"
+
+
+def _short(s: str, n: int = 40) -> str:
+    return repr(s if len(s) <= n else s[:n] + "...")
+
+
+def _key_loc(prefix: str, key) -> str:
+    name = key if isinstance(key, str) else f"<{_what(key)} key>"
+    if isinstance(name, str) and len(name) > 40:
+        name = name[:40] + "..."
+    return f"{prefix}.{name}" if prefix else name
+
+
+def _number(x, where: str, loc: str, errs: list):
+    """x as a finite float, or None after recording why not."""
+    # bool is an int subclass in Python, but true/false are not coordinates.
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        errs.append({"loc": loc, "msg": f"{where} is {_what(x)}, not a number"})
+        return None
+    try:
+        f = float(x)
+    except OverflowError:
+        errs.append({"loc": loc, "msg": f"number out of range: {where} does not fit a float64"})
+        return None
+    if not math.isfinite(f):
+        errs.append({"loc": loc, "msg": f"non-finite entry: {where} is {f}"})
+        return None
+    # -0.0 + 0.0 == +0.0: equal data must give equal bytes for the hash.
+    return f + 0.0
+
+
+def _scale_max(v: np.ndarray) -> np.ndarray:
+    """v divided by the magnitude of its largest entry (that entry becomes +-1 exactly;
+    no overflow since every quotient is <= 1; a positive divisor keeps orientation)."""
+    m = float(np.max(np.abs(v)))
+    return v / m + 0.0
+
+
+def _vector(x, letter: str | None, loc: str, errs: list):
+    """A view's entry as a normalised float64 3-vector, or None. letter is "P", "L" or
+    None (unknown type: only the checks common to both are made)."""
+    if not isinstance(x, (list, tuple)):
+        errs.append({"loc": loc, "msg": f"expected a list of numbers, got {_what(x)}"})
+        return None
+    n = len(x)
+    ok = True
+    if letter == "L" and n != 3:
+        errs.append({"loc": loc, "msg": f"wrong length: a line has 3 entries, got {n}"})
+        ok = False
+    elif letter != "L" and n not in (2, 3):
+        errs.append({"loc": loc, "msg": f"wrong length: a point has 2 or 3 entries, got {n}"})
+        ok = False
+    if n > 3:
+        # Do not walk an arbitrarily long list: its length is already wrong.
+        return None
+    vals = [_number(e, f"entry {j}", loc, errs) for j, e in enumerate(x)]
+    if not ok or any(v is None for v in vals):
+        return None
+    if n == 2:
+        vals.append(1.0)  # a 2-vector is an affine point (x, y), w = 1
+    v = np.array(vals, dtype=np.float64)
+    if not np.any(v):
+        errs.append({"loc": loc, "msg": "zero vector (a homogeneous vector must be nonzero)"})
+        return None
+    return _scale_max(v)
+
+
+def _intrinsic(x, loc: str, errs: list):
+    """(K as float64, K scaled to max |entry| 1) or None; rejects (numerically) singular K."""
+    if not isinstance(x, (list, tuple)) or len(x) != 3:
+        got = f"{len(x)} rows" if isinstance(x, (list, tuple)) else _what(x)
+        errs.append({"loc": loc, "msg": f"expected a 3x3 matrix (3 rows of 3 numbers), got {got}"})
+        return None
+    rows = []
+    bad = False
+    for i, row in enumerate(x):
+        if not isinstance(row, (list, tuple)) or len(row) != 3:
+            got = f"{len(row)} entries" if isinstance(row, (list, tuple)) else _what(row)
+            errs.append({"loc": loc, "msg": f"row {i}: expected 3 numbers, got {got}"})
+            bad = True
+            continue
+        vals = [_number(e, f"row {i} entry {j}", loc, errs) for j, e in enumerate(row)]
+        bad = bad or any(v is None for v in vals)
+        rows.append(vals)
+    if bad:
+        return None
+    K = np.array(rows, dtype=np.float64)
+    m = float(np.max(np.abs(K)))
+    if m == 0.0:
+        errs.append({"loc": loc, "msg": "singular (the zero matrix)"})
+        return None
+    # Scaling changes neither the condition number nor the homogeneous K^-1 x, K^T l,
+    # and keeps the SVD and the solves clear of overflow for entries near 1e308.
+    Ks = K / m
+    try:
+        with np.errstate(all="ignore"):
+            cond = float(np.linalg.cond(Ks))
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+        cond = math.inf
+    if not math.isfinite(cond) or cond > _MAX_COND:
+        errs.append({"loc": loc, "msg": f"singular (condition number {cond:.3g} > {_MAX_COND:g})"})
+        return None
+    return _ro(K), Ks
+
+
+def _calibrate(v: np.ndarray, letter: str, Ks: np.ndarray, loc: str, errs: list):
+    """K^-1 v for a point, K^T v for a line, re-normalised; None if it cannot be formed."""
+    try:
+        # Underflow is harmless (tiny entries round to 0); overflow and NaN are not.
+        with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
+            w = np.linalg.solve(Ks, v) if letter == "P" else Ks.T @ v
+    except (np.linalg.LinAlgError, FloatingPointError):
+        w = None
+    if w is None or not np.all(np.isfinite(w)) or not np.any(w):
+        errs.append({"loc": loc, "msg": "the intrinsics cannot be applied to this vector"})
+        return None
+    return _scale_max(w)
+
+
+# ----------------------------------------------------------------------------------
+# Sections of the payload
+# ----------------------------------------------------------------------------------
+
+
+def _correspondences(obj, errs: list):
+    """(kinds, raw normalised views) with None entries where invalid, or None if the
+    list itself is unusable."""
+    loc = "correspondences"
+    if not isinstance(obj, (list, tuple)):
+        errs.append({"loc": loc, "msg": f"expected a list of correspondences, got {_what(obj)}"})
+        return None
+    if not obj:
+        errs.append({"loc": loc, "msg": "empty: a minimal problem needs correspondences"})
+        return None
+    if len(obj) > MAX_CORRESPONDENCES:
+        errs.append(
+            {
+                "loc": loc,
+                "msg": f"too many correspondences: {len(obj)} > {MAX_CORRESPONDENCES} "
+                f"(a minimal problem has at most {MAX_CORRESPONDENCES})",
+            }
+        )
+        return None
+    kinds, views = [], []
+    for i, item in enumerate(obj):
+        iloc = f"{loc}[{i}]"
+        kinds.append(None)
+        views.append(None)
+        if not isinstance(item, dict):
+            errs.append(
+                {
+                    "loc": iloc,
+                    "msg": f"expected an object with keys 'type' and 'views', got {_what(item)}",
+                }
+            )
+            continue
+        for k in item:
+            if k not in _ITEM_KEYS:
+                errs.append({"loc": _key_loc(iloc, k), "msg": "unknown field"})
+        kind = None
+        if "type" not in item:
+            errs.append({"loc": f"{iloc}.type", "msg": "required field missing"})
+        elif not isinstance(item["type"], str):
+            errs.append(
+                {"loc": f"{iloc}.type", "msg": f"expected a string, got {_what(item['type'])}"}
+            )
+        elif item["type"] not in ALL_KINDS:
+            t = item["type"]
+            hint = " (kinds are upper case)" if t.upper() in ALL_KINDS else ""
+            errs.append(
+                {
+                    "loc": f"{iloc}.type",
+                    "msg": f"unknown type {_short(t)}: expected one of "
+                    f"{', '.join(ALL_KINDS)}{hint}",
+                }
+            )
+        else:
+            kind = item["type"]
+        kinds[i] = kind
+        vloc = f"{iloc}.views"
+        if "views" not in item:
+            errs.append({"loc": vloc, "msg": "required field missing"})
+            continue
+        vs = item["views"]
+        if not isinstance(vs, (list, tuple)):
+            errs.append({"loc": vloc, "msg": f"expected a list of 3 vectors, got {_what(vs)}"})
+            continue
+        if len(vs) != 3:
+            errs.append({"loc": vloc, "msg": f"expected 3 vectors (one per view), got {len(vs)}"})
+            continue
+        triple = tuple(
+            _vector(vs[j], kind[j] if kind else None, f"{vloc}[{j}]", errs) for j in range(3)
+        )
+        if kind is not None and all(v is not None for v in triple):
+            views[i] = triple
+    return kinds, views
+
+
+def _intrinsics(obj, errs: list):
+    """None, or ((K_A, K_B, K_C) as given, their scaled copies); "bad" if invalid."""
+    if obj is None:
+        return None
+    if not isinstance(obj, (list, tuple)) or len(obj) != 3:
+        got = f"{len(obj)} matrices" if isinstance(obj, (list, tuple)) else _what(obj)
+        errs.append(
+            {
+                "loc": "intrinsics",
+                "msg": f"expected null or a list of 3 matrices (K_A, K_B, K_C), got {got}",
+            }
+        )
+        return "bad"
+    ks = [_intrinsic(k, f"intrinsics[{i}]", errs) for i, k in enumerate(obj)]
+    if any(k is None for k in ks):
+        return "bad"
+    return tuple(k[0] for k in ks), tuple(k[1] for k in ks)
+
+
+def _options(obj, errs: list) -> dict:
+    """Validated options (None where a given value was invalid); absent or null -> default."""
+    out = {"method": "auto", "seed": None, "real_only": False, "time_limit_s": DEFAULT_TIME_LIMIT_S}
+    if obj is None:
+        return out
+    if not isinstance(obj, dict):
+        errs.append({"loc": "options", "msg": f"expected an object, got {_what(obj)}"})
+        return out
+    for k in obj:
+        if k not in _OPTION_KEYS:
+            errs.append({"loc": _key_loc("options", k), "msg": "unknown option"})
+    m = obj.get("method")
+    if m is not None:
+        if not isinstance(m, str) or m not in METHODS:
+            shown = _short(m) if isinstance(m, str) else _what(m)
+            errs.append(
+                {
+                    "loc": "options.method",
+                    "msg": f"unknown method {shown}: expected one of {', '.join(METHODS)}",
+                }
+            )
+        else:
+            out["method"] = m
+    s = obj.get("seed")
+    if s is not None:
+        if isinstance(s, bool) or not isinstance(s, int):
+            errs.append({"loc": "options.seed", "msg": f"expected an integer, got {_what(s)}"})
+        elif not 0 <= s < 2**63:
+            errs.append({"loc": "options.seed", "msg": "out of range: need 0 <= seed < 2**63"})
+        else:
+            out["seed"] = int(s)
+    r = obj.get("real_only")
+    if r is not None:
+        if not isinstance(r, bool):
+            errs.append({"loc": "options.real_only", "msg": f"expected a boolean, got {_what(r)}"})
+        else:
+            out["real_only"] = r
+    t = obj.get("time_limit_s")
+    if t is not None:
+        tl = _number(t, "time_limit_s", "options.time_limit_s", errs)
+        if tl is not None:
+            if not 0 < tl <= MAX_TIME_LIMIT_S:
+                errs.append(
+                    {
+                        "loc": "options.time_limit_s",
+                        "msg": f"out of range: need 0 < time_limit_s <= {MAX_TIME_LIMIT_S:g}",
+                    }
+                )
+            else:
+                out["time_limit_s"] = tl
+    return out
+
+
+# ----------------------------------------------------------------------------------
+# Entry points
+# ----------------------------------------------------------------------------------
+
+
+def parse_payload(obj) -> Instance:
+    """The Instance a decoded JSON payload describes, or InputError listing every problem
+    found (all correspondence errors at once). Raises nothing else for any input."""
+    try:
+        return _parse(obj)
+    except InputError:
+        raise
+    except Exception as e:  # pragma: no cover - a validator bug must still read as an input error
+        msg = f"could not validate input ({type(e).__name__})"
+        raise InputError([{"loc": "body", "msg": msg}]) from e
+
+
+def _parse(obj) -> Instance:
+    if not isinstance(obj, dict):
+        raise InputError([{"loc": "body", "msg": f"expected a JSON object, got {_what(obj)}"}])
+    errs: list = []
+    for k in obj:
+        if k not in _TOP_KEYS:
+            errs.append({"loc": _key_loc("", k), "msg": "unknown field"})
+    corr = None
+    if "correspondences" not in obj:
+        errs.append({"loc": "correspondences", "msg": "required field missing"})
+    else:
+        n_before = len(errs)
+        corr = _correspondences(obj["correspondences"], errs)
+        if len(errs) > n_before:
+            corr = None
+    intr = _intrinsics(obj.get("intrinsics"), errs)
+    opts = _options(obj.get("options"), errs)
+
+    relab = None
+    views = None
+    if corr is not None:
+        kinds, raw = corr
+        try:
+            relab = relabel(kinds)
+        except ProblemError as e:
+            errs.append({"loc": "correspondences", "msg": str(e)})
+        if intr is None:
+            views = raw
+        elif not isinstance(intr, str):  # "bad": errors already recorded
+            Ks = intr[1]
+            views = []
+            for i, (kind, triple) in enumerate(zip(kinds, raw, strict=True)):
+                views.append(
+                    tuple(
+                        _calibrate(v, kind[j], Ks[j], f"correspondences[{i}].views[{j}]", errs)
+                        for j, v in enumerate(triple)
+                    )
+                )
+    if errs:
+        raise InputError(errs)
+
+    kinds = tuple(kinds)
+    views = tuple(tuple(_ro(v) for v in triple) for triple in views)
+    h = _data_hash(kinds, views, opts["method"], opts["real_only"], opts["time_limit_s"])
+    seed_derived = opts["seed"] is None
+    seed = int(h[:16], 16) & (2**63 - 1) if seed_derived else opts["seed"]
+    return Instance(
+        kinds=kinds,
+        views=views,
+        relabelling=relab,
+        method=opts["method"],
+        seed=seed,
+        seed_derived=seed_derived,
+        real_only=opts["real_only"],
+        time_limit_s=opts["time_limit_s"],
+        intrinsics=None if intr is None else intr[0],
+    )
+
+
+def parse_payload_json(text) -> Instance:
+    """parse_payload(json.loads(text)); undecodable text is InputError at loc "body"."""
+    if not isinstance(text, (str, bytes, bytearray)):
+        raise InputError(
+            [{"loc": "body", "msg": f"invalid JSON: expected text, got {_what(text)}"}]
+        )
+    try:
+        obj = json.loads(text)
+    except RecursionError:
+        raise InputError([{"loc": "body", "msg": "invalid JSON: nested too deeply"}]) from None
+    except ValueError as e:  # JSONDecodeError, UnicodeDecodeError, too many int digits
+        raise InputError([{"loc": "body", "msg": f"invalid JSON: {e}"}]) from None
+    return parse_payload(obj)

@@ -1,0 +1,253 @@
+"""Solving minimal problems end to end: counts, ground truth, relabelling, Example 5."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from solver_core.degrees import random_complex_instance
+from solver_core.geometry import (
+    make_correspondence,
+    rotation_about_axis,
+    synthetic_scene,
+    tight_residual,
+)
+from solver_core.payload import InputError
+from solver_core.problems import REGISTRY
+from solver_core.solve import (
+    TIGHT_TOL,
+    normal_forms,
+    solve,
+    solve_canonical,
+    tight_residuals,
+)
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+# all five kinds, small and large degrees (CI sample of Theorem 6)
+SAMPLE = ["1PPP+4PPL", "3PPP+1LLL", "2PPL+2PLP+1LLL+1PLL", "3PPP+2PLL", "5LLL+1PLL",
+          "11PLL"]
+
+
+def _payload(corr, **options):
+    return {"correspondences": [{"type": k, "views": [list(map(float, v)) for v in vs]}
+                                for k, vs in corr],
+            "options": options or None}
+
+
+def _normalised_truth(cams, ref=0):
+    """The configuration in the normal form of the output: view `ref` = [I | 0],
+    translations scaled to unit 6-norm; returned as the three 3×4 cameras."""
+    H = np.eye(4)
+    R, t = cams[ref][:, :3], cams[ref][:, 3]
+    H[:3, :3], H[:3, 3] = R.T, -R.T @ t
+    out = [P @ H for P in cams]
+    others = [i for i in range(3) if i != ref]
+    s = np.linalg.norm(np.concatenate([out[i][:, 3] for i in others]))
+    for i in others:
+        out[i][:, 3] /= s
+    return out
+
+
+def _distance_to_truth(result_json, truth):
+    """Smallest max-abs distance from the true cameras to a real solution (± t)."""
+    best = np.inf
+    for s in result_json["solutions"]:
+        if not s["real"]:
+            continue
+        cams = [np.array(P) for P in s["cameras"]]
+        for sign in (1, -1):
+            d = max(np.abs(cams[i][:, :3] - truth[i][:, :3]).max() for i in range(3))
+            d = max(d, max(np.abs(sign * cams[i][:, 3] - truth[i][:, 3]).max()
+                           for i in range(3)))
+            best = min(best, d)
+    return best
+
+
+@pytest.mark.parametrize("name", SAMPLE)
+def test_random_complex_instance_has_the_paper_degree(name):
+    p = REGISTRY[name]
+    rng = np.random.default_rng(abs(hash(name)) % 2**32)
+    res = solve_canonical(p, random_complex_instance(p, rng), seed=7)
+    assert res.status == "complete", res.warnings
+    assert res.n_solutions == p.degree
+    assert max(s.residual for s in res.solutions) <= TIGHT_TOL
+    assert res.stats["failed_paths"] == 0
+
+
+@pytest.mark.parametrize("name", ["1PPP+4PPL", "3PPP+1LLL", "2PPL+2PLP+1LLL+1PLL",
+                                  "1PPP+2PPL+4PLL", "4PPL+1LLL+1PLL"])
+def test_synthetic_scene_truth_is_among_the_real_solutions(rng, name):
+    p = REGISTRY[name]
+    scene = synthetic_scene(rng)
+    corr = [scene.correspondence(k, rng) for k in p.kinds]
+    out = solve(_payload(corr)).to_json()
+    assert out["status"] == "complete", out["warnings"]
+    assert out["n_solutions"] == p.degree
+    assert all(s["residual"] <= TIGHT_TOL for s in out["solutions"])
+    truth = _normalised_truth(list(scene.cams))
+    assert _distance_to_truth(out, truth) < 1e-8
+    # real solutions come first and the true one is cheiral where points exist
+    reals = [s["real"] for s in out["solutions"]]
+    assert reals == sorted(reals, reverse=True)
+
+
+def _cams(R2, t2, R3, t3):
+    A = np.hstack([np.eye(3), np.zeros((3, 1))])
+    return (A, np.hstack([R2, np.reshape(t2, (3, 1))]), np.hstack([R3, np.reshape(t3, (3, 1))]))
+
+
+def _sampler(cams, depth=(4.0, 8.0)):
+    """3D points ahead of camera A (depth range) that are in front of all cameras."""
+    def sample(rng):
+        for _ in range(1000):
+            z = rng.uniform(*depth)
+            X = np.array([*(z * rng.uniform(-0.4, 0.4, 2)), z])
+            if all((P @ np.append(X, 1.0))[2] > 0.5 for P in cams):
+                return X
+        raise RuntimeError("no point in front of all cameras")
+    return sample
+
+
+AWKWARD = {
+    # forward motion: centres nearly collinear along the optical axis
+    "forward": _cams(rotation_about_axis([0, 1, 0], 0.02), [0.001, 0.0, -1.0],
+                     rotation_about_axis([1, 0, 0], 0.03), [0.0, 0.002, -2.0]),
+    # sideways translation of a rig: t_z = 0 exactly (the paper's chart's infinity)
+    "sideways": _cams(np.eye(3), [-1.0, 0.0, 0.0], rotation_about_axis([0, 1, 0], 0.05),
+                      [-2.0, 0.1, 0.0]),
+    # one camera far away
+    "far": _cams(rotation_about_axis([0, 1, 0], 0.1), [-0.5, 0.1, 0.2],
+                 rotation_about_axis([1, 1, 0], 0.05), [3.0, -2.0, 40.0]),
+}
+
+
+@pytest.mark.parametrize("geometry", sorted(AWKWARD))
+@pytest.mark.parametrize("name", ["1PPP+4PPL", "3PPP+1LLL"])
+def test_awkward_real_geometry_still_returns_the_truth(rng, geometry, name):
+    cams = AWKWARD[geometry]
+    p = REGISTRY[name]
+    sampler = _sampler(cams, depth=(4.0, 8.0) if geometry != "far" else (4.0, 12.0))
+    corr = [make_correspondence(k, cams, rng, sampler=sampler) for k in p.kinds]
+    out = solve(_payload(corr)).to_json()
+    truth = _normalised_truth(list(cams))
+    assert _distance_to_truth(out, truth) < 1e-8, (out["status"], out["n_solutions"])
+    assert all(s["residual"] <= TIGHT_TOL for s in out["solutions"])
+
+
+@pytest.mark.parametrize("perm,user_name", [((0, 2, 1), "1PPP+4PLP"), ((2, 0, 1), "1PPP+4LPP")])
+def test_relabelled_inputs_return_cameras_in_the_user_order(rng, perm, user_name):
+    p = REGISTRY["1PPP+4PPL"]
+    scene = synthetic_scene(rng)
+    canon = [scene.correspondence(k, rng) for k in p.kinds]
+    cams = list(scene.cams)
+    # the user's view u is canonical view perm[u]
+    user_cams = [cams[perm[u]] for u in range(3)]
+    user_corr = [("".join(k[perm[u]] for u in range(3)), tuple(v[perm[u]] for u in range(3)))
+                 for k, v in canon]
+    out = solve(_payload(user_corr)).to_json()
+    assert out["problem"] == "1PPP+4PPL" and out["input_problem"] == user_name
+    ref = out["view_order"][0]
+    assert user_corr[0][0] == "PPP" and all(k[ref] == "P" for k, _ in user_corr)
+    assert out["status"] == "complete" and out["n_solutions"] == 160
+    for s in out["solutions"][:5]:
+        P = [np.array(c) + 1j * np.array(ci) if ci else np.array(c)
+             for c, ci in zip(s["cameras"], s["cameras_imag"] or [None] * 3)]
+        assert np.allclose(P[ref], np.hstack([np.eye(3), np.zeros((3, 1))]), atol=1e-12)
+        worst = max(tight_residual(k, v, *P) for k, v in user_corr)
+        assert worst < 1e-9
+    truth = _normalised_truth(user_cams, ref=ref)
+    assert _distance_to_truth(out, truth) < 1e-8
+
+
+def test_example5_gives_160_and_18_real():
+    out = solve((EXAMPLES / "example5.json").read_text()).to_json()
+    assert out["problem"] == "1PPP+4PPL" and out["status"] == "complete"
+    assert out["n_solutions"] == 160
+    assert out["n_real"] == 18  # the paper's count for its full-precision data
+    st = out["stages"]
+    # Example 24: 4912 endpoints → ... → 1664 physical → 160
+    assert st["endpoints"] == 4912 and st["physical"] == 1664 and st["distinct"] == 160
+    assert all(s["residual"] <= TIGHT_TOL for s in out["solutions"])
+
+
+def test_same_payload_same_answer_and_seed_is_recorded():
+    text = (EXAMPLES / "example5.json").read_text()
+    a, b = solve(text).to_json(), solve(text).to_json()
+    for d in (a, b):
+        d["stats"].pop("seconds")
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+    assert a["stats"]["seed_derived"] and isinstance(a["stats"]["seed"], int)
+    c = solve(text, seed=a["stats"]["seed"]).to_json()
+    assert c["n_solutions"] == 160 and not c["stats"]["seed_derived"]
+
+
+def test_real_only_omits_complex_solutions_but_keeps_counts():
+    payload = json.loads((EXAMPLES / "example5.json").read_text())
+    payload["options"]["real_only"] = True
+    out = solve(payload).to_json()
+    assert out["n_solutions"] == 160 and out["n_real"] == 18
+    assert len(out["solutions"]) == 18 and all(s["real"] for s in out["solutions"])
+    assert all(s["cameras_imag"] is None for s in out["solutions"])
+
+
+def test_output_is_in_the_normal_form():
+    out = solve((EXAMPLES / "example5.json").read_text()).to_json()
+    for s in out["solutions"]:
+        cams = [np.array(c) + 1j * np.array(ci) if ci else np.array(c, complex)
+                for c, ci in zip(s["cameras"], s["cameras_imag"] or [None] * 3)]
+        assert np.allclose(cams[0], np.hstack([np.eye(3), np.zeros((3, 1))]))
+        t = np.concatenate([cams[1][:, 3], cams[2][:, 3]])
+        assert abs(t @ t - 1) < 1e-10  # bilinear unit norm
+        for P in cams[1:]:
+            R = P[:, :3]
+            assert np.allclose(R @ R.T, np.eye(3), atol=1e-9)
+            assert abs(np.linalg.det(R) - 1) < 1e-9
+
+
+@pytest.mark.parametrize("kind", ["PPP", "PPL", "PLP", "LLL", "PLL"])
+def test_vectorised_tight_residual_matches_the_reference(rng, kind):
+    X = np.empty((5, 14), complex)
+    X[:] = rng.standard_normal((5, 14)) + 1j * rng.standard_normal((5, 14))
+    R2, R3, t = normal_forms(X)
+    views = tuple(rng.standard_normal(3) + 1j * rng.standard_normal(3) for _ in range(3))
+    batch = tight_residuals([(kind, views)], R2, R3, t)
+    for n in range(5):
+        A, B, C = _cams(R2[n], t[n, :3], R3[n], t[n, 3:])
+        assert batch[n] == pytest.approx(tight_residual(kind, views, A, B, C), rel=1e-8)
+
+
+def test_duplicated_correspondences_are_degenerate(rng):
+    scene = synthetic_scene(rng)
+    c = scene.correspondence("PPL", rng)
+    corr = [scene.correspondence("PPP", rng)] + [c] * 4
+    out = solve(_payload(corr)).to_json()
+    assert out["status"] == "degenerate" and out["n_solutions"] == 0
+    assert "rank" in out["warnings"][0]
+
+
+def test_identical_points_are_degenerate():
+    x = [0.1, 0.2, 1.0]
+    corr = [("PPP", (x, x, x))] + [("PPL", (x, x, [1.0, 0.0, -0.1]))] * 4
+    out = solve(_payload(corr)).to_json()
+    assert out["status"] == "degenerate"
+
+
+def test_time_limit_is_reported(rng):
+    p = REGISTRY["1PPP+4PPL"]
+    scene = synthetic_scene(rng)
+    corr = [scene.correspondence(k, rng) for k in p.kinds]
+    out = solve(_payload(corr, time_limit_s=0.01)).to_json()
+    assert out["status"] == "time_limit"
+    assert "time limit" in out["warnings"][0]
+
+
+def test_bad_input_names_the_element():
+    with pytest.raises(InputError) as e:
+        solve({"correspondences": [{"type": "PPP", "views": [[1, 2, 3], [0, 0, 0], [1, 1]]}]})
+    locs = [err["loc"] for err in e.value.errors]
+    assert "correspondences[0].views[1]" in locs
+    with pytest.raises(InputError) as e:
+        solve((EXAMPLES / "example5.json").read_text(), method="optimal")
+    assert e.value.errors[0]["loc"] == "options.method"
