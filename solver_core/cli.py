@@ -92,6 +92,41 @@ def _degrees(args):
     return 0 if all(r["match"] for r in rows) else 1
 
 
+def _starts_build(args):
+    from tqdm import tqdm
+
+    from .degrees import select
+    from .start_systems import DEFAULT_DIR, _file, build_start_system
+
+    directory = args.dir or DEFAULT_DIR
+    todo = [p for p in select(args.problem)
+            if args.force or not _file(p.name, directory).exists()]
+    summary = []
+    bar = tqdm(todo, desc="start systems", file=sys.stderr, disable=args.quiet)
+    for p in bar:  # resumable: finished problems are skipped unless --force
+        bar.set_postfix(problem=p.name)
+        ss = build_start_system(p.name, threads=args.threads)
+        ss.save(directory)
+        summary.append({"problem": p.name, **ss.certificate, "start_system": ss.version})
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+def _starts_verify(args):
+    from .start_systems import DEFAULT_DIR, available, load_start_system, verify_start_system
+
+    directory = args.dir or DEFAULT_DIR
+    names = args.problem or available(directory)
+    ok = True
+    for name in names:
+        ss = load_start_system(name, directory)
+        out = {"problem": name, "ok": False, "error": "not built"} if ss is None else \
+            verify_start_system(ss, threads=args.threads)
+        ok &= out["ok"]
+        print(json.dumps(out))
+    return 0 if ok and names else 1
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="trifocal", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -117,6 +152,21 @@ def build_parser():
     s.add_argument("--compact", action="store_true", help="one-line JSON")
     s.add_argument("--threads", type=int, default=None)
     s.set_defaults(func=_solve)
+
+    st = sub.add_parser("starts", help="start systems of the optimal solvers")
+    stsub = st.add_subparsers(dest="action", required=True)
+    sb = stsub.add_parser("build", help="solve and certify (resumable: skips built ones)")
+    sb.add_argument("--problem", nargs="*", default=None, help="names (default: all 66)")
+    sb.add_argument("--force", action="store_true", help="rebuild existing ones")
+    sb.add_argument("--dir", default=None)
+    sb.add_argument("--threads", type=int, default=None)
+    sb.add_argument("--quiet", action="store_true")
+    sb.set_defaults(func=_starts_build)
+    sv = stsub.add_parser("verify", help="recompute the certificates of stored start systems")
+    sv.add_argument("--problem", nargs="*", default=None)
+    sv.add_argument("--dir", default=None)
+    sv.add_argument("--threads", type=int, default=None)
+    sv.set_defaults(func=_starts_verify)
 
     d = sub.add_parser("degrees", help="reproduce Theorem 6 on random complex instances")
     d.add_argument("--instances", type=int, default=2)

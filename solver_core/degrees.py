@@ -36,6 +36,8 @@ def count_solutions(problem, instances=2, seed=0, threads=None):
                               threads=threads, time_limit_s=600)
         runs.append({"seed": s, "found": res.n_solutions, "status": res.status,
                      "failed_paths": res.stats["failed_paths"], "stages": res.stages,
+                     "singular_near": res.stats.get("singular_near_solutions", 0),
+                     "max_residual": max((x.residual for x in res.solutions), default=0.0),
                      "seconds": res.stats["seconds"]})
     return {"problem": problem.name, "degree": problem.degree, "runs": runs,
             "match": all(r["found"] == problem.degree for r in runs)}
@@ -58,8 +60,12 @@ def theorem6_markdown(rows, seed, witness_version, seconds):
         f"({n_inst} random complex instances in all).",
         "",
         "Method: witness method (4912 paths from the stored witness set "
-        f"`{witness_version}`, gamma trick), filters in_L_special → physical → tight "
-        "(residual ≤ 1e-10) → distinct. Data: complex Gaussian points and lines; "
+        f"`{witness_version}`, gamma trick), filters in_L_special → Gauss–Newton "
+        "refinement on all stacked rows → physical → tight (residual ≤ 1e-10 at a "
+        "regular endpoint, condition ≤ 1e10) → distinct. 'Singular near-solutions "
+        "rejected': candidates with a tight residual ≤ 1e-10 at a singular endpoint "
+        "(condition > 1e10; they sit at 1e-13..1e-11 where true solutions sit at "
+        "1e-16..1e-15). Data: complex Gaussian points and lines; "
         f"instance seed = crc32(\"{seed}:<problem>:<i>\"), also the homotopy's seed.",
         "",
         f"Machine: {platform.machine()}, {len(os.sched_getaffinity(0))} cores, "
@@ -68,8 +74,9 @@ def theorem6_markdown(rows, seed, witness_version, seconds):
         f"{len(rows[0]['runs']) if rows else 0}`.",
         "",
         "| problem | paper degree | found per instance | match | failed paths | "
-        "in_L_special / physical / tight | seconds per instance | seeds |",
-        "|---|---|---|---|---|---|---|---|",
+        "in_L_special / physical / tight | max residual | singular near-solutions "
+        "rejected | seconds per instance | seeds |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         found = ", ".join(str(x["found"]) for x in r["runs"])
@@ -78,7 +85,9 @@ def theorem6_markdown(rows, seed, witness_version, seconds):
                        f"{x['stages']['tight']}" for x in r["runs"])
         secs = ", ".join(f"{x['seconds']:.1f}" for x in r["runs"])
         seeds = ", ".join(str(x["seed"]) for x in r["runs"])
+        mres = f"{max(x['max_residual'] for x in r['runs']):.1e}"
+        near = ", ".join(str(x["singular_near"]) for x in r["runs"])
         lines.append(f"| {r['problem']} | {r['degree']} | {found} | "
-                     f"{'yes' if r['match'] else '**no**'} | {failed} | {st} | {secs} | "
-                     f"{seeds} |")
+                     f"{'yes' if r['match'] else '**no**'} | {failed} | {st} | {mres} | "
+                     f"{near} | {secs} | {seeds} |")
     return "\n".join(lines) + "\n"

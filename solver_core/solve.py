@@ -25,6 +25,7 @@ from .geometry import (
 from .monodromy import PointSet
 from .problems import KINDS5
 from .tracker import (
+    CONSERVATIVE,
     DEFAULT,
     Code,
     default_threads,
@@ -39,6 +40,7 @@ L_SPECIAL_TOL = 1e-6  # stacked-row residual of an endpoint in L_special (incl. 
 PHYSICAL_TOL = 1e-6  # |q·q| / |q|² below this: non-physical (isotropic quaternion)
 REAL_TOL = 1e-8  # max |imaginary part| of normalised R2, R3, t for a real solution
 DISTINCT_TOL = 1e-6  # relative tolerance between normalised configurations
+SOLUTION_COND_MAX = 1e10  # endpoint condition above this: singular, not a solution
 RANK_TOL = 1e-10  # singular values of the stacked rows below this (relative) are zero
 EPIPOLE_TOL = 1e-8  # |l·e| / (|l||e|) or |x × e| / (|x||e|) below this: through an epipole
 CENTRES_TOL = 1e-6  # σ3/σ1 of the stacked centres below this: nearly collinear
@@ -56,6 +58,8 @@ class Solution:
     residual: float
     cheiral: bool | None = None
     warnings: list = field(default_factory=list)
+    x: np.ndarray | None = None  # the refined endpoint (q2, q3, t2, t3) on the chart
+    path: int = -1  # index of the path (start point) that produced it
 
     def cameras(self):
         A = np.hstack([np.eye(3), np.zeros((3, 1))]).astype(complex)
@@ -344,9 +348,10 @@ def _empty_stages():
     return {"endpoints": 0, "in_L_special": 0, "physical": 0, "tight": 0, "distinct": 0}
 
 
-def solve_witness(instance, witness_set=None, threads=None, options=DEFAULT):
-    """Witness-method solve of a validated Instance (solver_core.payload)."""
+def solve_instance(instance, witness_set=None, threads=None, options=DEFAULT):
+    """Solve a validated Instance (solver_core.payload) with its options."""
     return solve_canonical(instance.problem, instance.canonical_correspondences(),
+                           method=instance.method,
                            seed=instance.seed, seed_derived=instance.seed_derived,
                            view_order=tuple(instance.view_order),
                            input_problem=instance.relabelling.input_problem,
@@ -357,17 +362,26 @@ def solve_witness(instance, witness_set=None, threads=None, options=DEFAULT):
 
 def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
                     view_order=(0, 1, 2), input_problem=None, time_limit_s=60.0,
-                    real_only=False, witness_set=None, threads=None, options=DEFAULT):
-    """Witness-method solve of canonical (kind, views) data of `problem` (views in the
-    canonical order, complex data allowed: used for random complex instances)."""
+                    real_only=False, method="witness", witness_set=None, threads=None,
+                    options=DEFAULT):
+    """Solve canonical (kind, views) data of `problem` (views in the canonical order;
+    complex data allowed, as for random complex instances).
+
+    method: "witness" (4912 paths), "optimal" (deg(w) paths from the problem's start
+    system; its lost solutions are recovered by the witness method) or "auto"
+    (optimal when a start system exists). stats.method says what produced the answer.
+    """
+    from .start_systems import load_start_system
     from .witness_set import load_witness_set
 
     t0 = time.perf_counter()
+    deadline = time.monotonic() + time_limit_s
+    threads = threads or default_threads()
     ws = witness_set or load_witness_set()
     corr = canonical_order(list(correspondences))
     rows = stacked_rows(corr)
     warnings = []
-    stats = {"method": "witness", "paths": 0, "failed_paths": 0, "seconds": 0.0,
+    stats = {"method": method, "paths": 0, "failed_paths": 0, "seconds": 0.0,
              "seed": int(seed), "seed_derived": bool(seed_derived)}
     versions = {"trifocal": __version__, "witness_set": ws.version, "start_system": None}
     base = dict(problem=problem.name, input_problem=input_problem or problem.name,
@@ -387,77 +401,119 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
         return SolveResult(status="degenerate", warnings=warnings, solutions=[],
                            stages=_empty_stages(), stats=stats, **base)
 
-    target = problem.randomizer() @ rows
-    target = target / np.linalg.norm(target, axis=1, keepdims=True)  # scale only
     rng = np.random.default_rng(seed)
     gamma = random_gamma(rng)
-    P, Q = gamma_homotopy(ws.L, target, gamma)
-    deadline = time.monotonic() + time_limit_s
-    r = track(ws.system, P, Q, ws.points, options, threads=threads or default_threads(),
-              deadline=deadline)
-    stats["paths"] = int(ws.degree)
-    stats["path_status"] = r.counts()
-    stats["retried_paths"] = int(r.retried)
-
-    reached = np.isin(r.codes, (Code.SUCCESS, Code.SINGULAR_ENDPOINT, Code.ACCURACY_LIMIT))
-    timed_out = np.isin(r.codes, (Code.TIME_LIMIT, Code.NOT_STARTED))
-    stats["failed_paths"] = int(np.sum(~reached))
-    X = r.x[reached]
-    stages = _empty_stages()
-    stages["endpoints"] = int(len(X))
-
-    # 1. in L_special: every stacked row, relative to the sizes of row and tensor
-    phi = ws.system.features(X)
-    rn = np.linalg.norm(rows, axis=1)
-    res_rows = np.abs(phi @ rows.T) / (rn[None, :] * np.linalg.norm(phi, axis=1)[:, None])
-    X = X[res_rows.max(axis=1) <= L_SPECIAL_TOL]
-    stages["in_L_special"] = int(len(X))
-    # Gauss–Newton on all stacked rows: isolated exact solutions sharpen to ~1e-16,
-    # spurious near-solutions (singular, on other components) do not
-    X, _ = refine(ws.system, rows, X)
-
-    # 2. physical: neither quaternion isotropic
-    def iso(q):
-        return np.abs(np.einsum("ij,ij->i", q, q)) / np.einsum("ij,ij->i", q, q.conj()).real
-
-    X = X[(iso(X[:, 0:4]) > PHYSICAL_TOL) & (iso(X[:, 4:8]) > PHYSICAL_TOL)]
-    stages["physical"] = int(len(X))
-
-    # 3. tight Theorem 8 checks on the normalised configurations
-    R2s, R3s, ts = normal_forms(X) if len(X) else (np.zeros((0, 3, 3)),) * 2 + (np.zeros((0, 6)),)
-    res = tight_residuals(corr, R2s, R3s, ts) if len(X) else np.zeros(0)
-    tight = np.flatnonzero(res <= TIGHT_TOL)
-    sols = [Solution(R2s[i], R3s[i], ts[i, :3], ts[i, 3:], _is_real(R2s[i], R3s[i], ts[i]),
-                     float(res[i])) for i in tight]
-    stages["tight"] = len(sols)
-
-    # 4. distinct (modulo the translation sign, fixed in normal_form)
-    keys = np.array([np.concatenate([s.R2.ravel(), s.R3.ravel(), s.t2, s.t3]) for s in sols])
-    if sols:
-        keep = PointSet(keys.shape[1], DISTINCT_TOL).add_mask(keys)
-        sols = [s for s, k in zip(sols, keep) if k]
-    stages["distinct"] = len(sols)
+    start = load_start_system(problem.name) if method in ("auto", "optimal") else None
+    timed_out = 0
+    if start is not None:
+        versions["start_system"] = start.version
+        r = start.track_to(corr, gamma, deadline=deadline, threads=threads, options=options)
+        stats.update(method="optimal", paths=int(start.degree), path_status=r.counts(),
+                     retried_paths=int(r.retried))
+        sols, stages, timed_out, failed = _solutions_from_endpoints(
+            start.system, rows, corr, r, stats)
+        if len(sols) < problem.degree and not timed_out:
+            # a path that jumped ends on a duplicate or a non-solution: retrack every
+            # path that produced no distinct solution, same homotopy, conservatively
+            lost = np.setdiff1d(np.arange(start.degree), [s_.path for s_ in sols])
+            r2 = start.track_to(corr, gamma, deadline=deadline, threads=threads,
+                                options=CONSERVATIVE, paths=lost)
+            r.x[lost], r.codes[lost], r.condition[lost] = r2.x, r2.codes, r2.condition
+            stats["retried_paths"] += len(lost)
+            sols, stages, timed_out, failed = _solutions_from_endpoints(
+                start.system, rows, corr, r, stats)
+        stats["failed_paths"] = failed
+        if len(sols) < problem.degree and not timed_out:
+            # lost solutions: the witness method recomputes the full set
+            stats["optimal_found"] = len(sols)
+            start = None
+    if start is None:
+        target = problem.randomizer() @ rows
+        target = target / np.linalg.norm(target, axis=1, keepdims=True)  # scale only
+        P, Q = gamma_homotopy(ws.L, target, gamma)
+        r = track(ws.system, P, Q, ws.points, options, threads=threads, deadline=deadline)
+        was_optimal = "optimal_found" in stats
+        stats.update(method="optimal+witness" if was_optimal else "witness",
+                     paths=int(ws.degree) + (stats["paths"] if was_optimal else 0),
+                     path_status=r.counts(), retried_paths=int(r.retried))
+        sols, stages, timed_out, failed = _solutions_from_endpoints(
+            ws.system, rows, corr, r, stats)
+        stats["failed_paths"] = failed
 
     _finish_solutions(sols, corr)
     sols.sort(key=lambda s: (not s.real, s.residual))
-
     n = len(sols)
-    if np.any(timed_out):
+    if timed_out:
         status = "time_limit"
         warnings.append(f"time limit of {time_limit_s:g} s reached: "
-                        f"{int(np.sum(timed_out))} of {ws.degree} paths not finished")
+                        f"{timed_out} of {stats['paths']} paths not finished")
     elif n == problem.degree:
         status = "complete"
     else:
         status = "incomplete"
         warnings.append(f"found {n} of {problem.degree} solutions; "
-                        f"{stats['failed_paths']} of {ws.degree} paths failed")
+                        f"{stats['failed_paths']} paths failed")
     if n > problem.degree:
         warnings.append(f"found {n} > degree {problem.degree} solutions: the data may be "
                         "non-generic (solutions counted with multiplicity separated)")
     stats["seconds"] = round(time.perf_counter() - t0, 4)
     return SolveResult(status=status, warnings=warnings, solutions=sols, stages=stages,
                        stats=stats, **base)
+
+
+def _solutions_from_endpoints(system, rows, corr, r, stats):
+    """Filters of DESIGN §6 on a TrackResult: (solutions, stages, #timed out, #failed)."""
+    reached = np.isin(r.codes, (Code.SUCCESS, Code.SINGULAR_ENDPOINT, Code.ACCURACY_LIMIT))
+    timed_out = int(np.sum(np.isin(r.codes, (Code.TIME_LIMIT, Code.NOT_STARTED))))
+    failed = int(np.sum(~reached))
+    X = r.x[reached]
+    cond = r.condition[reached]
+    path = np.flatnonzero(reached)
+    stages = _empty_stages()
+    stages["endpoints"] = int(len(X))
+
+    # 1. in L_special: every stacked row, relative to the sizes of row and tensor
+    phi = system.features(X)
+    rn = np.linalg.norm(rows, axis=1)
+    res_rows = np.abs(phi @ rows.T) / (rn[None, :] * np.linalg.norm(phi, axis=1)[:, None])
+    keep = res_rows.max(axis=1) <= L_SPECIAL_TOL
+    X, cond, path = X[keep], cond[keep], path[keep]
+    stages["in_L_special"] = int(len(X))
+    # Gauss–Newton on all stacked rows: isolated exact solutions sharpen to ~1e-16,
+    # spurious near-solutions (singular, on other components) do not
+    X, _ = refine(system, rows, X)
+
+    # 2. physical: neither quaternion isotropic
+    def iso(q):
+        return np.abs(np.einsum("ij,ij->i", q, q)) / np.einsum("ij,ij->i", q, q.conj()).real
+
+    keep = (iso(X[:, 0:4]) > PHYSICAL_TOL) & (iso(X[:, 4:8]) > PHYSICAL_TOL)
+    X, cond, path = X[keep], cond[keep], path[keep]
+    stages["physical"] = int(len(X))
+
+    # 3. tight Theorem 8 checks on the normalised configurations
+    if len(X):
+        R2s, R3s, ts = normal_forms(X)
+        res = tight_residuals(corr, R2s, R3s, ts)
+    else:
+        res = np.zeros(0)
+    # a solution is an isolated regular point of the square system: spurious
+    # near-solutions (tight residual 1e-13..1e-11 even after refinement, on excess
+    # components of L_special when #PPP > 0) all had condition numbers ≥ 1e12
+    ok = (res <= TIGHT_TOL) & (cond <= SOLUTION_COND_MAX)
+    stats["singular_near_solutions"] = int(np.sum((res <= TIGHT_TOL) & ~ok))
+    sols = [Solution(R2s[i], R3s[i], ts[i, :3], ts[i, 3:], _is_real(R2s[i], R3s[i], ts[i]),
+                     float(res[i]), x=X[i], path=int(path[i])) for i in np.flatnonzero(ok)]
+    stages["tight"] = len(sols)
+
+    # 4. distinct (modulo the translation sign, fixed in normal_form)
+    if sols:
+        keys = np.array([np.concatenate([s.R2.ravel(), s.R3.ravel(), s.t2, s.t3])
+                         for s in sols])
+        keep = PointSet(keys.shape[1], DISTINCT_TOL).add_mask(keys)
+        sols = [s for s, k in zip(sols, keep) if k]
+    stages["distinct"] = len(sols)
+    return sols, stages, timed_out, failed
 
 
 def _finish_solutions(sols, corr):
@@ -497,7 +553,7 @@ def solve(payload, *, method=None, seed=None, witness_set=None, threads=None):
     """
     from dataclasses import replace
 
-    from .payload import Instance, InputError, parse_payload, parse_payload_json
+    from .payload import InputError, Instance, parse_payload, parse_payload_json
 
     if isinstance(payload, Instance):
         inst = payload
@@ -510,7 +566,11 @@ def solve(payload, *, method=None, seed=None, witness_set=None, threads=None):
     if method is not None:
         inst = replace(inst, method=method)
     if inst.method == "optimal":
-        raise InputError([{"loc": "options.method",
-                           "msg": f"no optimal start system for {inst.problem.name} yet; "
-                                  "use 'auto' or 'witness'"}])
-    return solve_witness(inst, witness_set=witness_set, threads=threads)
+        from .start_systems import load_start_system
+
+        if load_start_system(inst.problem.name) is None:
+            raise InputError([{"loc": "options.method",
+                               "msg": f"no optimal start system for {inst.problem.name} "
+                                      "(build it with `trifocal starts build`); use "
+                                      "'auto' or 'witness'"}])
+    return solve_instance(inst, witness_set=witness_set, threads=threads)

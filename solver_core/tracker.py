@@ -1,4 +1,5 @@
-"""Path tracker for parameter homotopies H(x, s) = (P + s·Q)·Φ(x), s: 0 → 1.
+"""Path tracker for parameter homotopies H(x, s) = L(s)·Φ(x), s: 0 → 1, with
+L(s) = P + s·Q (slices) or a polynomial Σ_i s^i C_i of degree ≤ 3 (data homotopies).
 
 Predictor: third-order Taylor series of the path, computed from Taylor arithmetic on Φ
 with one LU per step (every order reuses it). Step control: a trust region from the
@@ -25,11 +26,11 @@ from numba import njit
 
 from .clock import deadline_after, monotonic
 from .system import (
+    SERIES_WORK,
     features,
     features_series,
     fold_jacobian,
     residual_and_jacobian,
-    SERIES_WORK,
     snap_to_chart,
     unfold_step,
 )
@@ -82,7 +83,7 @@ class TrackerOptions:
     trust_fraction: float = 0.7  # step ≤ this × estimated distance to a branch point
     predictor_tol: float = 1e-2  # target size of the first Newton update (relative)
     max_first_update: float = 0.1  # larger first update: reject (possible path jump)
-    max_contraction: float = 0.3  # |Δ2|/|Δ1| above this: not in the quadratic basin
+    max_contraction: float = 0.1  # |Δ2|/|Δ1| above this: not in the quadratic basin (jumps)
     newton_tol: float = 1e-5  # |Δ2| must be below this (relative) to accept a step
     max_steps: int = 2000
     x_max: float = 1e8
@@ -109,11 +110,16 @@ class TrackerOptions:
 
 
 DEFAULT = TrackerOptions()
-FAST = replace(DEFAULT, predictor_tol=3e-2, trust_fraction=1.0, newton_tol=1e-4)
+FAST = replace(DEFAULT, predictor_tol=3e-2, trust_fraction=1.0, newton_tol=1e-4,
+               max_contraction=0.3)
 CONSERVATIVE = replace(DEFAULT, predictor_tol=1e-5, max_first_update=1e-2,
                        trust_fraction=0.3, max_contraction=0.1, newton_tol=1e-7,
                        h_init=0.01, max_steps=20000)
-PRESETS = {"default": DEFAULT, "fast": FAST, "conservative": CONSERVATIVE}
+# data homotopies (optimal solvers) move special slices: every intermediate slice has
+# singular solution sets (non-physical, T ≡ 0) that attract paths; smaller predictor
+# errors there cost ~8% more steps and removed the jumps seen with DEFAULT
+DATA = replace(DEFAULT, predictor_tol=3e-3, max_first_update=0.02)
+PRESETS = {"default": DEFAULT, "fast": FAST, "conservative": CONSERVATIVE, "data": DATA}
 
 
 # ----------------------------------------------------------------------------------
@@ -247,12 +253,58 @@ def _condition(Ju, L, phi, xnorm, LU, piv, col, tmp):
     return rows.max() / max(1.0, xnorm)
 
 
+MAX_L_DEGREE = 3  # L(s) up to cubic in s: data homotopies move trilinear rows
+
+
+@njit(cache=True, nogil=True)
+def _eval_L(C, s, out):
+    """out ← L(s) = Σ_i s^i C_i (Horner)."""
+    D = C.shape[0] - 1
+    for a in range(C.shape[1]):
+        for e in range(C.shape[2]):
+            v = C[D, a, e]
+            for i in range(D - 1, -1, -1):
+                v = C[i, a, e] + s * v
+            out[a, e] = v
+
+
+@njit(cache=True, nogil=True)
+def _taylor_of_L(C, s, Lam):
+    """Lam[j] ← Σ_{i≥j} binom(i, j) s^(i−j) C_i: L(s + h) = Σ_j Lam[j] h^j."""
+    D = C.shape[0] - 1
+    if D == 1:  # affine: Lam[0] = C0 + s C1, Lam[1] = C1
+        for a in range(C.shape[1]):
+            for e in range(C.shape[2]):
+                Lam[0, a, e] = C[0, a, e] + s * C[1, a, e]
+                Lam[1, a, e] = C[1, a, e]
+        return
+    coef = np.zeros((D + 1, D + 1))
+    for j in range(D + 1):
+        for i in range(j, D + 1):
+            coef[j, i] = _binom(i, j)
+    for a in range(C.shape[1]):
+        for e in range(C.shape[2]):
+            for j in range(D + 1):
+                v = 0j
+                for i in range(D, j - 1, -1):
+                    v = v * s + C[i, a, e] * coef[j, i]
+                Lam[j, a, e] = v
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _binom(i, j):
+    r = 1.0
+    for t in range(j):
+        r = r * (i - t) / (t + 1)
+    return r
+
+
 # ----------------------------------------------------------------------------------
 # the kernel
 
 
 @njit(cache=True, nogil=True)
-def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts, x, info,
+def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, C, x0, opts, x, info,
                ws, wi):
     """Track one path from x0 at s = 0 to s = 1. Writes x and info; returns a Code.
 
@@ -261,7 +313,8 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
     """
     n = x0.shape[0]
     d = red.shape[0]
-    m, nf = P.shape
+    D = C.shape[0] - 1  # degree of L(s) = Σ_i s^i C_i
+    m, nf = C.shape[1], C.shape[2]
     K = int(opts[ORDER])
     pade = opts[PADE] != 0.0
     KM = MAX_ORDER
@@ -281,7 +334,9 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
     Jx = ws[o : o + m * n].reshape((m, n)); o += m * n
     LUa = ws[o : o + d * d].reshape((d, d)); o += d * d
     LUb = ws[o : o + d * d].reshape((d, d)); o += d * d
-    Ls = ws[o : o + m * nf].reshape((m, nf)); o += m * nf
+    Lam = ws[o : o + (MAX_L_DEGREE + 1) * m * nf].reshape((MAX_L_DEGREE + 1, m, nf))
+    o += (MAX_L_DEGREE + 1) * m * nf
+    Ls = Lam[0]  # L(s); Lam[j] = j-th Taylor coefficient of L at s
     Ls1 = ws[o : o + m * nf].reshape((m, nf)); o += m * nf
     scratch = ws[o:]
     piva = wi[0:d]
@@ -304,9 +359,7 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
         info[i] = 0.0
     s = 0.0
     h = opts[H_INIT]
-    for a in range(m):
-        for e in range(nf):
-            Ls[a, e] = P[a, e]
+    _taylor_of_L(C, s, Lam)
     residual_and_jacobian(kind, E, Ls, x, phi, F, Jx, scratch)
     fold_jacobian(Jx, red, pivot_of, fold_coef, LUa)
     if lu_factor(LUa, piva) < 1e-14:
@@ -327,7 +380,7 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
             code = _TIME_LIMIT
             break
         # --- Taylor coefficients of the path at (x, s), one LU for all orders
-        _matvec(Q, phi, tmp)
+        _matvec(Lam[1], phi, tmp)
         for a in range(m):
             rhs[a] = -tmp[a]
         lu_solve(LUa, piva, rhs, du)
@@ -339,11 +392,14 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
                 xs[k, i] = 0j
             # orders k − 1 (now with x_{k−1}) and k (with x_k = 0 so far)
             features_series(kind, E, xs, k - 1 if k > 2 else 0, k, ser, serwork)
-            # order k of (Ls + h Q) Φ(x(h)) = 0 with x_k unknown (its term is J x_k)
+            # order k of Σ_j Lam_j h^j · Φ(x(h)) = 0 with x_k unknown (term J x_k)
             _matvec(Ls, ser[k], rhs)
-            _matvec(Q, ser[k - 1], tmp)
+            for j in range(1, min(k, D) + 1):
+                _matvec(Lam[j], ser[k - j], tmp)
+                for a in range(m):
+                    rhs[a] += tmp[a]
             for a in range(m):
-                rhs[a] = -(rhs[a] + tmp[a])
+                rhs[a] = -rhs[a]
             lu_solve(LUa, piva, rhs, du)
             unfold_step(du, red, pivot_of, fold_coef, xs[k])
         # distance to the nearest singularity of the path (where paths meet), from
@@ -392,9 +448,7 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
                     for k in range(K - 1, -1, -1):
                         v = xs[k, i] + hh * v
                     xp[i] = v
-            for a in range(m):
-                for e in range(nf):
-                    Ls1[a, e] = P[a, e] + s1 * Q[a, e]
+            _eval_L(C, s1, Ls1)
             residual_and_jacobian(kind, E, Ls1, xp, phi, F, Jx, scratch)
             fold_jacobian(Jx, red, pivot_of, fold_coef, LUb)
             ok = lu_factor(LUb, pivb) > 1e-15
@@ -442,9 +496,7 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
                 # swap LU buffers: the corrector's LU serves the next predictor
                 LUa, LUb = LUb, LUa
                 piva, pivb = pivb, piva
-                for a in range(m):
-                    for e in range(nf):
-                        Ls[a, e] = Ls1[a, e]
+                _taylor_of_L(C, s, Lam)
                 if upd1 > 0.0:
                     fac = 0.9 * (pred_tol * scale / upd1) ** (1.0 / (K + 1))
                     fac = min(2.0, max(0.5, fac))
@@ -466,9 +518,7 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, x0, opts
     if code >= 0 and code != _SINGULAR_ENDPOINT:
         return code
     # --- endpoint: polish with fresh Jacobians at s = 1, then classify
-    for a in range(m):
-        for e in range(nf):
-            Ls1[a, e] = P[a, e] + Q[a, e]
+    _eval_L(C, 1.0, Ls1)
     # at least two Newton updates: a small residual alone does not mean an accurate
     # root (at a double root the residual is the square of the error); linear
     # convergence of the updates (ratio ≈ 1/2) marks a singular endpoint
@@ -520,12 +570,12 @@ N_INFO = 6
 def _workspace_sizes(n, d, m, nf):
     K = MAX_ORDER
     nc = (nf + 3 * m + d + 3 * n + (K + 1) * n + (K + 1) * nf + SERIES_WORK + m * n
-          + 2 * d * d + 2 * m * nf + max(27 * 14 + 200, nf * n + 8))
+          + 2 * d * d + (MAX_L_DEGREE + 2) * m * nf + max(27 * 14 + 200, nf * n + 8))
     return nc, 2 * d
 
 
 @njit(cache=True, nogil=True)
-def _track_range(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, X0, opts,
+def _track_range(kind, E, red, pivot_of, fold_coef, pivots, offset, C, X0, opts,
                  start, stop, X, codes, info, ws, wi):
     deadline = opts[_DEADLINE]
     for p in range(start, stop):
@@ -535,7 +585,7 @@ def _track_range(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, X0, op
                 for i in range(X0.shape[1]):
                     X[r, i] = X0[r, i]
             return
-        codes[p] = _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, P, Q, X0[p],
+        codes[p] = _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, C, X0[p],
                               opts, X[p], info[p], ws, wi)
 
 
@@ -585,13 +635,20 @@ def track(system, P, Q, X0, options=DEFAULT, threads=1, time_limit=None, deadlin
     (time.monotonic()) bound the call: late paths end TIME_LIMIT / NOT_STARTED.
     retry: lost paths are tracked again on the same homotopy (see _retry_failed).
     """
+    C = np.stack([np.asarray(P, np.complex128), np.asarray(Q, np.complex128)])
+    return track_polynomial(system, C, X0, options, threads, time_limit, deadline, retry)
+
+
+def track_polynomial(system, C, X0, options=DEFAULT, threads=1, time_limit=None,
+                     deadline=None, retry=True):
+    """track() for L(s) = Σ_i s^i C[i] (degree ≤ MAX_L_DEGREE): data homotopies."""
     import time
 
-    P = np.ascontiguousarray(P, np.complex128)
-    Q = np.ascontiguousarray(Q, np.complex128)
+    C = np.ascontiguousarray(C, np.complex128)
     X0 = np.ascontiguousarray(np.atleast_2d(X0), np.complex128)
     npaths, n = X0.shape
-    assert n == system.n and P.shape == Q.shape == (system.d, system.n_features)
+    assert n == system.n and C.shape[1:] == (system.d, system.n_features)
+    assert 2 <= C.shape[0] <= MAX_L_DEGREE + 1
     if deadline is None:
         deadline = deadline_after(time_limit)
     opts = options.to_array(deadline)
@@ -602,7 +659,7 @@ def track(system, P, Q, X0, options=DEFAULT, threads=1, time_limit=None, deadlin
     nc, ni = _workspace_sizes(n, system.d, system.d, system.n_features)
     ch = system.chart
     args = (system.kind, system.exponents, ch.red_index, ch.pivot_of, ch.fold_coef,
-            ch.pivots, ch.pivot_offset, P, Q, X0, opts)
+            ch.pivots, ch.pivot_offset, C, X0, opts)
     t0 = time.perf_counter()
     threads = max(1, min(int(threads), npaths))
     bounds = np.linspace(0, npaths, threads + 1).astype(int)
@@ -614,13 +671,13 @@ def track(system, P, Q, X0, options=DEFAULT, threads=1, time_limit=None, deadlin
 
     if threads == 1:
         run(0)
-    else:
+    elif npaths:
         with ThreadPoolExecutor(threads) as pool:
             list(pool.map(run, range(threads)))
     result = TrackResult(X, codes, info[:, 0].astype(int), info[:, 1].astype(int),
                          info[:, 2], info[:, 3], info[:, 4], time.perf_counter() - t0)
     if retry:
-        _retry_failed(system, P, Q, X0, result, deadline, threads)
+        _retry_failed(system, C, X0, result, deadline, threads)
     result.seconds = time.perf_counter() - t0
     return result
 
@@ -629,7 +686,7 @@ def track(system, P, Q, X0, options=DEFAULT, threads=1, time_limit=None, deadlin
 _RETRYABLE = (Code.STEP_SIZE_TOO_SMALL, Code.MAX_STEPS, Code.AT_INFINITY)
 
 
-def _retry_failed(system, P, Q, X0, result, deadline, threads):
+def _retry_failed(system, C, X0, result, deadline, threads):
     """Re-track lost paths on the same homotopy (same γ: endpoints keep their starts).
 
     First with CONSERVATIVE options, then (trifocal) in another affine chart of the
@@ -640,8 +697,8 @@ def _retry_failed(system, P, Q, X0, result, deadline, threads):
     bad = np.flatnonzero(np.isin(result.codes, _RETRYABLE))
     if len(bad) == 0:
         return
-    r = track(system, P, Q, X0[bad], CONSERVATIVE, threads=threads, deadline=deadline,
-              retry=False)
+    r = track_polynomial(system, C, X0[bad], CONSERVATIVE, threads=threads,
+                         deadline=deadline, retry=False)
     _merge(result, bad, r, r.x)
     result.retried += len(bad)
     if system.kind != KIND_TRIFOCAL:
@@ -651,8 +708,8 @@ def _retry_failed(system, P, Q, X0, result, deadline, threads):
         if len(bad) == 0:
             return
         alt = alternative_trifocal_system(system, k)
-        r = track(alt, P, Q, convert_chart(X0[bad], alt), DEFAULT, threads=threads,
-                  deadline=deadline, retry=False)
+        r = track_polynomial(alt, C, convert_chart(X0[bad], alt), DEFAULT, threads=threads,
+                             deadline=deadline, retry=False)
         back = np.where(r.codes[:, None] == Code.SUCCESS, convert_chart(r.x, system), r.x)
         _merge(result, bad, r, back)
         result.rechart += int(np.sum(r.codes == Code.SUCCESS))

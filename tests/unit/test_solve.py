@@ -52,7 +52,12 @@ def _normalised_truth(cams, ref=0):
 
 def _distance_to_truth(result_json, truth):
     """Smallest max-abs distance from the true cameras to a real solution (± t)."""
-    best = np.inf
+    return _closest_to_truth(result_json, truth)[0]
+
+
+def _closest_to_truth(result_json, truth):
+    """(distance, solution) of the real solution nearest the truth."""
+    best, best_s = np.inf, None
     for s in result_json["solutions"]:
         if not s["real"]:
             continue
@@ -61,8 +66,9 @@ def _distance_to_truth(result_json, truth):
             d = max(np.abs(cams[i][:, :3] - truth[i][:, :3]).max() for i in range(3))
             d = max(d, max(np.abs(sign * cams[i][:, 3] - truth[i][:, 3]).max()
                            for i in range(3)))
-            best = min(best, d)
-    return best
+            if d < best:
+                best, best_s = d, s
+    return best, best_s
 
 
 @pytest.mark.parametrize("name", SAMPLE)
@@ -87,8 +93,13 @@ def test_synthetic_scene_truth_is_among_the_real_solutions(rng, name):
     assert out["n_solutions"] == p.degree
     assert all(s["residual"] <= TIGHT_TOL for s in out["solutions"])
     truth = _normalised_truth(list(scene.cams))
-    assert _distance_to_truth(out, truth) < 1e-8
-    # real solutions come first and the true one is cheiral where points exist
+    dist, best = _closest_to_truth(out, truth)
+    assert dist < 1e-8
+    # the true configuration has its points in front of the cameras (sign of t chosen
+    # by cheirality); cheiral is null when no correspondence has two point views
+    has_points = any(k.count("P") >= 2 for k in p.kinds)
+    assert best["cheiral"] is (True if has_points else None)
+    # real solutions come first
     reals = [s["real"] for s in out["solutions"]]
     assert reals == sorted(reals, reverse=True)
 
@@ -170,6 +181,23 @@ def test_example5_gives_160_and_18_real():
     # Example 24: 4912 endpoints → ... → 1664 physical → 160
     assert st["endpoints"] == 4912 and st["physical"] == 1664 and st["distinct"] == 160
     assert all(s["residual"] <= TIGHT_TOL for s in out["solutions"])
+    # the configuration printed in the paper (2 digits) is among the real solutions; its
+    # B and C are printed as −[R | t] (det −1): the same projective cameras
+    Bp = np.array([[-0.22, 0.95, -0.18, 1], [0.96, 0.24, 0.08, 1.44], [-0.12, 0.15, 0.97, 0.97]])
+    Cp = np.array([[0.17, 0.94, -0.28, 1.41], [-0.95, 0.22, 0.18, -0.13],
+                   [-0.24, -0.23, -0.94, -1.16]])
+    tp = -np.concatenate([Bp[:, 3], Cp[:, 3]])
+    tp /= np.linalg.norm(tp)
+    hits = 0
+    for sol in out["solutions"]:
+        if not sol["real"]:
+            continue
+        B, C = np.array(sol["cameras"][1]), np.array(sol["cameras"][2])
+        t = np.concatenate([B[:, 3], C[:, 3]])
+        close_R = max(np.abs(B[:, :3] + Bp[:, :3]).max(), np.abs(C[:, :3] + Cp[:, :3]).max())
+        if close_R < 0.015 and min(np.abs(t - tp).max(), np.abs(t + tp).max()) < 0.015:
+            hits += 1
+    assert hits == 1
 
 
 def test_same_payload_same_answer_and_seed_is_recorded():

@@ -133,8 +133,7 @@ def _child(q):
 
 def test_tracking_in_a_forked_child():
     """RQ work-horses are forked children: threaded tracking must work there."""
-    _trifocal_batch(7)[0].system  # load (and JIT) in the parent first, as a worker does
-    ws, P, Q = _trifocal_batch(7)
+    ws, P, Q = _trifocal_batch(7)  # load and JIT in the parent first, as a worker does
     track(ws.system, P, Q, ws.points[:2], threads=2)
     ctx = mp.get_context("fork")
     q = ctx.Queue()
@@ -143,3 +142,16 @@ def test_tracking_in_a_forked_child():
     p.join(120)
     assert p.exitcode == 0
     assert q.get(timeout=5) == 8
+
+
+def test_polynomial_parameter_path():
+    """L(s) cubic in s (as in data homotopies): x² = (1 + s)³ from x = ±1 to ±2^1.5."""
+    from solver_core.tracker import track_polynomial
+
+    C = np.zeros((4, 1, 3))
+    C[0, 0] = [1.0, 0.0, -1.0]
+    C[1, 0, 2], C[2, 0, 2], C[3, 0, 2] = -3.0, -3.0, -1.0
+    r = track_polynomial(QUADRATIC, C, START)
+    assert set(r.codes) == {Code.SUCCESS}
+    assert np.allclose(r.x.ravel(), [2**1.5, -(2**1.5)], atol=1e-13)
+    assert np.max(r.steps) < 40

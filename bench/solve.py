@@ -1,0 +1,226 @@
+"""Solve benchmark: optimal vs witness method on random real synthetic scenes.
+
+For each problem: --scenes seeded scenes solved by the optimal method (deg(w) paths,
+with its fallbacks) and the first --witness-scenes of them also by the witness method,
+one thread each (--threads). Reports per problem the median and p95 solve time of both,
+the fraction solved by the optimal method alone, the fraction where the true
+configuration was returned, whether the two methods returned the same solution set,
+the distribution of the number of real solutions, and (with --noise) the errors of the
+best real solution under Gaussian image noise. Prints JSON lines; --resume skips
+problems already in --out; --markdown writes the summary table.
+
+  python bench/solve.py --problems 1PPP+4PPL --scenes 20 --out results/solve.jsonl
+  python bench/solve.py --markdown results/solve.md --out results/solve.jsonl
+"""
+
+import argparse
+import json
+import os
+import platform
+import sys
+import zlib
+from collections import Counter
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from solver_core.geometry import synthetic_scene  # noqa: E402
+from solver_core.problems import PROBLEMS, REGISTRY  # noqa: E402
+from solver_core.solve import solve_canonical  # noqa: E402
+
+NOISE_PX = 0.5
+FOCAL_PX = 1000.0
+
+
+def _truth(scene):
+    t = np.concatenate([scene.B[:, 3], scene.C[:, 3]])
+    return scene.B[:, :3], scene.C[:, :3], t / np.linalg.norm(t)
+
+
+def _errors(res, truth):
+    """(rotation error deg, translation-direction error deg) of the best real solution.
+
+    Angles from chordal distances (arcsin), well conditioned near zero where arccos of
+    a cosine near 1 is not.
+    """
+    R2, R3, t = truth
+    best = (np.inf, np.inf)
+    for s in res.solutions:
+        if not s.real:
+            continue
+        ts = np.concatenate([s.t2, s.t3]).real
+        ts = ts / np.linalg.norm(ts)
+        rot = max(_rot_angle(s.R2.real, R2), _rot_angle(s.R3.real, R3))
+        d = min(np.linalg.norm(ts - t), np.linalg.norm(ts + t))  # direction up to sign
+        tr = float(np.degrees(2 * np.arcsin(min(1.0, d / 2))))
+        if rot + tr < sum(best):
+            best = (rot, tr)
+    return best
+
+
+def _rot_angle(Ra, Rb):
+    """Angle of Ra Rbᵀ from ‖Ra − Rb‖_F = 2√2 sin(θ/2)."""
+    d = np.linalg.norm(Ra - Rb)
+    return float(np.degrees(2 * np.arcsin(min(1.0, d / (2 * np.sqrt(2))))))
+
+
+def _solution_keys(res):
+    return np.array([np.concatenate([s.R2.ravel(), s.R3.ravel(), s.t2, s.t3])
+                     for s in res.solutions])
+
+
+def same_set(a, b, tol=1e-8):
+    """The two results hold the same configurations (up to order), relative to the
+    size of each configuration (complex ones far from real reach entries of 1e2+)."""
+    if a.n_solutions != b.n_solutions:
+        return False
+    if not a.n_solutions:
+        return True
+    A, B = _solution_keys(a), _solution_keys(b)
+    scale = np.maximum(1.0, np.abs(A).max(axis=1))
+    d = np.abs(A[:, None, :] - B[None, :, :]).max(axis=2) / scale[:, None]
+    return bool(np.all(d.min(axis=1) < tol) and np.all(d.min(axis=0) < tol))
+
+
+def _noisy(corr, rng, sigma):
+    out = []
+    for kind, views in corr:
+        nv = []
+        for f, v in zip(kind, views):
+            v = np.array(v, float)
+            if f == "P":
+                v = v / v[2]
+                v[:2] += rng.normal(0, sigma, 2)
+            else:
+                # perturb the line through two of its points, each by image noise
+                d = np.cross(v, [0.0, 0.0, 1.0])
+                p0 = np.cross(v, d)
+                p0 = p0 / p0[2]
+                d = d / np.linalg.norm(d[:2])
+                p1, p2 = p0 - 0.2 * d, p0 + 0.2 * d
+                p1[:2] += rng.normal(0, sigma, 2)
+                p2[:2] += rng.normal(0, sigma, 2)
+                v = np.cross(p1, p2)
+            nv.append(v)
+        out.append((kind, tuple(nv)))
+    return out
+
+
+def bench_problem(name, scenes, witness_scenes, threads, noise):
+    p = REGISTRY[name]
+    rows = []
+    for i in range(scenes):
+        seed = zlib.crc32(f"bench-solve:{name}:{i}".encode())
+        rng = np.random.default_rng(seed)
+        scene = synthetic_scene(rng)
+        corr = [scene.correspondence(k, rng) for k in p.kinds]
+        opt = solve_canonical(p, corr, seed=seed, method="auto", threads=threads)
+        truth = _truth(scene)
+        rot, tr = _errors(opt, truth)
+        row = {"seed": seed, "t_optimal": opt.stats["seconds"], "method": opt.stats["method"],
+               "status": opt.status, "n": opt.n_solutions, "n_real": opt.n_real,
+               "truth_found": bool(max(rot, tr) < 1e-6)}  # degrees: ~2e-8 rad
+        if i < witness_scenes:
+            wit = solve_canonical(p, corr, seed=seed, method="witness", threads=threads)
+            row.update(t_witness=wit.stats["seconds"], witness_n=wit.n_solutions,
+                       same_set=same_set(opt, wit))
+        if noise:
+            sigma = NOISE_PX / FOCAL_PX
+            noisy = solve_canonical(p, _noisy(corr, rng, sigma), seed=seed, method="auto",
+                                    threads=threads)
+            nrot, ntr = _errors(noisy, truth)
+            row.update(noise_status=noisy.status, noise_n_real=noisy.n_real,
+                       noise_rot_deg=nrot, noise_trans_deg=ntr)
+        rows.append(row)
+    t_opt = [r["t_optimal"] for r in rows]
+    t_wit = [r["t_witness"] for r in rows if "t_witness" in r]
+    out = {
+        "problem": name, "degree": p.degree, "scenes": scenes, "threads": threads,
+        "optimal_median_s": float(np.median(t_opt)),
+        "optimal_p95_s": float(np.percentile(t_opt, 95)),
+        "witness_median_s": float(np.median(t_wit)) if t_wit else None,
+        "witness_p95_s": float(np.percentile(t_wit, 95)) if t_wit else None,
+        "optimal_alone": float(np.mean([r["method"] == "optimal" and r["status"] == "complete"
+                                        for r in rows])),
+        "complete": float(np.mean([r["status"] == "complete" for r in rows])),
+        "truth_found": float(np.mean([r["truth_found"] for r in rows])),
+        "same_set_as_witness": (float(np.mean([r["same_set"] for r in rows if "same_set" in r]))
+                                if t_wit else None),
+        "mean_real": float(np.mean([r["n_real"] for r in rows])),
+        "real_histogram": dict(sorted(Counter(r["n_real"] for r in rows).items())),
+        "rows": rows,
+    }
+    if t_wit:
+        out["speedup"] = out["witness_median_s"] / out["optimal_median_s"]
+        out["speedup_target"] = 0.8 * 4912 / p.degree
+    if noise:
+        nz = [r for r in rows if np.isfinite(r["noise_rot_deg"])]
+        med = (lambda key: float(np.median([r[key] for r in nz])) if nz else None)  # noqa: E731
+        out["noise_median_rot_deg"] = med("noise_rot_deg")
+        out["noise_median_trans_deg"] = med("noise_trans_deg")
+        out["noise_no_real_solution"] = len(rows) - len(nz)
+    return out
+
+
+def markdown(results):
+    lines = ["# Optimal vs witness method (bench/solve.py)", "",
+             f"Machine: {platform.machine()}, {len(os.sched_getaffinity(0))} cores, one thread "
+             "per solve. Times include filtering and output objects.", "",
+             "| problem | deg | optimal median / p95 (s) | witness median / p95 (s) | speedup "
+             "(target) | optimal alone | complete | truth found | same set | mean real | "
+             "real histogram | noise rot / trans (deg) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        sp = (f"{r['speedup']:.1f} ({r['speedup_target']:.1f})" if r.get("speedup") else "–")
+        wit = (f"{r['witness_median_s']:.2f} / {r['witness_p95_s']:.2f}"
+               if r["witness_median_s"] is not None else "–")
+        noise = (f"{r['noise_median_rot_deg']:.3f} / {r['noise_median_trans_deg']:.3f}"
+                 if r.get("noise_median_rot_deg") is not None else "–")
+        hist = " ".join(f"{k}:{v}" for k, v in r["real_histogram"].items())
+        same = f"{r['same_set_as_witness']:.0%}" if r["same_set_as_witness"] is not None else "–"
+        lines.append(
+            f"| {r['problem']} | {r['degree']} | {r['optimal_median_s']:.3f} / "
+            f"{r['optimal_p95_s']:.3f} | {wit} | {sp} | {r['optimal_alone']:.0%} | "
+            f"{r['complete']:.0%} | {r['truth_found']:.0%} | {same} | {r['mean_real']:.1f} | "
+            f"{hist} | {noise} |")
+    return "\n".join(lines) + "\n"
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--problems", nargs="*", default=None)
+    ap.add_argument("--scenes", type=int, default=20)
+    ap.add_argument("--witness-scenes", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--noise", action="store_true", help="also solve with 0.5 px noise")
+    ap.add_argument("--out", default=None, help="JSON lines file (appended)")
+    ap.add_argument("--resume", action="store_true", help="skip problems already in --out")
+    ap.add_argument("--markdown", default=None, help="write the summary of --out here")
+    args = ap.parse_args()
+    done = {}
+    if args.out and os.path.exists(args.out):
+        with open(args.out) as f:
+            for line in f:
+                r = json.loads(line)
+                done[r["problem"]] = r
+    names = args.problems or [p.name for p in PROBLEMS]
+    if not (args.markdown and args.problems is None and done):
+        for name in names:
+            if args.resume and name in done:
+                continue
+            r = bench_problem(name, args.scenes, args.witness_scenes, args.threads, args.noise)
+            summary = {k: v for k, v in r.items() if k != "rows"}
+            print(json.dumps(summary), flush=True)
+            if args.out:
+                with open(args.out, "a") as f:
+                    f.write(json.dumps(r) + "\n")
+            done[name] = r
+    if args.markdown:
+        order = [p.name for p in PROBLEMS if p.name in done]
+        with open(args.markdown, "w") as f:
+            f.write(markdown([done[n] for n in order]))
+
+
+if __name__ == "__main__":
+    main()

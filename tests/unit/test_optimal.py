@@ -1,0 +1,114 @@
+"""Optimal solvers: deg(w) paths from stored start systems, with fallbacks."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import solver_core.start_systems as start_systems
+from solver_core.geometry import constraint_rows, synthetic_scene
+from solver_core.monodromy import complex_normal
+from solver_core.payload import InputError
+from solver_core.problems import REGISTRY
+from solver_core.solve import solve, solve_canonical
+from solver_core.start_systems import (
+    data_rows_polynomial,
+    load_start_system,
+    verify_start_system,
+)
+
+SMALL = ["1PPP+4PPL", "3PPP+1LLL", "2PPP+2LLL+1PLL", "1PPP+2PPL+1PLP+1LLL"]
+
+
+def _keys(res):
+    return np.array([np.concatenate([s.R2.ravel(), s.R3.ravel(), s.t2, s.t3])
+                     for s in res.solutions])
+
+
+def _same_set(a, b):
+    A, B = _keys(a), _keys(b)
+    # relative: complex solutions far from real ones have entries of size 1e2 and more
+    scale = np.maximum(1.0, np.abs(A).max(axis=1))
+    d = np.abs(A[:, None, :] - B[None, :, :]).max(axis=2) / scale[:, None]
+    return len(A) == len(B) and np.all(d.min(axis=1) < 1e-9) and np.all(d.min(axis=0) < 1e-9)
+
+
+def test_data_homotopy_coefficients_are_exact(rng):
+    p = REGISTRY["1PPP+2PPL+4PLL"]
+    c0 = [(k, tuple(complex_normal(rng, 3) for _ in range(3))) for k in p.kinds]
+    c1 = [(k, tuple(complex_normal(rng, 3) for _ in range(3))) for k in p.kinds]
+    g = np.exp(0.7j)
+    C = data_rows_polynomial(p.randomizer(), c0, c1, g)
+    for s in (0.0, 0.3, 1.0):
+        rows = np.vstack([constraint_rows(k, tuple((1 - s) * g * a + s * b for a, b in zip(v0, v1)))
+                          for (k, v0), (_, v1) in zip(c0, c1)])
+        L = sum(s**i * C[i] for i in range(4))
+        assert np.allclose(L, p.randomizer() @ rows, atol=1e-12 * np.abs(L).max())
+
+
+@pytest.mark.parametrize("name", SMALL[:2])
+def test_stored_start_system_verifies(name):
+    ss = load_start_system(name)
+    assert ss is not None, f"start system {name} not built"
+    out = verify_start_system(ss, threads=2)
+    assert out["ok"], out
+    assert out["degree"] == REGISTRY[name].degree
+    assert out["new_solutions"] == 0
+
+
+@pytest.mark.parametrize("name", SMALL)
+def test_optimal_matches_witness_and_finds_the_truth(rng, name):
+    p = REGISTRY[name]
+    scene = synthetic_scene(rng)
+    corr = [scene.correspondence(k, rng) for k in p.kinds]
+    opt = solve_canonical(p, corr, seed=3, method="auto")
+    wit = solve_canonical(p, corr, seed=3, method="witness")
+    assert opt.stats["method"] == "optimal" and opt.stats["paths"] == p.degree
+    assert opt.status == "complete" and opt.n_solutions == p.degree
+    assert _same_set(opt, wit)
+    assert opt.versions["start_system"] == load_start_system(name).version
+    t = np.concatenate([scene.B[:, 3], scene.C[:, 3]])
+    t /= np.linalg.norm(t)
+    best = min(max(np.abs(s.R2 - scene.B[:, :3]).max(), np.abs(s.R3 - scene.C[:, :3]).max(),
+                   min(np.abs(np.concatenate([s.t2, s.t3]) - t).max(),
+                       np.abs(np.concatenate([s.t2, s.t3]) + t).max()))
+               for s in opt.solutions if s.real)
+    assert best < 1e-8
+
+
+def test_relabelled_input_uses_the_canonical_start_system(rng):
+    p = REGISTRY["1PPP+4PPL"]
+    scene = synthetic_scene(rng)
+    canon = [scene.correspondence(k, rng) for k in p.kinds]
+    perm = (0, 2, 1)  # user views B and C swapped: 1PPP+4PLP
+    user = [{"type": "".join(k[perm[u]] for u in range(3)),
+             "views": [list(map(float, v[perm[u]])) for u in range(3)]} for k, v in canon]
+    out = solve({"correspondences": user}).to_json()
+    assert out["input_problem"] == "1PPP+4PLP" and out["problem"] == "1PPP+4PPL"
+    assert out["stats"]["method"] == "optimal" and out["status"] == "complete"
+
+
+def test_lost_start_solution_falls_back_to_the_witness_method(rng, monkeypatch):
+    ss = load_start_system("3PPP+1LLL")
+    crippled = dataclasses.replace(ss, points=ss.points[:-3])  # 3 solutions "lost"
+    monkeypatch.setattr(start_systems, "load_start_system", lambda name, *a: crippled)
+    p = REGISTRY["3PPP+1LLL"]
+    scene = synthetic_scene(rng)
+    corr = [scene.correspondence(k, rng) for k in p.kinds]
+    res = solve_canonical(p, corr, seed=1, method="auto")
+    assert res.stats["method"] == "optimal+witness"
+    assert res.stats["optimal_found"] == p.degree - 3
+    assert res.status == "complete" and res.n_solutions == p.degree
+
+
+def test_optimal_is_refused_without_a_start_system(monkeypatch):
+    monkeypatch.setattr(start_systems, "load_start_system", lambda name, *a: None)
+    x = [0.1, 0.2, 1.0]
+    payload = {"correspondences": [{"type": "PPP", "views": [x, x, x]}] * 1,
+               "options": {"method": "optimal"}}
+    payload["correspondences"] = payload["correspondences"] + [
+        {"type": "PPL", "views": [[0.1 * i, 0.3, 1.0], [0.2, 0.1 * i, 1.0], [1.0, 0.5, i]]}
+        for i in range(1, 5)]
+    with pytest.raises(InputError) as e:
+        solve(payload)
+    assert e.value.errors[0]["loc"] == "options.method"
