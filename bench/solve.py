@@ -70,7 +70,7 @@ def _solution_keys(res):
                      for s in res.solutions])
 
 
-def same_set(a, b, tol=1e-8):
+def same_set(a, b, tol=1e-7):
     """The two results hold the same configurations (up to order), relative to the
     size of each configuration (complex ones far from real reach entries of 1e2+)."""
     if a.n_solutions != b.n_solutions:

@@ -32,11 +32,15 @@ from .tracker import (
     gamma_homotopy,
     random_gamma,
     refine,
+    rows_condition,
     track,
 )
 
 TIGHT_TOL = 1e-10  # true solutions sit near 1e-14; spurious near-solutions at 1e-9..1e-7
 L_SPECIAL_TOL = 1e-6  # stacked-row residual of an endpoint in L_special (incl. singular)
+EXACT_ROWS_TOL = 1e-12  # backward error of a solution on all rows after refinement...
+EXACT_ROWS_EPS = 1e-14  # ...or ε·κ(rows) for an ill-conditioned one
+ROWS_KAPPA_MAX = 1e12  # κ(rows) above this: not isolated (rank-deficient rows Jacobian)
 PHYSICAL_TOL = 1e-6  # |q·q| / |q|² below this: non-physical (isotropic quaternion)
 REAL_TOL = 1e-8  # max |imaginary part| of normalised R2, R3, t for a real solution
 DISTINCT_TOL = 1e-6  # relative tolerance between normalised configurations
@@ -438,6 +442,19 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
                      path_status=r.counts(), retried_paths=int(r.retried))
         sols, stages, timed_out, failed = _solutions_from_endpoints(
             ws.system, rows, corr, r, stats)
+        if len(sols) < problem.degree and not timed_out:
+            # a solution lost to this γ (a near-collision of paths): one more witness
+            # run with another γ, solution sets merged (each solution is certified)
+            P, Q = gamma_homotopy(ws.L, target, random_gamma(rng))
+            r2 = track(ws.system, P, Q, ws.points, options, threads=threads,
+                       deadline=deadline)
+            more, _, timed_out, failed2 = _solutions_from_endpoints(
+                ws.system, rows, corr, r2, stats)
+            sols = _merge_solutions(sols, more)
+            stages["distinct"] = len(sols)
+            failed = min(failed, failed2)
+            stats["paths"] += int(ws.degree)
+            stats["witness_runs"] = 2
         stats["failed_paths"] = failed
 
     _finish_solutions(sols, corr)
@@ -461,6 +478,21 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
                        stats=stats, **base)
 
 
+def _solution_keys(sols):
+    return np.array([np.concatenate([s.R2.ravel(), s.R3.ravel(), s.t2, s.t3]) for s in sols])
+
+
+def _merge_solutions(a, b):
+    """a plus the solutions of b that are not in a (same DISTINCT_TOL as the filter)."""
+    if not b:
+        return a
+    ps = PointSet(24, DISTINCT_TOL)
+    if a:
+        ps.add(_solution_keys(a))
+    new = ps.add_mask(_solution_keys(b))
+    return a + [s for s, k in zip(b, new) if k]
+
+
 def _solutions_from_endpoints(system, rows, corr, r, stats):
     """Filters of DESIGN §6 on a TrackResult: (solutions, stages, #timed out, #failed)."""
     reached = np.isin(r.codes, (Code.SUCCESS, Code.SINGULAR_ENDPOINT, Code.ACCURACY_LIMIT))
@@ -472,24 +504,26 @@ def _solutions_from_endpoints(system, rows, corr, r, stats):
     stages = _empty_stages()
     stages["endpoints"] = int(len(X))
 
-    # 1. in L_special: every stacked row, relative to the sizes of row and tensor
-    phi = system.features(X)
-    rn = np.linalg.norm(rows, axis=1)
-    res_rows = np.abs(phi @ rows.T) / (rn[None, :] * np.linalg.norm(phi, axis=1)[:, None])
-    keep = res_rows.max(axis=1) <= L_SPECIAL_TOL
-    X, cond, path = X[keep], cond[keep], path[keep]
-    stages["in_L_special"] = int(len(X))
-    # Gauss–Newton on all stacked rows: isolated exact solutions sharpen to ~1e-16,
-    # spurious near-solutions (singular, on other components) do not
-    X, _ = refine(system, rows, X)
-
-    # 2. physical: neither quaternion isotropic
+    # stage counts classify the tracked endpoints as the paper does (Example 24)
     def iso(q):
         return np.abs(np.einsum("ij,ij->i", q, q)) / np.einsum("ij,ij->i", q, q.conj()).real
 
-    keep = (iso(X[:, 0:4]) > PHYSICAL_TOL) & (iso(X[:, 4:8]) > PHYSICAL_TOL)
-    X, cond, path = X[keep], cond[keep], path[keep]
-    stages["physical"] = int(len(X))
+    def physical(Y):
+        return (iso(Y[:, 0:4]) > PHYSICAL_TOL) & (iso(Y[:, 4:8]) > PHYSICAL_TOL)
+
+    phi = system.features(X)
+    rn = np.linalg.norm(rows, axis=1)
+    res_rows = np.abs(phi @ rows.T) / (rn[None, :] * np.linalg.norm(phi, axis=1)[:, None])
+    in_special = res_rows.max(axis=1) <= L_SPECIAL_TOL
+    stages["in_L_special"] = int(in_special.sum())
+    stages["physical"] = int((in_special & physical(X)).sum())
+
+    # candidates: Gauss–Newton on all stacked rows first (a singular or roughly
+    # polished endpoint can be 1e-5 off); exact isolated solutions sharpen to a
+    # backward error ~1e-16, spurious near-solutions do not
+    X, rr = refine(system, rows, X, iters=4)
+    keep = (rr <= L_SPECIAL_TOL) & physical(X)
+    X, cond, path, rr = X[keep], cond[keep], path[keep], rr[keep]
 
     # 3. tight Theorem 8 checks on the normalised configurations
     if len(X):
@@ -497,10 +531,17 @@ def _solutions_from_endpoints(system, rows, corr, r, stats):
         res = tight_residuals(corr, R2s, R3s, ts)
     else:
         res = np.zeros(0)
-    # a solution is an isolated regular point of the square system: spurious
-    # near-solutions (tight residual 1e-13..1e-11 even after refinement, on excess
-    # components of L_special when #PPP > 0) all had condition numbers ≥ 1e12
+    # a solution is an isolated regular point that solves every row exactly: spurious
+    # near-solutions (tight residual 1e-13..1e-10 even after refinement) either sit at
+    # singular endpoints (condition ≥ 1e12 seen) or keep a row residual ≥ 1e-12
     ok = (res <= TIGHT_TOL) & (cond <= SOLUTION_COND_MAX)
+    # isolated and exact: the rows Jacobian has full rank (κ ≤ 1e12; points of excess
+    # components reach 1e15+) and the row backward error reached what κ allows (ε·κ);
+    # a near-solution stalls far above it at a well-conditioned point
+    cand = np.flatnonzero(ok)
+    kappa = rows_condition(system, rows, X[cand])
+    ok[cand] = (rr[cand] <= np.maximum(EXACT_ROWS_TOL, EXACT_ROWS_EPS * kappa)) & (
+        kappa <= ROWS_KAPPA_MAX)
     stats["singular_near_solutions"] = int(np.sum((res <= TIGHT_TOL) & ~ok))
     sols = [Solution(R2s[i], R3s[i], ts[i, :3], ts[i, 3:], _is_real(R2s[i], R3s[i], ts[i]),
                      float(res[i]), x=X[i], path=int(path[i])) for i in np.flatnonzero(ok)]
@@ -508,8 +549,7 @@ def _solutions_from_endpoints(system, rows, corr, r, stats):
 
     # 4. distinct (modulo the translation sign, fixed in normal_form)
     if sols:
-        keys = np.array([np.concatenate([s.R2.ravel(), s.R3.ravel(), s.t2, s.t3])
-                         for s in sols])
+        keys = _solution_keys(sols)
         keep = PointSet(keys.shape[1], DISTINCT_TOL).add_mask(keys)
         sols = [s for s, k in zip(sols, keep) if k]
     stages["distinct"] = len(sols)

@@ -73,6 +73,7 @@ class StartSystem:
     seed: int
     code_version: str
     certificate: dict
+    stored_version: str | None = None  # hash of the file's arrays, set by load
 
     @property
     def problem(self):
@@ -91,8 +92,12 @@ class StartSystem:
 
     @property
     def version(self):
+        """Content hash of what is stored (points as complex64, as in the file)."""
+        if self.stored_version:
+            return self.stored_version
         h = hashlib.sha256()
-        for a in (self.data, self.points, self.alpha, self.beta, self.gamma):
+        for a in (self.data, self.points.astype(np.complex64), self.alpha, self.beta,
+                  self.gamma):
             h.update(np.ascontiguousarray(a).tobytes())
         return f"{FORMAT_VERSION}-{h.hexdigest()[:12]}"
 
@@ -130,10 +135,13 @@ def _load(path):
         ss = StartSystem(meta["name"], f["data"], f["points"].astype(np.complex128),
                          f["alpha"], f["beta"], f["gamma"], int(meta["seed"]),
                          meta["code_version"], meta["certificate"])
+    ss.stored_version = ss.version  # before polishing changes the points' low bits
     rows = np.vstack([constraint_rows(k, v) for k, v in ss.correspondences()])
-    ss.points, res = refine(ss.system, rows, ss.points, iters=3)
-    if not np.all(res < 1e-12):
-        raise ValueError(f"{path}: {int(np.sum(res >= 1e-12))} start points do not polish")
+    ss.points, res = refine(ss.system, rows, ss.points, iters=4)
+    # a sanity check that points and data belong together (the certificate was made
+    # at build time); ill-conditioned solutions polish to ~1e-12 only
+    if not np.all(res < 1e-10):
+        raise ValueError(f"{path}: {int(np.sum(res >= 1e-10))} start points do not polish")
     return ss
 
 

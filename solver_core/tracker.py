@@ -802,3 +802,44 @@ def refine(system, rows, X, iters=3):
                        ch.fold_coef, ch.pivots, ch.pivot_offset,
                        np.ascontiguousarray(rows, np.complex128), X, iters, res)
     return X, res
+
+
+
+@njit(cache=True, nogil=True)
+def _chart_jacobians(kind, E, red, pivot_of, fold_coef, Rows, X, out):
+    """out[p] ← ∂(Rows·Φ)/∂u at X[p] on the chart, each row scaled by Σ_e |R_re Φ_e|."""
+    k, nf = Rows.shape
+    n = X.shape[1]
+    phi = np.zeros(nf, np.complex128)
+    F = np.zeros(k, np.complex128)
+    Jx = np.zeros((k, n), np.complex128)
+    work = np.zeros(27 * 14 + 200 + nf * n, np.complex128)
+    for p in range(X.shape[0]):
+        residual_and_jacobian(kind, E, Rows, X[p], phi, F, Jx, work)
+        fold_jacobian(Jx, red, pivot_of, fold_coef, out[p])
+        for r in range(k):
+            den = 0.0
+            for e in range(nf):
+                den += abs(Rows[r, e] * phi[e])
+            if den > 0:
+                for c in range(out.shape[2]):
+                    out[p, r, c] /= den
+
+
+def rows_condition(system, rows, X):
+    """Condition of each point as a solution of all stacked rows (overdetermined):
+    σ_max/σ_min of the row-scaled chart Jacobian, times max(1, |x|).
+
+    The backward error a refined exact solution can reach is about ε times this.
+    """
+    X = np.atleast_2d(np.asarray(X, np.complex128))
+    if len(X) == 0:
+        return np.zeros(0)
+    ch = system.chart
+    J = np.zeros((len(X), rows.shape[0], ch.d), np.complex128)
+    _chart_jacobians(system.kind, system.exponents, ch.red_index, ch.pivot_of, ch.fold_coef,
+                     np.ascontiguousarray(rows, np.complex128), X, J)
+    sv = np.linalg.svd(J, compute_uv=False)
+    with np.errstate(divide="ignore"):
+        kappa = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
+    return kappa * np.maximum(1.0, np.abs(X).max(axis=1))

@@ -30,7 +30,8 @@ def _same_set(a, b):
     # relative: complex solutions far from real ones have entries of size 1e2 and more
     scale = np.maximum(1.0, np.abs(A).max(axis=1))
     d = np.abs(A[:, None, :] - B[None, :, :]).max(axis=2) / scale[:, None]
-    return len(A) == len(B) and np.all(d.min(axis=1) < 1e-9) and np.all(d.min(axis=0) < 1e-9)
+    # ill-conditioned solutions (κ ~ 1e7) agree to ~1e-9 only; distinct ones differ by ≫ 1e-6
+    return len(A) == len(B) and np.all(d.min(axis=1) < 1e-7) and np.all(d.min(axis=0) < 1e-7)
 
 
 def test_data_homotopy_coefficients_are_exact(rng):
@@ -112,3 +113,12 @@ def test_optimal_is_refused_without_a_start_system(monkeypatch):
     with pytest.raises(InputError) as e:
         solve(payload)
     assert e.value.errors[0]["loc"] == "options.method"
+
+
+def test_every_stored_start_system_loads_with_the_paper_degree():
+    names = start_systems.available()
+    assert len(names) >= 4
+    for name in names:
+        ss = load_start_system(name)
+        assert ss.degree == REGISTRY[name].degree, name
+        assert ss.certificate["new_solutions"] == 0 and ss.certificate["loops"] >= 1

@@ -276,6 +276,3 @@ def test_bad_input_names_the_element():
         solve({"correspondences": [{"type": "PPP", "views": [[1, 2, 3], [0, 0, 0], [1, 1]]}]})
     locs = [err["loc"] for err in e.value.errors]
     assert "correspondences[0].views[1]" in locs
-    with pytest.raises(InputError) as e:
-        solve((EXAMPLES / "example5.json").read_text(), method="optimal")
-    assert e.value.errors[0]["loc"] == "options.method"
