@@ -32,15 +32,11 @@ from .tracker import (
     gamma_homotopy,
     random_gamma,
     refine,
-    rows_condition,
     track,
 )
 
 TIGHT_TOL = 1e-10  # true solutions sit near 1e-14; spurious near-solutions at 1e-9..1e-7
 L_SPECIAL_TOL = 1e-6  # stacked-row residual of an endpoint in L_special (incl. singular)
-EXACT_ROWS_TOL = 1e-12  # backward error of a solution on all rows after refinement...
-EXACT_ROWS_EPS = 1e-14  # ...or ε·κ(rows) for an ill-conditioned one
-ROWS_KAPPA_MAX = 1e12  # κ(rows) above this: not isolated (rank-deficient rows Jacobian)
 PHYSICAL_TOL = 1e-6  # |q·q| / |q|² below this: non-physical (isotropic quaternion)
 REAL_TOL = 1e-8  # max |imaginary part| of normalised R2, R3, t for a real solution
 DISTINCT_TOL = 1e-6  # relative tolerance between normalised configurations
@@ -504,26 +500,23 @@ def _solutions_from_endpoints(system, rows, corr, r, stats):
     stages = _empty_stages()
     stages["endpoints"] = int(len(X))
 
-    # stage counts classify the tracked endpoints as the paper does (Example 24)
-    def iso(q):
-        return np.abs(np.einsum("ij,ij->i", q, q)) / np.einsum("ij,ij->i", q, q.conj()).real
-
-    def physical(Y):
-        return (iso(Y[:, 0:4]) > PHYSICAL_TOL) & (iso(Y[:, 4:8]) > PHYSICAL_TOL)
-
+    # 1. in L_special: every stacked row, relative to the sizes of row and tensor
     phi = system.features(X)
     rn = np.linalg.norm(rows, axis=1)
     res_rows = np.abs(phi @ rows.T) / (rn[None, :] * np.linalg.norm(phi, axis=1)[:, None])
-    in_special = res_rows.max(axis=1) <= L_SPECIAL_TOL
-    stages["in_L_special"] = int(in_special.sum())
-    stages["physical"] = int((in_special & physical(X)).sum())
+    keep = res_rows.max(axis=1) <= L_SPECIAL_TOL
+    X, cond, path = X[keep], cond[keep], path[keep]
+    stages["in_L_special"] = int(len(X))
+    # Gauss–Newton on all stacked rows: isolated exact solutions sharpen to ~1e-16
+    X, _ = refine(system, rows, X, iters=4)
 
-    # candidates: Gauss–Newton on all stacked rows first (a singular or roughly
-    # polished endpoint can be 1e-5 off); exact isolated solutions sharpen to a
-    # backward error ~1e-16, spurious near-solutions do not
-    X, rr = refine(system, rows, X, iters=4)
-    keep = (rr <= L_SPECIAL_TOL) & physical(X)
-    X, cond, path, rr = X[keep], cond[keep], path[keep], rr[keep]
+    # 2. physical: neither quaternion isotropic
+    def iso(q):
+        return np.abs(np.einsum("ij,ij->i", q, q)) / np.einsum("ij,ij->i", q, q.conj()).real
+
+    keep = (iso(X[:, 0:4]) > PHYSICAL_TOL) & (iso(X[:, 4:8]) > PHYSICAL_TOL)
+    X, cond, path = X[keep], cond[keep], path[keep]
+    stages["physical"] = int(len(X))
 
     # 3. tight Theorem 8 checks on the normalised configurations
     if len(X):
@@ -531,17 +524,10 @@ def _solutions_from_endpoints(system, rows, corr, r, stats):
         res = tight_residuals(corr, R2s, R3s, ts)
     else:
         res = np.zeros(0)
-    # a solution is an isolated regular point that solves every row exactly: spurious
-    # near-solutions (tight residual 1e-13..1e-10 even after refinement) either sit at
-    # singular endpoints (condition ≥ 1e12 seen) or keep a row residual ≥ 1e-12
+    # a solution is a regular endpoint: spurious near-solutions (tight residual
+    # 1e-13..1e-11 even after refinement, on excess components of L_special when
+    # #PPP > 0) all sat at singular endpoints (condition ≥ 1e12)
     ok = (res <= TIGHT_TOL) & (cond <= SOLUTION_COND_MAX)
-    # isolated and exact: the rows Jacobian has full rank (κ ≤ 1e12; points of excess
-    # components reach 1e15+) and the row backward error reached what κ allows (ε·κ);
-    # a near-solution stalls far above it at a well-conditioned point
-    cand = np.flatnonzero(ok)
-    kappa = rows_condition(system, rows, X[cand])
-    ok[cand] = (rr[cand] <= np.maximum(EXACT_ROWS_TOL, EXACT_ROWS_EPS * kappa)) & (
-        kappa <= ROWS_KAPPA_MAX)
     stats["singular_near_solutions"] = int(np.sum((res <= TIGHT_TOL) & ~ok))
     sols = [Solution(R2s[i], R3s[i], ts[i, :3], ts[i, 3:], _is_real(R2s[i], R3s[i], ts[i]),
                      float(res[i]), x=X[i], path=int(path[i])) for i in np.flatnonzero(ok)]
