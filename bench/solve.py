@@ -204,8 +204,10 @@ def main():
             for line in f:
                 r = json.loads(line)
                 done[r["problem"]] = r
-    names = args.problems or [p.name for p in PROBLEMS]
-    if not (args.markdown and args.problems is None and done):
+    # --markdown alone only summarises what --out already holds
+    summarise_only = args.markdown and args.problems is None and done
+    names = [] if summarise_only else (args.problems or [p.name for p in PROBLEMS])
+    if names:
         for name in names:
             if args.resume and name in done:
                 continue

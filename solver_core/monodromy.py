@@ -47,19 +47,11 @@ class PointSet:
         self.tol = tol
         self.points = np.zeros((0, n), np.complex128)
         self._tree = None
-        self._pending = []
 
     def __len__(self):
-        return len(self.points) + len(self._pending)
-
-    def _flush(self):
-        if self._pending:
-            self.points = np.vstack([self.points] + self._pending)
-            self._pending = []
-            self._tree = None
+        return len(self.points)
 
     def _tree_of(self):
-        self._flush()
         if self._tree is None and len(self.points):
             self._tree = cKDTree(np.hstack([self.points.real, self.points.imag]))
         return self._tree
@@ -89,10 +81,9 @@ class PointSet:
             for a, hits in enumerate(sub.query_ball_point(Y[idx], r[idx], p=np.inf)):
                 if keep[idx[a]] and any(b < a and keep[idx[b]] for b in hits):
                     keep[idx[a]] = False
-        new = X[keep]
-        if len(new):
-            self._pending.append(new)
-            self._flush()
+        if keep.any():
+            self.points = np.vstack([self.points, X[keep]])
+            self._tree = None
         return keep
 
 
