@@ -130,6 +130,9 @@ def _starts_verify(args):
 def build_parser():
     p = argparse.ArgumentParser(prog="trifocal", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
+    sub.add_parser("serve", add_help=False,
+                   help="the HTTP API and workers (embedded Redis without REDIS_URL); "
+                        "trifocal serve --help")
     w = sub.add_parser("witness", help="the pseudo-witness set of the calibrated trifocal variety")
     wsub = w.add_subparsers(dest="action", required=True)
     b = wsub.add_parser("build", help="compute it by monodromy, certify by the trace test")
@@ -180,6 +183,11 @@ def build_parser():
 
 
 def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["serve"]:  # the service has its own parser (service/serve.py)
+        from service.serve import main as serve_main
+
+        return serve_main(argv[1:])
     args = build_parser().parse_args(argv)
     if args.command == "witness" and getattr(args, "seed", 0) is None:
         from .witness_set import DEFAULT_SEED

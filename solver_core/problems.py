@@ -15,6 +15,7 @@ import re
 import zlib
 from collections import Counter
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -320,3 +321,18 @@ def relabel(kinds) -> Relabelling:
     if p is None or sum(weights) != len(kinds):  # pragma: no cover - impossible, see DESIGN §1
         raise ProblemError(f"internal: relabelled weights {weights} are not one of the 66 problems")
     return Relabelling((r, u, v), tuple(canon), p, input_problem_name(kinds))
+
+
+# Stored start systems of the optimal solvers (built by `trifocal starts build`). Here,
+# not in start_systems.py, so that the service can list them without importing numba.
+START_SYSTEM_DIR = Path(__file__).parent / "data" / "start_systems"
+
+
+def start_system_path(name: str, directory=START_SYSTEM_DIR) -> Path:
+    """Where the start system of the problem `name` is stored."""
+    return Path(directory) / f"{name}.npz"
+
+
+def has_start_system(name: str, directory=START_SYSTEM_DIR) -> bool:
+    """Whether the optimal method can solve problem `name` (its start system is stored)."""
+    return start_system_path(name, directory).exists()

@@ -25,17 +25,17 @@ import numpy as np
 from . import __version__
 from .geometry import constraint_rows
 from .monodromy import PointSet, complex_normal
-from .problems import PROBLEMS, REGISTRY
+from .problems import PROBLEMS, REGISTRY, START_SYSTEM_DIR, start_system_path
 from .system import trifocal_system
 from .tracker import CONSERVATIVE, DATA, Code, refine, track_polynomial
 
 FORMAT_VERSION = 1
-DEFAULT_DIR = Path(__file__).parent / "data" / "start_systems"
+DEFAULT_DIR = START_SYSTEM_DIR
 MONODROMY_LOOPS = 2
 
 
 def _file(name, directory=DEFAULT_DIR):
-    return Path(directory) / f"{name}.npz"
+    return start_system_path(name, directory)
 
 
 def data_rows_polynomial(randomizer, corr0, corr1, gamma):

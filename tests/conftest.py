@@ -1,4 +1,10 @@
+import os
+import uuid
 import zlib
+
+# rq reads its key prefix once, at import: one prefix per test session, so that tests
+# only ever create (and clean up) keys of their own, on whatever Redis REDIS_URL names.
+os.environ.setdefault("RQ_KEY_PREFIX", f"rqtest-{uuid.uuid4().hex[:8]}")
 
 import numpy as np
 import pytest

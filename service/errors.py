@@ -1,0 +1,116 @@
+"""RFC 9457 problem details for every error the API returns (application/problem+json).
+
+No handler ever puts a traceback, an internal path or a Redis address in a response.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from redis.exceptions import RedisError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from solver_core.payload import InputError
+
+from .store import QueueFull
+
+log = logging.getLogger("trifocal.service")
+
+PROBLEM_JSON = "application/problem+json"
+_TITLES = {400: "Bad request", 401: "Unauthorized", 404: "Not found", 405: "Method not allowed",
+           409: "Conflict", 413: "Request body too large", 415: "Unsupported media type",
+           422: "Invalid input", 429: "Too many queued jobs", 500: "Internal error",
+           503: "Service unavailable"}
+
+
+class ApiError(Exception):
+    def __init__(self, status: int, detail: str, headers: dict | None = None,
+                 errors: list | None = None):
+        self.status, self.detail, self.headers, self.errors = status, detail, headers, errors
+
+
+def problem(status: int, detail: str | None, request: Request | None = None,
+            errors: list | None = None, headers: dict | None = None) -> JSONResponse:
+    body = {"type": "about:blank", "title": _TITLES.get(status, "Error"), "status": status,
+            "detail": detail}
+    if request is not None:
+        body["instance"] = request.url.path
+    if errors:
+        body["errors"] = errors
+    return JSONResponse(body, status_code=status, media_type=PROBLEM_JSON, headers=headers)
+
+
+def loc_text(loc) -> str:
+    """("body", "correspondences", 3, "views", 2) → "correspondences[3].views[2]"."""
+    out = ""
+    for part in loc:
+        if part == "body" and not out:
+            continue
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in ("function-after", "function-before") or "[" in str(part):
+            continue  # pydantic's validator / union-member tags, not fields
+        else:
+            out += f".{part}" if out else str(part)
+    return out or "body"
+
+
+def _pydantic_errors(exc: RequestValidationError) -> list[dict]:
+    errs = []
+    for e in exc.errors():
+        loc = [p for p in e.get("loc", ()) if not (isinstance(p, str) and p in (
+            "float", "int", "list[float]", "constrained-float", "nullable"))]
+        msg = e.get("msg", "invalid")
+        if e.get("type") == "json_invalid":  # loc is ("body", character position)
+            pos = loc[-1] if loc and isinstance(loc[-1], int) else None
+            msg = "invalid JSON: " + str(e.get("ctx", {}).get("error", "cannot decode"))
+            msg += f" (at character {pos})" if pos is not None else ""
+            loc = ["body"]
+        errs.append({"loc": loc_text(loc), "msg": msg})
+    # a union (value | null) reports each member; keep one message per element
+    seen, unique = set(), []
+    for e in errs:
+        if (e["loc"], e["msg"]) not in seen:
+            seen.add((e["loc"], e["msg"]))
+            unique.append(e)
+    return unique
+
+
+def install(app: FastAPI):
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError):
+        errs = _pydantic_errors(exc)
+        detail = "; ".join(f"{e['loc']}: {e['msg']}" for e in errs[:5])
+        return problem(422, detail, request, errs)
+
+    @app.exception_handler(InputError)
+    async def _input(request: Request, exc: InputError):
+        detail = "; ".join(f"{e['loc']}: {e['msg']}" for e in exc.errors[:5])
+        return problem(422, detail, request, exc.errors)
+
+    @app.exception_handler(ApiError)
+    async def _api(request: Request, exc: ApiError):
+        return problem(exc.status, exc.detail, request, exc.errors, exc.headers)
+
+    @app.exception_handler(QueueFull)
+    async def _full(request: Request, exc: QueueFull):
+        return problem(429, "the queue is full; retry later", request,
+                       headers={"Retry-After": "30"})
+
+    @app.exception_handler(RedisError)
+    async def _redis(request: Request, exc: RedisError):
+        log.warning("redis unavailable: %s", exc)
+        return problem(503, "the job store (Redis) is unavailable; retry later", request,
+                       headers={"Retry-After": "5"})
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException):
+        return problem(exc.status_code, str(exc.detail), request, headers=exc.headers)
+
+    @app.exception_handler(Exception)
+    async def _internal(request: Request, exc: Exception):
+        log.exception("unhandled error on %s", request.url.path)
+        return problem(500, "internal error; it has been logged", request)

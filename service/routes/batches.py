@@ -1,0 +1,82 @@
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Response
+
+from ..deps import ScopeDep, SettingsDep, StoreDep
+from ..errors import ApiError
+from ..schemas import BatchCreate, BatchPublic, BatchResults
+from .jobs import _errors, filtered, validate
+
+router = APIRouter(prefix="/v1/batches", tags=["batches"])
+
+
+def _get(store, bid, scope):
+    b = store.batch(bid, scope)
+    if b is None:
+        raise ApiError(404, f"no batch {bid[:64]!r} (unknown, expired, or not yours)")
+    return b
+
+
+@router.post("", operation_id="create_batch", status_code=202, response_model=BatchPublic,
+             responses=_errors(401, 413, 422, 429, 503))
+def create_batch(body: BatchCreate, store: StoreDep, settings: SettingsDep, scope: ScopeDep,
+                 response: Response):
+    """Queue many instances; job ids come back in input order. Identical items share
+    one job (and reuse earlier identical jobs)."""
+    if len(body.items) > settings.max_batch_items:
+        raise ApiError(422, f"items: {len(body.items)} instances; this server accepts at "
+                            f"most {settings.max_batch_items} per batch",
+                       errors=[{"loc": "items", "msg": f"at most {settings.max_batch_items}"}])
+    items = [validate(it, settings, f"items[{i}].") for i, it in enumerate(body.items)]
+    bid, jobs = store.create_batch(items, scope)
+    response.headers["Location"] = f"/v1/batches/{bid}"
+    b = store.batch(bid, scope)
+    counts = store.batch_counts(bid, scope)
+    return {**b, "counts": counts, "job_ids": [j for j, _ in jobs]}
+
+
+@router.get("/{batch_id}", operation_id="get_batch", response_model=BatchPublic,
+            responses=_errors(401, 404, 503))
+def get_batch(batch_id: str, store: StoreDep, scope: ScopeDep,
+              job_ids: Annotated[bool, Query(description="list the job ids")] = False):
+    """Counts of the batch's jobs per status."""
+    b = _get(store, batch_id, scope)
+    out = {**b, "counts": store.batch_counts(batch_id, scope)}
+    if job_ids:
+        out["job_ids"] = store.batch_job_ids(batch_id)
+    return out
+
+
+@router.get("/{batch_id}/results", operation_id="get_batch_results",
+            response_model=BatchResults, responses=_errors(401, 404, 422, 503))
+def get_batch_results(batch_id: str, store: StoreDep, scope: ScopeDep,
+                      cursor: Annotated[int, Query(ge=0)] = 0,
+                      limit: Annotated[int, Query(ge=1, le=200)] = 20,
+                      real_only: bool = False):
+    """Results in input order, a page at a time; unfinished items have result null."""
+    b = _get(store, batch_id, scope)
+    ids = store.batch_job_ids(batch_id, cursor, cursor + limit - 1)
+    items = []
+    for k, (jid, v) in enumerate(zip(ids, store.fetch_many(ids, scope))):
+        if v is None:
+            items.append({"index": cursor + k, "job_id": jid, "status": "failed",
+                          "error": "expired: the result is no longer stored"})
+            continue
+        items.append({"index": cursor + k, "job_id": jid, "status": v.status,
+                      "error": v.error, "result": filtered(store.result(v), real_only)})
+    nxt = cursor + limit if cursor + limit < b["size"] else None
+    return {"batch_id": batch_id, "items": items,
+            "next_cursor": None if nxt is None else str(nxt)}
+
+
+@router.delete("/{batch_id}", operation_id="cancel_batch", response_model=BatchPublic,
+               responses=_errors(401, 404, 503))
+def cancel_batch(batch_id: str, store: StoreDep, scope: ScopeDep):
+    """Cancel the batch's jobs that have not run yet (running ones finish)."""
+    b = _get(store, batch_id, scope)
+    ids = store.batch_job_ids(batch_id)
+    for i in range(0, len(ids), 500):
+        for v in store.fetch_many(ids[i:i + 500], scope):
+            if v is not None and v.status == "queued" and v.meta.get("batch") == batch_id:
+                store.cancel(v)
+    return {**b, "counts": store.batch_counts(batch_id, scope)}

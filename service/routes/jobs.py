@@ -1,0 +1,127 @@
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Response
+
+from solver_core.payload import InputError, parse_payload
+
+from ..deps import ScopeDep, SettingsDep, StoreDep
+from ..errors import ApiError
+from ..schemas import JobPublic, ProblemDetails, SolutionsPage, SolveRequest
+
+router = APIRouter(tags=["jobs"])
+
+ERRORS = {401: {"model": ProblemDetails}, 404: {"model": ProblemDetails},
+          422: {"model": ProblemDetails}, 429: {"model": ProblemDetails},
+          503: {"model": ProblemDetails}}
+PROBLEM = "application/problem+json"
+
+
+def _errors(*codes):
+    return {c: {"model": ProblemDetails, "content": {PROBLEM: {}}} for c in codes}
+
+
+def validate(body: SolveRequest, settings, loc: str = ""):
+    """(payload dict for the worker, Instance); InputError naming the element."""
+    payload = body.model_dump(exclude_none=True)
+    try:
+        inst = parse_payload(payload)
+    except InputError as e:
+        raise InputError([{"loc": loc + x["loc"], "msg": x["msg"]} for x in e.errors]) from None
+    if inst.time_limit_s > settings.max_time_limit_s:
+        raise InputError([{"loc": loc + "options.time_limit_s",
+                           "msg": f"out of range: this server allows at most "
+                                  f"{settings.max_time_limit_s:g} s"}])
+    return payload, inst
+
+
+def filtered(result: dict | None, real_only: bool) -> dict | None:
+    if result is None or not real_only:
+        return result
+    return {**result, "solutions": [s for s in result["solutions"] if s["real"]]}
+
+
+def _get(store, job_id, scope):
+    v = store.fetch(job_id, scope)
+    if v is None:
+        raise ApiError(404, f"no job {job_id[:64]!r} (unknown, expired, or not yours)")
+    return v
+
+
+@router.post("/v1/jobs", operation_id="create_job", status_code=202, response_model=JobPublic,
+             responses={200: {"model": JobPublic, "description": "an identical job exists"},
+                        **_errors(401, 413, 422, 429, 503)})
+def create_job(body: SolveRequest, store: StoreDep, settings: SettingsDep, scope: ScopeDep,
+               response: Response):
+    """Queue one instance. An identical earlier job (same data and options) that is
+    queued, running or finished is returned instead (200, `deduplicated: true`)."""
+    payload, inst = validate(body, settings)
+    [(job_id, dedup)] = store.submit_many([(payload, inst)], scope)
+    v = _get(store, job_id, scope)
+    response.headers["Location"] = f"/v1/jobs/{job_id}"
+    if dedup:
+        response.status_code = 200
+    return v.public(deduplicated=dedup)
+
+
+@router.get("/v1/jobs/{job_id}", operation_id="get_job", response_model=JobPublic,
+            responses=_errors(401, 404, 503))
+def get_job(job_id: str, store: StoreDep, scope: ScopeDep,
+            result: Annotated[bool, Query(description="include the result")] = True,
+            real_only: Annotated[bool, Query(description="only real solutions")] = False):
+    """Status, timestamps, attempts, progress; the result once finished (for large
+    results use real_only or /solutions)."""
+    v = _get(store, job_id, scope)
+    return v.public(result=filtered(store.result(v), real_only) if result else None)
+
+
+@router.delete("/v1/jobs/{job_id}", operation_id="cancel_job", response_model=JobPublic,
+               responses=_errors(401, 404, 409, 503))
+def cancel_job(job_id: str, store: StoreDep, scope: ScopeDep):
+    """Cancel a queued or running job (a running solve is stopped). Cancelling a
+    cancelled job is a no-op; a finished or failed one is a 409."""
+    v = _get(store, job_id, scope)
+    if v.status in ("finished", "failed"):
+        raise ApiError(409, f"job {job_id} has already ended ({v.status})")
+    store.cancel(v)
+    v = store.wait(job_id, scope, 2.0 if v.status == "running" else 0.0) or v
+    return v.public()
+
+
+@router.get("/v1/jobs/{job_id}/solutions", operation_id="list_solutions",
+            response_model=SolutionsPage, responses=_errors(401, 404, 409, 422, 503))
+def list_solutions(job_id: str, store: StoreDep, scope: ScopeDep,
+                   cursor: Annotated[int, Query(ge=0, description="from a previous page")] = 0,
+                   limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+                   real_only: bool = False):
+    """The solutions of a finished job, a page at a time (real ones first)."""
+    v = _get(store, job_id, scope)
+    res = filtered(store.result(v), real_only)
+    if res is None:
+        raise ApiError(409, f"job {job_id} has no result ({v.status})")
+    sols = res["solutions"]
+    page = sols[cursor:cursor + limit]
+    nxt = cursor + limit if cursor + limit < len(sols) else None
+    return {"job_id": job_id, "n_solutions": res["n_solutions"], "n_real": res["n_real"],
+            "solutions": page, "next_cursor": None if nxt is None else str(nxt)}
+
+
+@router.post("/v1/solve", operation_id="solve", response_model=JobPublic,
+             responses={202: {"model": JobPublic, "description": "not finished in time"},
+                        **_errors(401, 413, 422, 429, 503)})
+def solve(body: SolveRequest, store: StoreDep, settings: SettingsDep, scope: ScopeDep,
+          response: Response,
+          wait_s: Annotated[float | None, Query(ge=0, description="default 10 s")] = None,
+          real_only: bool = False):
+    """Queue one instance and wait for it up to wait_s: 200 with the result, or 202 with
+    the job to poll (as POST /v1/jobs)."""
+    payload, inst = validate(body, settings)
+    wait = settings.solve_wait_s if wait_s is None else min(wait_s, settings.max_solve_wait_s)
+    [(job_id, dedup)] = store.submit_many([(payload, inst)], scope)
+    response.headers["Location"] = f"/v1/jobs/{job_id}"
+    v = store.wait(job_id, scope, wait)
+    if v is None:
+        raise ApiError(404, f"job {job_id} expired")
+    if v.status in ("queued", "running"):
+        response.status_code = 202
+        return v.public(deduplicated=dedup)
+    return v.public(result=filtered(store.result(v), real_only), deduplicated=dedup)

@@ -1,0 +1,20 @@
+from fastapi import APIRouter
+
+from solver_core.geometry import KINDS
+from solver_core.problems import PROBLEMS, has_start_system
+
+from ..schemas import ProblemPublic
+
+router = APIRouter(prefix="/v1/problems", tags=["problems"])
+
+
+def _public(p) -> dict:
+    counts = {k: int(c) for k, c in zip(KINDS, p.weights) if c}
+    return {"name": p.name, "counts": counts, "degree": p.degree,
+            "optimal": has_start_system(p.name)}
+
+
+@router.get("", operation_id="list_problems", response_model=list[ProblemPublic])
+def list_problems():
+    """The 66 minimal problems (Theorem 6): counts per kind, degree, optimal solver."""
+    return [_public(p) for p in PROBLEMS]

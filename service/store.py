@@ -1,0 +1,311 @@
+"""Jobs and batches on Redis: rq jobs (JSON-serialised) plus the service's own keys.
+
+rq's job hash is the record of a job (status, timestamps, retries, meta, result); the
+service adds, under its key prefix:
+  {p}:dedup:{scope}:{key} → job id    identical submissions share one job
+  {p}:batch:{id}          → hash       created_at, size, scope
+  {p}:batch:{id}:jobs     → list       job ids in input order
+  {p}:metrics:*                        counters and the solve-time histogram (worker/)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import secrets
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+
+from redis import Redis
+from rq import Queue, Retry
+from rq.command import send_stop_job_command
+from rq.exceptions import InvalidJobOperation, NoSuchJobError
+from rq.job import Job, JobStatus
+from rq.serializers import JSONSerializer
+
+from .config import SOLVE_TASK, Settings
+
+# rq keeps running a job this long past its solver time limit before killing the horse:
+# the solver's own deadline ends it first; this only catches a hung process.
+JOB_TIMEOUT_MARGIN_S = 120
+
+_ID = re.compile(r"^[0-9a-f]{32}$")
+
+_QUEUED = {JobStatus.CREATED, JobStatus.QUEUED, JobStatus.DEFERRED, JobStatus.SCHEDULED,
+           JobStatus.READY_TO_ENQUEUE, JobStatus.RATE_LIMITED}
+_CANCELLED = {JobStatus.STOPPED, JobStatus.CANCELED}
+
+
+def new_id() -> str:
+    """128 random bits: job and batch ids are unguessable."""
+    return secrets.token_hex(16)
+
+
+def valid_id(s: str) -> bool:
+    return bool(_ID.match(s))
+
+
+def _iso(dt: datetime | None) -> str | None:
+    if dt is None:
+        return None
+    if dt.tzinfo is None:
+        dt = dt.replace(tzinfo=timezone.utc)
+    return dt.astimezone(timezone.utc).isoformat().replace("+00:00", "Z")
+
+
+def scope_of(api_key: str | None) -> str:
+    """The namespace of a caller's jobs: a hash of its API key ("public" without auth)."""
+    if not api_key:
+        return "public"
+    return hashlib.sha256(api_key.encode()).hexdigest()[:16]
+
+
+def dedup_key(instance) -> str:
+    """Identity of a solve: the normalised data and options (solver_core.payload's hash,
+    which covers method, real_only and time limit) plus an explicit seed."""
+    seed = "derived" if instance.seed_derived else str(instance.seed)
+    return hashlib.sha256(f"{instance.data_hash()}:{seed}".encode()).hexdigest()[:32]
+
+
+class QueueFull(Exception):
+    """More than Settings.max_queue jobs are waiting."""
+
+
+@dataclass
+class JobView:
+    """What the API reports of a job."""
+
+    id: str
+    status: str
+    meta: dict
+    created_at: str | None
+    started_at: str | None
+    ended_at: str | None
+    retries_left: int | None
+    error: str | None
+    job: Job
+
+    def public(self, result=None, deduplicated=False) -> dict:
+        m = self.meta
+        return {
+            "id": self.id, "status": self.status, "problem": m.get("problem", ""),
+            "input_problem": m.get("input_problem", ""), "created_at": self.created_at,
+            "started_at": self.started_at, "ended_at": self.ended_at,
+            "attempts": int(m.get("attempts", 0)), "retries_left": self.retries_left,
+            "progress": m.get("progress"), "deduplicated": deduplicated,
+            "batch_id": m.get("batch"), "error": self.error, "result": result,
+        }
+
+
+def _failure_reason(job: Job) -> str:
+    """Why rq failed a job, without tracebacks or paths (they stay in the worker log)."""
+    exc = job.exc_info or ""
+    attempts = int(job.meta.get("attempts", 0))
+    if "AbandonedJobError" in exc or "Work-horse terminated" in exc:
+        return f"the worker died while solving (attempts: {attempts}, no retries left)"
+    if "JobTimeoutException" in exc:
+        return "time limit: the worker killed the job after its time limit"
+    last = exc.strip().splitlines()[-1] if exc.strip() else ""
+    name = last.split(":", 1)[0].rsplit(".", 1)[-1] if last else "unknown"
+    return f"internal error in the solver ({name}); reported in the worker log"
+
+
+def public_status(job: Job) -> tuple[str, str | None]:
+    """(API status, failure reason) of an rq job."""
+    try:
+        s = job.get_status(refresh=False)
+    except InvalidJobOperation:
+        s = None
+    if s in _QUEUED:
+        return "queued", None
+    if s == JobStatus.STARTED:
+        return "running", None
+    if s == JobStatus.FINISHED:
+        err = job.meta.get("error")
+        return ("failed", err) if err else ("finished", None)
+    if s in _CANCELLED:
+        return "cancelled", None
+    if s == JobStatus.FAILED:
+        return "failed", _failure_reason(job)
+    return "queued", None
+
+
+class Store:
+    def __init__(self, redis: Redis, settings: Settings):
+        self.redis = redis
+        self.settings = settings
+        self.prefix = settings.key_prefix
+        self.queue = Queue(settings.queue, connection=redis, serializer=JSONSerializer)
+
+    # -- keys
+    def _dedup(self, scope, key):
+        return f"{self.prefix}:dedup:{scope}:{key}"
+
+    def _batch(self, bid):
+        return f"{self.prefix}:batch:{bid}"
+
+    # -- jobs
+    def fetch(self, job_id: str, scope: str) -> JobView | None:
+        """The job, or None if unknown, expired or owned by another scope."""
+        if not valid_id(job_id):
+            return None
+        try:
+            job = Job.fetch(job_id, connection=self.redis, serializer=JSONSerializer)
+        except NoSuchJobError:
+            return None
+        return self._view(job, scope)
+
+    def _view(self, job: Job | None, scope: str) -> JobView | None:
+        if job is None or job.meta.get("scope") != scope:
+            return None
+        status, err = public_status(job)
+        return JobView(job.id, status, job.meta, _iso(job.created_at), _iso(job.started_at),
+                       _iso(job.ended_at) if status in ("finished", "failed", "cancelled")
+                       else None, job.retries_left, err, job)
+
+    def fetch_many(self, ids: list[str], scope: str) -> list[JobView | None]:
+        jobs = Job.fetch_many(ids, connection=self.redis, serializer=JSONSerializer)
+        return [self._view(j, scope) for j in jobs]
+
+    def result(self, view: JobView) -> dict | None:
+        """The stored solve result of a finished (or time-limited) job."""
+        if view.status not in ("finished", "failed"):
+            return None
+        rv = view.job.return_value(refresh=True)
+        return rv.get("result") if isinstance(rv, dict) else None
+
+    def check_queue(self, adding: int = 1):
+        if self.queue.count + adding > self.settings.max_queue:
+            raise QueueFull()
+
+    def _reusable(self, ids: list[str | None], scope: str) -> list[JobView | None]:
+        """Existing jobs worth returning again: queued, running or finished."""
+        real = [i for i in ids if i]
+        views = dict(zip(real, self.fetch_many(real, scope))) if real else {}
+        out = []
+        for i in ids:
+            v = views.get(i) if i else None
+            out.append(v if v is not None and v.status in ("queued", "running", "finished")
+                       else None)
+        return out
+
+    def _job_data(self, job_id, payload, instance, scope, key, batch_id):
+        tl = float(instance.time_limit_s)
+        meta = {"scope": scope, "dedup": key, "problem": instance.problem.name,
+                "input_problem": instance.relabelling.input_problem, "batch": batch_id,
+                "attempts": 0, "progress": {"stage": "queued"}}
+        retry = Retry(max=self.settings.retries) if self.settings.retries else None
+        return Queue.prepare_data(
+            SOLVE_TASK, args=(payload,), timeout=int(tl) + JOB_TIMEOUT_MARGIN_S,
+            result_ttl=self.settings.result_ttl_s, failure_ttl=self.settings.result_ttl_s,
+            ttl=None, job_id=job_id, meta=meta, retry=retry,
+            description=f"solve {instance.problem.name}")
+
+    def submit_many(self, items: list[tuple[dict, object]], scope: str,
+                    batch_id: str | None = None) -> list[tuple[str, bool]]:
+        """Queue (payload, Instance) pairs; returns (job id, deduplicated) per item.
+
+        Identical items (same dedup key in this scope) share one job, within the call and
+        with earlier queued, running or finished jobs; a failed or cancelled one is
+        replaced by a new job.
+        """
+        keys = [dedup_key(inst) for _, inst in items]
+        unique = list(dict.fromkeys(keys))
+        existing = self.redis.mget([self._dedup(scope, k) for k in unique])
+        existing = [e.decode() if isinstance(e, bytes) else e for e in existing]
+        reusable = self._reusable(existing, scope)
+        job_of: dict[str, tuple[str, bool]] = {}
+        to_create = []
+        for k, v in zip(unique, reusable):
+            if v is not None:
+                job_of[k] = (v.id, True)
+            else:
+                to_create.append(k)
+        if to_create:
+            self.check_queue(len(to_create))
+        first = {}
+        for k, (payload, inst) in zip(keys, items):
+            first.setdefault(k, (payload, inst))
+        datas = []
+        ttl = self.settings.result_ttl_s
+        with self.redis.pipeline() as pipe:
+            for k in to_create:
+                jid = new_id()
+                payload, inst = first[k]
+                datas.append(self._job_data(jid, payload, inst, scope, k, batch_id))
+                pipe.set(self._dedup(scope, k), jid, ex=ttl)
+                job_of[k] = (jid, False)
+            if datas:
+                self.queue.enqueue_many(datas, pipeline=pipe)
+            pipe.execute()
+        seen = set()
+        out = []
+        for k in keys:
+            jid, dedup = job_of[k]
+            out.append((jid, dedup or k in seen))
+            seen.add(k)
+        return out
+
+    def cancel(self, view: JobView) -> str:
+        """Cancel a queued or running job; returns its status afterwards."""
+        if view.status == "queued":
+            try:
+                view.job.cancel()
+            except InvalidJobOperation:
+                pass
+        elif view.status == "running":
+            try:
+                send_stop_job_command(self.redis, view.id, serializer=JSONSerializer)
+            except InvalidJobOperation:
+                pass
+        return view.status
+
+    def wait(self, job_id: str, scope: str, timeout_s: float) -> JobView | None:
+        """Poll until the job is terminal or timeout_s has passed (2 → 25 ms steps)."""
+        end = time.monotonic() + timeout_s
+        delay = 0.002
+        while True:
+            v = self.fetch(job_id, scope)
+            if v is None or v.status in ("finished", "failed", "cancelled"):
+                return v
+            left = end - time.monotonic()
+            if left <= 0:
+                return v
+            time.sleep(min(delay, left))
+            delay = min(delay * 1.5, 0.025)
+
+    # -- batches
+    def create_batch(self, items, scope) -> tuple[str, list[tuple[str, bool]]]:
+        bid = new_id()
+        jobs = self.submit_many(items, scope, batch_id=bid)
+        ttl = self.settings.result_ttl_s
+        with self.redis.pipeline() as pipe:
+            pipe.hset(self._batch(bid), mapping={"created_at": _iso(datetime.now(timezone.utc)),
+                                                 "size": len(jobs), "scope": scope})
+            pipe.rpush(self._batch(bid) + ":jobs", *[j for j, _ in jobs])
+            pipe.expire(self._batch(bid), ttl)
+            pipe.expire(self._batch(bid) + ":jobs", ttl)
+            pipe.execute()
+        return bid, jobs
+
+    def batch(self, bid: str, scope: str) -> dict | None:
+        if not valid_id(bid):
+            return None
+        meta = self.redis.hgetall(self._batch(bid))
+        if not meta or meta.get(b"scope", b"").decode() != scope:
+            return None
+        return {"id": bid, "created_at": meta[b"created_at"].decode(),
+                "size": int(meta[b"size"])}
+
+    def batch_job_ids(self, bid: str, start: int = 0, stop: int = -1) -> list[str]:
+        return [j.decode() for j in self.redis.lrange(self._batch(bid) + ":jobs", start, stop)]
+
+    def batch_counts(self, bid: str, scope: str) -> dict[str, int]:
+        counts = dict.fromkeys(("queued", "running", "finished", "failed", "cancelled"), 0)
+        counts["expired"] = 0
+        ids = self.batch_job_ids(bid)
+        for i in range(0, len(ids), 500):
+            for v in self.fetch_many(ids[i:i + 500], scope):
+                counts[v.status if v is not None else "expired"] += 1
+        return counts

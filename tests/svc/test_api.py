@@ -1,0 +1,255 @@
+"""API tests through httpx (TestClient) against the app and a real Redis; jobs run in
+this process by rq's burst worker."""
+
+import copy
+import json
+
+import pytest
+
+from tests.svc.conftest import burst
+
+PROBLEM_JSON = "application/problem+json"
+
+
+def _is_problem(r, status):
+    assert r.status_code == status, r.text
+    assert r.headers["content-type"].startswith(PROBLEM_JSON)
+    body = r.json()
+    assert body["status"] == status and body["title"]
+    assert "Traceback" not in r.text and "/work/" not in r.text and "site-packages" not in r.text
+    return body
+
+
+def test_problems_lists_the_registry(client):
+    ps = client.get("/v1/problems").json()
+    assert len(ps) == 66
+    by = {p["name"]: p for p in ps}
+    assert by["1PPP+4PPL"] == {"name": "1PPP+4PPL", "counts": {"PPP": 1, "PPL": 4},
+                               "degree": 160, "optimal": True}
+    assert max(p["degree"] for p in ps) == 4912 and by["11PLL"]["degree"] == 4912
+    assert sum(p["degree"] for p in ps) == 80728
+
+
+def test_malformed_payload_names_the_element(client, example5):
+    bad = copy.deepcopy(example5)
+    bad["correspondences"][3]["views"][2] = [0, 0, 0]
+    body = _is_problem(client.post("/v1/jobs", json=bad), 422)
+    assert body["errors"] == [{"loc": "correspondences[3].views[2]",
+                               "msg": "zero vector (a homogeneous vector must be nonzero)"}]
+    bad["correspondences"][1]["views"][0] = ["1", 2]
+    body = _is_problem(client.post("/v1/jobs", json=bad), 422)
+    assert any(e["loc"] == "correspondences[1].views[0][0]" for e in body["errors"])
+
+
+def test_non_minimal_mix_states_the_counts(client, example5):
+    bad = copy.deepcopy(example5)
+    del bad["correspondences"][4]
+    body = _is_problem(client.post("/v1/jobs", json=bad), 422)
+    assert body["errors"][0]["loc"] == "correspondences"
+    assert "not minimal" in body["detail"] and "9" in body["detail"]
+
+
+def test_invalid_json_and_nan(client):
+    body = _is_problem(client.post("/v1/jobs", content=b'{"correspondences": [',
+                                   headers={"content-type": "application/json"}), 422)
+    assert body["errors"][0]["loc"] == "body" and "invalid JSON" in body["errors"][0]["msg"]
+    text = '{"correspondences":[{"type":"PPP","views":[[1,2],[1,2],[NaN,1,1]]}]}'
+    body = _is_problem(client.post("/v1/jobs", content=text,
+                                   headers={"content-type": "application/json"}), 422)
+    assert body["errors"][0]["loc"] == "correspondences[0].views[2][0]"
+
+
+def test_unknown_job_and_bad_id_are_404(client):
+    _is_problem(client.get("/v1/jobs/" + "0" * 32), 404)
+    _is_problem(client.get("/v1/jobs/../../etc/passwd"), 404)
+    _is_problem(client.get("/v1/batches/nothing"), 404)
+
+
+def test_job_lifecycle_with_dedup_and_solutions_pages(client, settings, redis, example5):
+    r = client.post("/v1/jobs", json=example5)
+    assert r.status_code == 202
+    job = r.json()
+    assert r.headers["location"] == f"/v1/jobs/{job['id']}"
+    assert job["status"] == "queued" and len(job["id"]) == 32
+    assert job["problem"] == "1PPP+4PPL" and job["attempts"] == 0
+    again = client.post("/v1/jobs", json=example5)
+    assert again.status_code == 200 and again.json()["id"] == job["id"]
+    assert again.json()["deduplicated"] is True
+    seeded = copy.deepcopy(example5)
+    seeded["options"]["seed"] = 7  # an explicit seed is another job
+    assert client.post("/v1/jobs", json=seeded).json()["id"] != job["id"]
+    client.delete(f"/v1/jobs/{client.post('/v1/jobs', json=seeded).json()['id']}")
+
+    burst(settings, redis)
+    done = client.get(f"/v1/jobs/{job['id']}").json()
+    assert done["status"] == "finished", done
+    assert done["attempts"] == 1 and done["ended_at"] and done["started_at"]
+    res = done["result"]
+    assert res["status"] == "complete" and res["n_solutions"] == 160 and res["n_real"] == 18
+    assert len(res["solutions"]) == 160
+    # real_only and pages
+    real = client.get(f"/v1/jobs/{job['id']}?real_only=true").json()["result"]
+    assert len(real["solutions"]) == 18 and all(s["real"] for s in real["solutions"])
+    seen, cursor = [], 0
+    while cursor is not None:
+        page = client.get(f"/v1/jobs/{job['id']}/solutions",
+                          params={"cursor": cursor, "limit": 50}).json()
+        seen += page["solutions"]
+        cursor = page["next_cursor"] and int(page["next_cursor"])
+    assert seen == res["solutions"]
+    # finished jobs are returned again, not re-solved; they cannot be cancelled
+    assert client.post("/v1/jobs", json=example5).json()["id"] == job["id"]
+    _is_problem(client.delete(f"/v1/jobs/{job['id']}"), 409)
+
+
+def test_cancelled_job_is_replaced_on_resubmit(client, settings, redis, example5):
+    job = client.post("/v1/jobs", json=example5).json()
+    r = client.delete(f"/v1/jobs/{job['id']}")
+    assert r.status_code == 200 and r.json()["status"] == "cancelled"
+    assert client.get(f"/v1/jobs/{job['id']}").json()["status"] == "cancelled"
+    new = client.post("/v1/jobs", json=example5).json()
+    assert new["id"] != job["id"] and new["status"] == "queued"
+    client.delete(f"/v1/jobs/{new['id']}")
+    burst(settings, redis)
+    assert client.get(f"/v1/jobs/{new['id']}").json()["status"] == "cancelled"
+
+
+def _instance(rng, name="1PPP+4PPL"):
+    from solver_core.geometry import synthetic_scene
+    from solver_core.problems import REGISTRY
+
+    p = REGISTRY[name]
+    scene = synthetic_scene(rng)
+    corr = [scene.correspondence(k, rng) for k in p.kinds]
+    return {"correspondences": [{"type": k, "views": [list(map(float, v)) for v in views]}
+                                for k, views in corr]}, scene
+
+
+def test_batch_in_input_order_with_duplicates(client, settings, redis, rng):
+    a, sa = _instance(rng)
+    b, sb = _instance(rng, "3PPP+1PPL")
+    r = client.post("/v1/batches", json={"items": [a, b, a]})
+    assert r.status_code == 202, r.text
+    batch = r.json()
+    ids = batch["job_ids"]
+    assert len(ids) == 3 and ids[0] == ids[2] != ids[1]
+    assert batch["size"] == 3 and batch["counts"]["queued"] == 3
+    burst(settings, redis)
+    st = client.get(f"/v1/batches/{batch['id']}").json()
+    assert st["counts"]["finished"] == 3
+    page1 = client.get(f"/v1/batches/{batch['id']}/results", params={"limit": 2}).json()
+    assert [i["index"] for i in page1["items"]] == [0, 1] and page1["next_cursor"] == "2"
+    page2 = client.get(f"/v1/batches/{batch['id']}/results",
+                       params={"cursor": 2, "limit": 2}).json()
+    assert page2["next_cursor"] is None
+    items = page1["items"] + page2["items"]
+    assert [i["job_id"] for i in items] == ids
+    assert items[0]["result"]["problem"] == "1PPP+4PPL"
+    assert items[1]["result"]["problem"] == "3PPP+1PPL"
+    assert items[1]["result"]["n_solutions"] == 272
+    # the true cameras are among the real answers of item 0
+    import numpy as np
+    truth = np.asarray(sa.B)
+    best = min(np.linalg.norm(np.asarray(s["cameras"][1])[:, :3] - truth[:, :3])
+               for s in items[0]["result"]["solutions"] if s["real"])
+    assert best < 1e-6
+
+
+def test_batch_validation_names_the_item(client, rng):
+    a, _ = _instance(rng)
+    bad = copy.deepcopy(a)
+    bad["correspondences"][0]["type"] = "PPL"
+    body = _is_problem(client.post("/v1/batches", json={"items": [a, bad]}), 422)
+    assert body["errors"][0]["loc"] == "correspondences" or \
+        body["errors"][0]["loc"].startswith("items[1]")
+
+
+def test_batch_limit_and_queue_full(client, settings, rng, monkeypatch):
+    a, _ = _instance(rng)
+    settings.max_batch_items = 2
+    body = _is_problem(client.post("/v1/batches", json={"items": [a, a, a]}), 422)
+    assert "at most 2" in body["detail"]
+    settings.max_queue = 1
+    b, _ = _instance(rng)
+    assert client.post("/v1/jobs", json=a).status_code == 202
+    r = client.post("/v1/jobs", json=b)
+    _is_problem(r, 429)
+    assert r.headers["retry-after"]
+
+
+def test_cancel_batch(client, settings, redis, rng):
+    items = [_instance(rng)[0] for _ in range(3)]
+    batch = client.post("/v1/batches", json={"items": items}).json()
+    r = client.delete(f"/v1/batches/{batch['id']}")
+    assert r.status_code == 200 and r.json()["counts"]["cancelled"] == 3
+
+
+def test_body_size_limit(client, settings):
+    settings.max_body_bytes = 2048
+    body = _is_problem(client.post("/v1/jobs", content=b"x" * 5000,
+                                   headers={"content-type": "application/json"}), 413)
+    assert "2048" in body["detail"]
+
+
+def test_api_keys_scope_jobs(client, settings, example5):
+    settings.api_keys = "alpha,beta"
+    _is_problem(client.post("/v1/jobs", json=example5), 401)
+    _is_problem(client.post("/v1/jobs", json=example5,
+                            headers={"Authorization": "Bearer wrong"}), 401)
+    a = client.post("/v1/jobs", json=example5, headers={"Authorization": "Bearer alpha"})
+    assert a.status_code == 202
+    b = client.post("/v1/jobs", json=example5, headers={"Authorization": "Bearer beta"})
+    assert b.status_code == 202 and b.json()["id"] != a.json()["id"]  # dedup is per key
+    jid = a.json()["id"]
+    _is_problem(client.get(f"/v1/jobs/{jid}", headers={"Authorization": "Bearer beta"}), 404)
+    assert client.get(f"/v1/jobs/{jid}",
+                      headers={"Authorization": "Bearer alpha"}).status_code == 200
+
+
+def test_health_ready_metrics(client, settings, redis, example5):
+    assert client.get("/healthz").json() == {"status": "ok"}
+    _is_problem(client.get("/readyz"), 503)  # no worker on this test's queue
+    client.post("/v1/jobs", json=example5)
+    burst(settings, redis)
+    text = client.get("/metrics").text
+    assert 'trifocal_jobs{status="finished"} 1' in text
+    assert 'trifocal_jobs_completed_total{outcome="complete"} 1' in text
+    assert "trifocal_solve_seconds_count 1" in text
+    assert "trifocal_queue_length 0" in text
+
+
+def test_solve_waits_or_answers_202(client, settings, redis, rng):
+    a, _ = _instance(rng)
+    r = client.post("/v1/solve", json=a, params={"wait_s": 0})
+    assert r.status_code == 202 and r.json()["status"] == "queued"
+    burst(settings, redis)
+    r = client.post("/v1/solve", json=a, params={"wait_s": 1, "real_only": True})
+    assert r.status_code == 200 and r.json()["status"] == "finished"
+    res = r.json()["result"]
+    assert res["n_solutions"] == 160 and all(s["real"] for s in res["solutions"])
+
+
+def test_time_limit_fails_the_job_with_the_reason(client, settings, redis, rng):
+    a, _ = _instance(rng, "11PLL")
+    a["options"] = {"time_limit_s": 0.05, "method": "witness"}
+    job = client.post("/v1/jobs", json=a).json()
+    burst(settings, redis)
+    j = client.get(f"/v1/jobs/{job['id']}").json()
+    assert j["status"] == "failed" and j["error"].startswith("time limit")
+    assert j["attempts"] == 1  # not retried: retries are for dead workers
+    assert j["result"]["status"] == "time_limit"
+
+
+def test_time_limit_above_server_maximum(client, settings, example5):
+    settings.max_time_limit_s = 30
+    bad = copy.deepcopy(example5)
+    bad["options"]["time_limit_s"] = 31
+    body = _is_problem(client.post("/v1/jobs", json=bad), 422)
+    assert body["errors"][0]["loc"] == "options.time_limit_s"
+
+
+@pytest.mark.parametrize("path", ["/v1/jobs", "/v1/solve"])
+def test_wrong_method_and_media(client, path):
+    _is_problem(client.put(path, json={}), 405)
+    r = client.post(path, content=json.dumps({"x": 1}), headers={"content-type": "text/plain"})
+    assert r.status_code in (415, 422)

@@ -1,0 +1,91 @@
+"""Worker entry point: `python -m worker [--burst]` (REDIS_URL must be set)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import time
+
+log = logging.getLogger("trifocal.worker")
+
+
+def warm() -> dict:
+    """Load the witness set and every start system and compile the kernels, so that the
+    forked work horses inherit them (a cold horse would spend seconds per job)."""
+    import numpy as np
+
+    from solver_core.geometry import synthetic_scene
+    from solver_core.problems import PROBLEMS, REGISTRY, has_start_system
+    from solver_core.solve import solve_canonical
+    from solver_core.start_systems import load_start_system
+    from solver_core.witness_set import load_witness_set
+
+    t0 = time.perf_counter()
+    load_witness_set()
+    names = [p.name for p in PROBLEMS if has_start_system(p.name)]
+    for name in names:
+        load_start_system(name)
+    t1 = time.perf_counter()
+    p = REGISTRY["1PPP+4PPL"]
+    rng = np.random.default_rng(0)
+    scene = synthetic_scene(rng)
+    res = solve_canonical(p, [scene.correspondence(k, rng) for k in p.kinds], seed=0,
+                          method="auto", threads=1)
+    t2 = time.perf_counter()
+    info = {"start_systems": len(names), "load_s": round(t1 - t0, 2),
+            "warm_solve_s": round(t2 - t1, 2), "warm_status": res.status}
+    log.info("warmed: %s", info)
+    return info
+
+
+def _worker_class():
+    from rq import Worker
+
+    class TrifocalWorker(Worker):
+        def unsubscribe(self):
+            # redis-py ≥ 8.2's PubSubWorkerThread.stop() joins without a timeout while
+            # the thread sleeps up to 60 s (rq's sleep_time): bound the wait.
+            if self.pubsub_thread:
+                self.pubsub.unsubscribe()
+                try:
+                    self.pubsub_thread.stop(timeout=1)
+                except TypeError:  # older redis-py: stop() does not join
+                    self.pubsub_thread.stop()
+                self.pubsub_thread.join(timeout=1)
+                self.pubsub.close()
+
+    return TrifocalWorker
+
+
+def build_worker(redis, settings, name=None):
+    from rq import Queue
+    from rq.serializers import JSONSerializer
+
+    q = Queue(settings.queue, connection=redis, serializer=JSONSerializer)
+    return _worker_class()([q], connection=redis, serializer=JSONSerializer, name=name,
+                  job_monitoring_interval=settings.worker_monitoring_interval_s,
+                  maintenance_interval=settings.worker_maintenance_interval_s,
+                  worker_ttl=max(60, 3 * settings.worker_monitoring_interval_s))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m worker", description=__doc__)
+    ap.add_argument("--burst", action="store_true", help="exit when the queue is empty")
+    ap.add_argument("--name", default=None)
+    ap.add_argument("--max-jobs", type=int, default=None)
+    ap.add_argument("--no-warm", action="store_true", help="skip loading and compiling")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=os.environ.get("TRIFOCAL_LOG_LEVEL", "INFO"),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    from service.app import redis_from_url
+    from service.config import get_settings
+
+    settings = get_settings()
+    if not settings.redis_url:
+        ap.error("REDIS_URL is not set")
+    if not args.no_warm:
+        warm()
+    w = build_worker(redis_from_url(settings.redis_url), settings, args.name)
+    w.work(burst=args.burst, max_jobs=args.max_jobs, with_scheduler=False)
+    return 0
