@@ -79,6 +79,35 @@ def _pydantic_errors(exc: RequestValidationError) -> list[dict]:
     return unique
 
 
+def _body_read_error(cause: BaseException, request: Request):
+    """The response for a body FastAPI could not read or decode, from the cause of its
+    bare 400 "There was an error parsing the body" (FastAPI reports only a
+    JSONDecodeError as a validation error; 400 is in no operation's OpenAPI responses
+    and names no element). None: keep the 400.
+
+    - the BodyLimit middleware's _TooLarge, raised while a chunked body (no
+      Content-Length) is read: 413, as for a declared length;
+    - RecursionError (arrays nested thousands deep), UnicodeDecodeError (not UTF-8),
+      ValueError (an integer of more than 4300 digits): 422 at loc "body", as
+      solver_core.payload.parse_payload_json reports them.
+    """
+    from .app import _TooLarge  # not at import: app imports this module
+
+    if isinstance(cause, _TooLarge):
+        limit = request.app.state.settings.max_body_bytes
+        return problem(413, f"request body above {limit} bytes", request)
+    if isinstance(cause, RecursionError):
+        msg = "invalid JSON: nested too deeply"
+    elif isinstance(cause, UnicodeDecodeError):
+        msg = "invalid JSON: the body is not UTF-8 text"
+    elif isinstance(cause, ValueError):  # never str(cause): it may name internals
+        msg = ("invalid JSON: an integer with too many digits" if "digits" in str(cause)
+               else "invalid JSON: cannot decode the body")
+    else:
+        return None
+    return problem(422, f"body: {msg}", request, [{"loc": "body", "msg": msg}])
+
+
 def install(app: FastAPI):
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError):
@@ -108,6 +137,10 @@ def install(app: FastAPI):
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException):
+        if exc.status_code == 400 and exc.__cause__ is not None:
+            mapped = _body_read_error(exc.__cause__, request)
+            if mapped is not None:
+                return mapped
         return problem(exc.status_code, str(exc.detail), request, headers=exc.headers)
 
     @app.exception_handler(Exception)

@@ -48,10 +48,21 @@ class SolveRequest(BaseModel):
 
     model_config = ConfigDict(
         extra="forbid", strict=True,
+        # The example must be an instance the API accepts (a minimal set: codimensions
+        # adding up to 11): 1PPP+4PPL, the data of examples/example5.json. (It was
+        # 1PPP+1PPL, codimension 5, which POST /v1/jobs refuses with a 422.)
         json_schema_extra={"examples": [{
             "correspondences": [
-                {"type": "PPP", "views": [[0.1, 0.2], [0.15, 0.18], [0.05, 0.22]]},
-                {"type": "PPL", "views": [[0.3, -0.1], [0.28, -0.05], [1.0, 0.4, -0.2]]},
+                {"type": "PPP", "views": [[0.6132, 0.8549, 0.5979], [0.4599, 0.5713, 0.1812],
+                                          [0.6863, 0.4508, 0.1834]]},
+                {"type": "PPL", "views": [[0.4970, 0.6532, 0.8429], [0.5405, 0.8342, 0.6734],
+                                          [0.2692, 0.8861, 0.1333]]},
+                {"type": "PPL", "views": [[0.8933, 0.3375, 0.1054], [0.7062, 0.6669, 0.7141],
+                                          [0.3328, 0.8228, 0.6781]]},
+                {"type": "PPL", "views": [[0.6251, 0.9248, 0.9849], [0.3232, 0.5453, 0.6941],
+                                          [0.3646, 0.1497, 0.1364]]},
+                {"type": "PPL", "views": [[0.2896, 0.6909, 0.4914], [0.6898, 0.9855, 0.6777],
+                                          [0.6519, 0.8469, 0.6855]]},
             ],
             "options": {"real_only": True},
         }]})

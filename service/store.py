@@ -5,6 +5,8 @@ service adds, under its key prefix:
   {p}:dedup:{scope}:{key} → job id    identical submissions share one job
   {p}:batch:{id}          → hash       created_at, size, scope
   {p}:batch:{id}:jobs     → list       job ids in input order
+  {p}:attempts:{id}       → int        times a worker started the job (worker/tasks.py;
+                                       not in rq's meta, which a retry overwrites)
   {p}:metrics:*                        counters and the solve-time histogram (worker/)
 """
 
@@ -85,6 +87,7 @@ class JobView:
     retries_left: int | None
     error: str | None
     job: Job
+    attempts: int = 0
 
     def public(self, result=None, deduplicated=False) -> dict:
         m = self.meta
@@ -92,16 +95,19 @@ class JobView:
             "id": self.id, "status": self.status, "problem": m.get("problem", ""),
             "input_problem": m.get("input_problem", ""), "created_at": self.created_at,
             "started_at": self.started_at, "ended_at": self.ended_at,
-            "attempts": int(m.get("attempts", 0)), "retries_left": self.retries_left,
+            "attempts": self.attempts, "retries_left": self.retries_left,
             "progress": m.get("progress"), "deduplicated": deduplicated,
             "batch_id": m.get("batch"), "error": self.error, "result": result,
         }
 
 
-def _failure_reason(job: Job) -> str:
+def attempts_key(prefix: str, job_id: str) -> str:
+    return f"{prefix}:attempts:{job_id}"
+
+
+def _failure_reason(job: Job, attempts: int) -> str:
     """Why rq failed a job, without tracebacks or paths (they stay in the worker log)."""
     exc = job.exc_info or ""
-    attempts = int(job.meta.get("attempts", 0))
     if "AbandonedJobError" in exc or "Work-horse terminated" in exc:
         return f"the worker died while solving (attempts: {attempts}, no retries left)"
     if "JobTimeoutException" in exc:
@@ -111,7 +117,7 @@ def _failure_reason(job: Job) -> str:
     return f"internal error in the solver ({name}); reported in the worker log"
 
 
-def public_status(job: Job) -> tuple[str, str | None]:
+def public_status(job: Job, attempts: int = 0) -> tuple[str, str | None]:
     """(API status, failure reason) of an rq job."""
     try:
         s = job.get_status(refresh=False)
@@ -127,7 +133,7 @@ def public_status(job: Job) -> tuple[str, str | None]:
     if s in _CANCELLED:
         return "cancelled", None
     if s == JobStatus.FAILED:
-        return "failed", _failure_reason(job)
+        return "failed", _failure_reason(job, attempts)
     return "queued", None
 
 
@@ -154,19 +160,23 @@ class Store:
             job = Job.fetch(job_id, connection=self.redis, serializer=JSONSerializer)
         except NoSuchJobError:
             return None
-        return self._view(job, scope)
+        return self._view(job, scope, self.redis.get(attempts_key(self.prefix, job_id)))
 
-    def _view(self, job: Job | None, scope: str) -> JobView | None:
+    def _view(self, job: Job | None, scope: str, attempts) -> JobView | None:
         if job is None or job.meta.get("scope") != scope:
             return None
-        status, err = public_status(job)
+        attempts = int(attempts or 0)
+        status, err = public_status(job, attempts)
         return JobView(job.id, status, job.meta, _iso(job.created_at), _iso(job.started_at),
                        _iso(job.ended_at) if status in ("finished", "failed", "cancelled")
-                       else None, job.retries_left, err, job)
+                       else None, job.retries_left, err, job, attempts)
 
     def fetch_many(self, ids: list[str], scope: str) -> list[JobView | None]:
+        if not ids:
+            return []
         jobs = Job.fetch_many(ids, connection=self.redis, serializer=JSONSerializer)
-        return [self._view(j, scope) for j in jobs]
+        att = self.redis.mget([attempts_key(self.prefix, i) for i in ids])
+        return [self._view(j, scope, a) for j, a in zip(jobs, att)]
 
     def result(self, view: JobView) -> dict | None:
         """The stored solve result of a finished (or time-limited) job."""
@@ -194,7 +204,7 @@ class Store:
         tl = float(instance.time_limit_s)
         meta = {"scope": scope, "dedup": key, "problem": instance.problem.name,
                 "input_problem": instance.relabelling.input_problem, "batch": batch_id,
-                "attempts": 0, "progress": {"stage": "queued"}}
+                "progress": {"stage": "queued"}}
         retry = Retry(max=self.settings.retries) if self.settings.retries else None
         return Queue.prepare_data(
             SOLVE_TASK, args=(payload,), timeout=int(tl) + JOB_TIMEOUT_MARGIN_S,

@@ -40,6 +40,8 @@ L_SPECIAL_TOL = 1e-6  # stacked-row residual of an endpoint in L_special (incl. 
 PHYSICAL_TOL = 1e-6  # |q·q| / |q|² below this: non-physical (isotropic quaternion)
 REAL_TOL = 1e-8  # max |imaginary part| of normalised R2, R3, t for a real solution
 DISTINCT_TOL = 1e-6  # relative tolerance between normalised configurations
+# full optimal runs with a new γ before the witness fallback, when solutions are missing
+OPTIMAL_EXTRA_GAMMAS = 1
 SOLUTION_COND_MAX = 1e10  # endpoint condition above this: singular, not a solution
 RANK_TOL = 1e-10  # singular values of the stacked rows below this (relative) are zero
 EPIPOLE_TOL = 1e-8  # |l·e| / (|l||e|) or |x × e| / (|x||e|) below this: through an epipole
@@ -413,15 +415,31 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
         sols, stages, timed_out, failed = _solutions_from_endpoints(
             start.system, rows, corr, r, stats)
         if len(sols) < problem.degree and not timed_out:
-            # a path that jumped ends on a duplicate or a non-solution: retrack every
-            # path that produced no distinct solution, same homotopy, conservatively
-            lost = np.setdiff1d(np.arange(start.degree), [s_.path for s_ in sols])
+            # a path that jumped ends on a non-solution or on another path's solution;
+            # which of two coinciding paths jumped is unknown, so every path without a
+            # solution of its own is retracked, same homotopy, conservatively
+            own = {s_.path for s_ in sols} - set(stats.pop("_duplicate_paths", ()))
+            lost = np.setdiff1d(np.arange(start.degree), sorted(own))
             r2 = start.track_to(corr, gamma, deadline=deadline, threads=threads,
                                 options=CONSERVATIVE, paths=lost)
             r.x[lost], r.codes[lost], r.condition[lost] = r2.x, r2.codes, r2.condition
             stats["retried_paths"] += len(lost)
             sols, stages, timed_out, failed = _solutions_from_endpoints(
                 start.system, rows, corr, r, stats)
+        for _ in range(OPTIMAL_EXTRA_GAMMAS):
+            if len(sols) >= problem.degree or timed_out:
+                break
+            # another γ: another homotopy, whose paths avoid this one's near-collisions;
+            # the solution sets are merged (each solution is certified on its own)
+            r3 = start.track_to(corr, random_gamma(rng), deadline=deadline,
+                                threads=threads, options=options)
+            more, _, timed_out, _ = _solutions_from_endpoints(start.system, rows, corr, r3,
+                                                              stats)
+            sols = _merge_solutions(sols, more)
+            stages["distinct"] = len(sols)
+            stats["paths"] += int(start.degree)
+            stats["optimal_runs"] = stats.get("optimal_runs", 1) + 1
+        stats.pop("_duplicate_paths", None)
         stats["failed_paths"] = failed
         if len(sols) < problem.degree and not timed_out:
             # lost solutions: the witness method recomputes the full set
@@ -453,6 +471,7 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
             stats["witness_runs"] = 2
         stats["failed_paths"] = failed
 
+    stats.pop("_duplicate_paths", None)
     _finish_solutions(sols, corr)
     sols.sort(key=lambda s: (not s.real, s.residual))
     n = len(sols)
@@ -487,6 +506,22 @@ def _merge_solutions(a, b):
         ps.add(_solution_keys(a))
     new = ps.add_mask(_solution_keys(b))
     return a + [s for s, k in zip(b, new) if k]
+
+
+def _duplicate_paths(sols, tol=DISTINCT_TOL):
+    """Paths whose solution coincides with another path's (one of them jumped)."""
+    if len(sols) < 2:
+        return []
+    from scipy.spatial import cKDTree
+
+    keys = _solution_keys(sols)
+    scale = np.maximum(1.0, np.abs(keys).max(axis=1))
+    tree = cKDTree(np.hstack([keys.real, keys.imag]))
+    dup = set()
+    for i, j in tree.query_pairs(r=2 * tol * scale.max(), p=np.inf):
+        if np.max(np.abs(keys[i] - keys[j])) <= tol * max(scale[i], scale[j]):
+            dup.update((sols[i].path, sols[j].path))
+    return sorted(dup)
 
 
 def _solutions_from_endpoints(system, rows, corr, r, stats):
@@ -534,6 +569,7 @@ def _solutions_from_endpoints(system, rows, corr, r, stats):
     stages["tight"] = len(sols)
 
     # 4. distinct (modulo the translation sign, fixed in normal_form)
+    stats["_duplicate_paths"] = _duplicate_paths(sols)
     if sols:
         keys = _solution_keys(sols)
         keep = PointSet(keys.shape[1], DISTINCT_TOL).add_mask(keys)

@@ -66,7 +66,9 @@ def build_worker(redis, settings, name=None):
     return _worker_class()([q], connection=redis, serializer=JSONSerializer, name=name,
                   job_monitoring_interval=settings.worker_monitoring_interval_s,
                   maintenance_interval=settings.worker_maintenance_interval_s,
-                  worker_ttl=max(60, 3 * settings.worker_monitoring_interval_s))
+                  # rq blocks on the queue for worker_ttl - 15 s between maintenance
+                  # passes: this keeps an idle worker's passes maintenance_interval apart
+                  worker_ttl=settings.worker_maintenance_interval_s + 16)
 
 
 def main(argv=None) -> int:

@@ -9,6 +9,7 @@ from rq import get_current_job
 
 from service.config import get_settings
 from service.metrics import SOLVE_BUCKETS, outcomes_key, solve_seconds_key
+from service.store import attempts_key
 from solver_core.payload import InputError, parse_payload
 from solver_core.solve import solve
 
@@ -51,7 +52,12 @@ def solve_job(payload: dict) -> dict:
     """
     job = get_current_job()
     if job is not None:
-        job.meta["attempts"] = int(job.meta.get("attempts", 0)) + 1
+        s = get_settings()
+        key = attempts_key(s.key_prefix, job.id)
+        with job.connection.pipeline() as pipe:
+            pipe.incr(key)
+            pipe.expire(key, s.result_ttl_s)
+            pipe.execute()
         job.meta.pop("error", None)
     _progress(job, "solving")
     t0 = time.perf_counter()

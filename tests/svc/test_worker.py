@@ -1,0 +1,107 @@
+"""Real worker processes (`python -m worker`) against a real Redis: the end-to-end path,
+and jobs that survive the death of their work horse or of the whole worker."""
+
+import os
+import signal
+import subprocess
+import time
+
+import pytest
+
+from tests.svc.conftest import worker_process
+
+pytestmark = pytest.mark.integration
+
+
+def _wait(client, job_id, until, timeout_s):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        j = client.get(f"/v1/jobs/{job_id}", params={"result": False}).json()
+        if until(j):
+            return j
+        time.sleep(0.1)
+    raise AssertionError(f"job {job_id} still {j['status']} after {timeout_s} s")
+
+
+def _children(pid):
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout
+    return [int(x) for x in out.split()]
+
+
+def _stop(proc):
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+@pytest.fixture
+def live_worker(settings):
+    procs = []
+
+    def start():
+        p = worker_process(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        procs.append(p)
+        return p
+
+    yield start
+    for p in procs:
+        _stop(p)
+
+
+def test_end_to_end_example5(client, live_worker, example5):
+    """POST Example 5, poll, 160 solutions (18 real) from a live worker process."""
+    w = live_worker()
+    job = client.post("/v1/jobs", json=example5).json()
+    done = _wait(client, job["id"], lambda j: j["status"] in ("finished", "failed"), 120)
+    assert done["status"] == "finished", done
+    res = client.get(f"/v1/jobs/{job['id']}").json()["result"]
+    assert res["n_solutions"] == 160 and res["n_real"] == 18 and res["status"] == "complete"
+    assert client.get("/readyz").status_code == 200
+    assert w.poll() is None
+
+
+def test_killed_work_horse_is_retried(client, live_worker, example5):
+    """kill -9 of the job's process mid-solve: the worker sees it die and reruns it."""
+    w = live_worker()
+    payload = dict(example5, options={"method": "witness", "seed": 11})
+    job = client.post("/v1/jobs", json=payload).json()
+    _wait(client, job["id"], lambda j: j["status"] == "running", 120)
+    horses = []
+    end = time.monotonic() + 10
+    while not horses and time.monotonic() < end:
+        horses = _children(w.pid)
+        time.sleep(0.05)
+    assert horses, "no work horse"
+    t0 = time.monotonic()
+    for h in horses:
+        os.kill(h, signal.SIGKILL)
+    done = _wait(client, job["id"], lambda j: j["status"] in ("finished", "failed"), 120)
+    assert done["status"] == "finished", done
+    assert done["attempts"] == 2 and done["retries_left"] == 1
+    assert time.monotonic() - t0 < 60
+    assert w.poll() is None  # the worker itself survived
+
+
+@pytest.mark.slow
+def test_killed_worker_job_runs_on_another(client, live_worker, example5, settings):
+    """kill -9 of a worker and its horse: the job stays 'running' until its heartbeat
+    expires (monitoring interval + 60 s), then a live worker's maintenance retries it."""
+    a = live_worker()
+    payload = dict(example5, options={"method": "witness", "seed": 12})
+    job = client.post("/v1/jobs", json=payload).json()
+    _wait(client, job["id"], lambda j: j["status"] == "running", 120)
+    b = live_worker()  # idle: it will pick the job up again
+    time.sleep(1.0)
+    t0 = time.monotonic()
+    for pid in [a.pid, *_children(a.pid)]:
+        os.kill(pid, signal.SIGKILL)
+    done = _wait(client, job["id"], lambda j: j["status"] in ("finished", "failed"), 180)
+    recovery = time.monotonic() - t0
+    assert done["status"] == "finished", done
+    assert done["attempts"] == 2
+    assert recovery < 120, recovery
+    assert b.poll() is None
+    print(f"recovered in {recovery:.1f} s")
