@@ -88,6 +88,19 @@ def main(argv=None) -> int:
         ap.error("REDIS_URL is not set")
     if not args.no_warm:
         warm()
-    w = build_worker(redis_from_url(settings.redis_url), settings, args.name)
-    w.work(burst=args.burst, max_jobs=args.max_jobs, with_scheduler=False)
-    return 0
+    from redis.exceptions import ConnectionError, TimeoutError
+
+    delay = 1.0
+    while True:
+        # rq quits on a Redis outage in the middle of its loop; the warmed process stays
+        # and serves again once Redis is back (the job it held is retried by rq)
+        try:
+            w = build_worker(redis_from_url(settings.redis_url), settings, args.name)
+            w.work(burst=args.burst, max_jobs=args.max_jobs, with_scheduler=False)
+            return 0
+        except (ConnectionError, TimeoutError) as e:
+            if args.burst:
+                raise
+            log.warning("lost Redis (%s); reconnecting in %.0f s", e, delay)
+            time.sleep(delay)
+            delay = min(2 * delay, 10.0)

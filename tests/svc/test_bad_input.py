@@ -383,15 +383,18 @@ def _degenerate_payloads():
 
 def test_degenerate_geometry_is_refused_or_ends_with_a_reason(client, settings, redis):
     """What each did when written (2-core machine, two benchmarks running):
-    - identical-points: finished, result status "degenerate" (the 21 Prop. 13 rows have
-      rank 6 < 12; nothing is tracked), 0 solutions, with the rank in the warning;
+    - identical-points: finished, result status "degenerate": "the 21 constraint rows
+      have rank 6 < 12 = 11 + #PPP" (nothing is tracked, 0.06 s), 0 solutions;
     - duplicated-correspondences: finished, "degenerate" (rank 6 < 12) likewise;
-    - collinear-points: accepted, optimal paths give 0 of 160, the witness fallback runs
-      into the 3 s limit: failed, error "time limit: ... (0 of 160 solutions found)"
-      (without a limit: finished "incomplete", 0 of 160, after ~30 s);
-    - line-through-epipole: accepted; failed at the 3 s time limit with the solutions
-      found so far (without a limit: finished "incomplete", 159 of 160, ~30 s).
-    None is a 500, and the worker survives every one."""
+    - collinear-points: accepted; failed at the 3 s limit, result "time_limit", error
+      "time limit: the solve stopped after its time limit of 3 s (0 of 160 solutions
+      found)" (unlimited, outside the API: "incomplete", 0 of 160 after the witness
+      fallback, ~30 s);
+    - line-through-epipole: accepted; failed at the 3 s limit in the witness fallback
+      (stats.method "optimal+witness"), 4 of 160 found (unlimited: "incomplete", 159 of
+      160, ~30 s; the true configuration is the one lost, so no epipole warning shows).
+    Which of finished/failed the last two give depends on the machine's speed; none is
+    ever a 500, and the worker survives every one."""
     payloads = _degenerate_payloads()
     jobs = {}
     for name, p in payloads.items():
@@ -421,3 +424,13 @@ def test_degenerate_geometry_is_refused_or_ends_with_a_reason(client, settings, 
         outcome[name] = (j["status"], res and res["status"])
     assert outcome["identical-points"] == ("finished", "degenerate")
     assert outcome["duplicated-correspondences"] == ("finished", "degenerate")
+
+
+def test_openapi_example_is_an_accepted_instance(client):
+    """The request example in the OpenAPI document (what schemathesis and API explorers
+    send first) must be a minimal set the API accepts."""
+    schema = client.get("/openapi.json").json()
+    [example] = schema["components"]["schemas"]["SolveRequest"]["examples"]
+    r = client.post("/v1/jobs", json=example)
+    assert r.status_code == 202, r.text
+    assert r.json()["problem"] == "1PPP+4PPL"
