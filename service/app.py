@@ -79,4 +79,23 @@ def create_app(settings: Settings | None = None, redis: Redis | None = None) -> 
     for r in (problems.router, jobs.router, batches.router, health.router):
         app.include_router(r)
     app.add_middleware(BodyLimit, settings=settings)
+    _optional_auth_in_spec(app)
     return app
+
+
+def _optional_auth_in_spec(app: FastAPI):
+    """The bearer key is required only when TRIFOCAL_API_KEYS is set: say so in the spec
+    (security [{}, bearer]: either none or the key)."""
+    base = app.openapi
+
+    def openapi():
+        if app.openapi_schema is None:
+            spec = base()
+            for ops in spec.get("paths", {}).values():
+                for op in ops.values():
+                    if isinstance(op, dict) and op.get("security"):
+                        op["security"] = [{}, *op["security"]]
+            app.openapi_schema = spec
+        return app.openapi_schema
+
+    app.openapi = openapi

@@ -8,9 +8,13 @@ API.md is rendered from that document (endpoints, parameters, bodies, responses,
 component schemas), plus generated sections: the server's limits (Settings), real
 problem+json error bodies (the app called in-process, no Redis), and a worked example on
 examples/example5.json whose result is a real solve (solver_core.solve, ~6 s), shown
-truncated and rounded. Nothing depends on the clock or on randomness: the job id and
-timestamps of the worked example are fixed illustrative values (the document says so),
-and the solve's seed is derived from its data.
+with one real and one complex solution, rounded. Nothing depends on the clock, on
+randomness or on the environment: the job id, timestamps and solve time of the worked
+example are fixed illustrative values (the document says so), the solve's seed is
+derived from its data, and Settings are the defaults.
+
+--check compares byte for byte, except a few tracker statistics of the worked example
+that can differ between CPUs (see _VOLATILE); the spec and the certified counts do not.
 """
 
 from __future__ import annotations

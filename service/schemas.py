@@ -79,7 +79,7 @@ class BatchCreate(BaseModel):
 
 
 class Progress(BaseModel):
-    stage: str = Field(description="queued, loading, tracking, filtering or done")
+    stage: str = Field(description="queued, solving or done")
     paths: int | None = None
 
 

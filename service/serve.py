@@ -176,6 +176,12 @@ def main(argv=None) -> int:
         get_settings.cache_clear()
         settings = get_settings()
         log.info("embedded Redis at %s (AOF in %s)", env["REDIS_URL"], args.data_dir)
+    def _exit(signum, frame):
+        raise SystemExit(128 + signum)
+
+    # uvicorn restores this handler after its graceful shutdown and re-raises the signal:
+    # exiting through SystemExit runs the finally below (workers and Redis stopped)
+    signal.signal(signal.SIGTERM, _exit)
     sup = WorkerSupervisor(args.workers, env)
     sup.start()
     try:

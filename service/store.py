@@ -272,9 +272,14 @@ class Store:
         return view.status
 
     def wait(self, job_id: str, scope: str, timeout_s: float) -> JobView | None:
-        """Poll until the job is terminal or timeout_s has passed (2 → 25 ms steps)."""
+        """Until the job is terminal or timeout_s has passed. Blocks on the job's rq
+        result stream (XREAD), so a finished job is seen at once; re-reads the status
+        every 250 ms for endings that write no result (cancellation)."""
+        from rq.results import Result
+
         end = time.monotonic() + timeout_s
-        delay = 0.002
+        stream = Result.get_key(job_id)
+        last = "0-0"  # results already read (a retried attempt leaves one) wake no one
         while True:
             v = self.fetch(job_id, scope)
             if v is None or v.status in ("finished", "failed", "cancelled"):
@@ -282,8 +287,10 @@ class Store:
             left = end - time.monotonic()
             if left <= 0:
                 return v
-            time.sleep(min(delay, left))
-            delay = min(delay * 1.5, 0.025)
+            got = self.redis.xread({stream: last}, count=1,
+                                   block=max(1, int(min(left, 0.25) * 1000)))
+            if got:
+                last = got[0][1][-1][0]
 
     # -- batches
     def create_batch(self, items, scope) -> tuple[str, list[tuple[str, bool]]]:

@@ -36,7 +36,7 @@ def create_batch(body: BatchCreate, store: StoreDep, settings: SettingsDep, scop
 
 
 @router.get("/{batch_id}", operation_id="get_batch", response_model=BatchPublic,
-            responses=_errors(401, 404, 503))
+            responses=_errors(401, 404, 422, 503))
 def get_batch(batch_id: str, store: StoreDep, scope: ScopeDep,
               job_ids: Annotated[bool, Query(description="list the job ids")] = False):
     """Counts of the batch's jobs per status."""
@@ -70,7 +70,7 @@ def get_batch_results(batch_id: str, store: StoreDep, scope: ScopeDep,
 
 
 @router.delete("/{batch_id}", operation_id="cancel_batch", response_model=BatchPublic,
-               responses=_errors(401, 404, 503))
+               responses=_errors(401, 404, 422, 503))
 def cancel_batch(batch_id: str, store: StoreDep, scope: ScopeDep):
     """Cancel the batch's jobs that have not run yet (running ones finish)."""
     b = _get(store, batch_id, scope)

@@ -10,14 +10,18 @@ from ..schemas import JobPublic, ProblemDetails, SolutionsPage, SolveRequest
 
 router = APIRouter(tags=["jobs"])
 
-ERRORS = {401: {"model": ProblemDetails}, 404: {"model": ProblemDetails},
-          422: {"model": ProblemDetails}, 429: {"model": ProblemDetails},
-          503: {"model": ProblemDetails}}
 PROBLEM = "application/problem+json"
+_DESCRIPTIONS = {401: "API key missing or invalid", 404: "unknown, expired or not yours",
+                 409: "conflicts with the job's state", 413: "request body too large",
+                 422: "invalid input (each element named in errors)",
+                 429: "queue full (Retry-After)", 503: "Redis unavailable (Retry-After)"}
 
 
 def _errors(*codes):
-    return {c: {"model": ProblemDetails, "content": {PROBLEM: {}}} for c in codes}
+    """OpenAPI responses for problem+json errors (what the handlers in errors.py send)."""
+    ref = {"schema": {"$ref": "#/components/schemas/ProblemDetails"}}
+    return {c: {"model": ProblemDetails, "description": _DESCRIPTIONS.get(c, "error"),
+                "content": {PROBLEM: ref}} for c in codes}
 
 
 def validate(body: SolveRequest, settings, loc: str = ""):
@@ -64,7 +68,7 @@ def create_job(body: SolveRequest, store: StoreDep, settings: SettingsDep, scope
 
 
 @router.get("/v1/jobs/{job_id}", operation_id="get_job", response_model=JobPublic,
-            responses=_errors(401, 404, 503))
+            responses=_errors(401, 404, 422, 503))
 def get_job(job_id: str, store: StoreDep, scope: ScopeDep,
             result: Annotated[bool, Query(description="include the result")] = True,
             real_only: Annotated[bool, Query(description="only real solutions")] = False):
@@ -75,7 +79,7 @@ def get_job(job_id: str, store: StoreDep, scope: ScopeDep,
 
 
 @router.delete("/v1/jobs/{job_id}", operation_id="cancel_job", response_model=JobPublic,
-               responses=_errors(401, 404, 409, 503))
+               responses=_errors(401, 404, 409, 422, 503))
 def cancel_job(job_id: str, store: StoreDep, scope: ScopeDep):
     """Cancel a queued or running job (a running solve is stopped). Cancelling a
     cancelled job is a no-op; a finished or failed one is a 409."""
@@ -107,7 +111,7 @@ def list_solutions(job_id: str, store: StoreDep, scope: ScopeDep,
 
 @router.post("/v1/solve", operation_id="solve", response_model=JobPublic,
              responses={202: {"model": JobPublic, "description": "not finished in time"},
-                        **_errors(401, 413, 422, 429, 503)})
+                        **_errors(401, 404, 413, 422, 429, 503)})
 def solve(body: SolveRequest, store: StoreDep, settings: SettingsDep, scope: ScopeDep,
           response: Response,
           wait_s: Annotated[float | None, Query(ge=0, description="default 10 s")] = None,

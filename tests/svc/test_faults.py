@@ -87,7 +87,7 @@ def time_limit(stack: Stack, seed=2) -> dict:
 def test_redis_restart_loses_nothing(tmp_path):
     with Stack(tmp_path, workers=1) as stack:
         out = redis_restart(stack)
-    for status, ctype, title in out["down_responses"]:
+    for status, ctype, _title in out["down_responses"]:
         assert status == 503 and ctype.startswith("application/problem+json"), out
     assert out["terminal"] == out["n"] and set(out["statuses"]) == {"finished"}, out
     assert out["finished_survived"], out

@@ -164,9 +164,6 @@ def test_authenticated_operations_document_401(spec):
             assert "401" in op["responses"], f"{method.upper()} {path}"
 
 
-@pytest.mark.xfail(reason="get_job, cancel_job, get_batch, cancel_batch do not declare 422, "
-                          "so FastAPI documents its own HTTPValidationError body while the "
-                          "app answers ProblemDetails (see the openapi_export report)")
 def test_no_operation_documents_fastapis_validation_error(spec):
     bad = [f"{m.upper()} {p} {code}" for m, p, op in _ops(spec)
            for code, resp in op["responses"].items()
@@ -174,9 +171,6 @@ def test_no_operation_documents_fastapis_validation_error(spec):
     assert bad == []
 
 
-@pytest.mark.xfail(reason="routes/jobs.py _errors() puts the ProblemDetails schema under "
-                          "application/json and none under application/problem+json, the "
-                          "media type the app sends")
 def test_problem_json_content_has_the_schema(spec):
     for method, path, op in _ops(spec):
         for code, resp in op["responses"].items():

@@ -1,0 +1,164 @@
+"""Service benchmark: what the API, the queue and the storage add to the raw solver.
+
+On a live loopback stack (own redis-server, the API under uvicorn, real workers):
+  1. overhead: --overhead-jobs sequential POST /v1/solve of distinct 1PPP+4PPL
+     instances on 1 worker; overhead = client wall time − the solver's own seconds.
+  2. throughput: --jobs distinct 1PPP+4PPL instances submitted in batches of
+     --batch-size to 2 workers; lost = jobs that never reached a terminal state.
+     The raw solver on the same 2 cores (2 forked processes, --raw-jobs of the same
+     instances, one thread each) gives the baseline; the ratio is the target (≥ 0.8).
+  3. submit latency: --submit-jobs individual POST /v1/jobs (new instances) from
+     --clients threads, then cancelled.
+Prints one JSON object (and writes it to --out).
+
+  python bench/service.py --jobs 1000 --out results/service.json
+"""
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from tests.svc.stack import Stack, instance, rss_kib, wait_terminal  # noqa: E402
+
+PROBLEM = "1PPP+4PPL"
+
+
+def _pct(xs, q):
+    return float(np.percentile(xs, q)) if len(xs) else None
+
+
+def instances(n, seed):
+    rng = np.random.default_rng(seed)
+    return [instance(rng, PROBLEM)[0] for _ in range(n)]
+
+
+def overhead(stack, payloads):
+    rows = []
+    with stack.client() as c:
+        for p in payloads:
+            t0 = time.perf_counter()
+            r = c.post("/v1/solve", json=p, params={"wait_s": 60})
+            wall = time.perf_counter() - t0
+            j = r.json()
+            assert r.status_code == 200 and j["status"] == "finished", j
+            rows.append((wall, j["result"]["stats"]["seconds"]))
+    over = [1e3 * (w - s) for w, s in rows]
+    return {"jobs": len(rows), "overhead_ms_median": _pct(over, 50),
+            "overhead_ms_p95": _pct(over, 95),
+            "solve_s_median": _pct([s for _, s in rows], 50),
+            "wall_s_median": _pct([w for w, _ in rows], 50)}
+
+
+def throughput(stack, payloads, batch_size):
+    ids, batch_ms = [], []
+    pids = [w.pid for w in stack.workers]
+    rss0 = {p: rss_kib(p) for p in pids}
+    t0 = time.perf_counter()
+    with stack.client() as c:
+        for i in range(0, len(payloads), batch_size):
+            tb = time.perf_counter()
+            r = c.post("/v1/batches", json={"items": payloads[i:i + batch_size]})
+            batch_ms.append(1e3 * (time.perf_counter() - tb))
+            assert r.status_code == 202, r.text
+            ids += r.json()["job_ids"]
+        jobs = wait_terminal(c, ids, timeout_s=3600, poll_s=1.0)
+    wall = time.perf_counter() - t0
+    statuses = {}
+    for j in jobs.values():
+        statuses[j["status"]] = statuses.get(j["status"], 0) + 1
+    return {"jobs": len(ids), "terminal": len(jobs), "lost": len(ids) - len(jobs),
+            "statuses": statuses, "wall_s": round(wall, 2),
+            "jobs_per_s": round(len(jobs) / wall, 3),
+            "batch_submit_ms_median": _pct(batch_ms, 50), "batch_size": batch_size,
+            "worker_rss_kib_before": list(rss0.values()),
+            "worker_rss_kib_after": [rss_kib(p) for p in pids]}
+
+
+def _raw_solve(p):
+    from solver_core.solve import solve
+
+    t = time.perf_counter()
+    res = solve(p, threads=1)
+    return time.perf_counter() - t, res.status
+
+
+def raw(payloads, procs=2):
+    import multiprocessing as mp
+
+    from worker.main import warm
+
+    warm()  # like a worker: loaded and compiled before forking
+    ctx = mp.get_context("fork")
+    t0 = time.perf_counter()
+    with ctx.Pool(procs) as pool:
+        out = pool.map(_raw_solve, payloads, chunksize=1)
+    wall = time.perf_counter() - t0
+    return {"jobs": len(out), "procs": procs, "wall_s": round(wall, 2),
+            "jobs_per_s": round(len(out) / wall, 3),
+            "solve_s_median": _pct([t for t, _ in out], 50),
+            "complete": sum(s == "complete" for _, s in out)}
+
+
+def submit_latency(stack, payloads, clients):
+    with stack.client() as c:
+        def one(p):
+            t = time.perf_counter()
+            r = c.post("/v1/jobs", json=p)
+            return 1e3 * (time.perf_counter() - t), r.status_code, r.json()["id"]
+
+        with ThreadPoolExecutor(clients) as pool:
+            out = list(pool.map(one, payloads))
+        for _, _, jid in out:
+            c.delete(f"/v1/jobs/{jid}")
+    ms = [m for m, _, _ in out]
+    return {"jobs": len(out), "clients": clients, "accepted": sum(s == 202 for _, s, _ in out),
+            "submit_ms_p50": _pct(ms, 50), "submit_ms_p99": _pct(ms, 99)}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--overhead-jobs", type=int, default=30)
+    ap.add_argument("--jobs", type=int, default=1000)
+    ap.add_argument("--raw-jobs", type=int, default=300)
+    ap.add_argument("--batch-size", type=int, default=100)
+    ap.add_argument("--submit-jobs", type=int, default=300)
+    ap.add_argument("--clients", type=int, default=8)
+    ap.add_argument("--seed", type=int, default=20261212)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+
+    out = {"machine": {"arch": platform.machine(), "cpus": os.cpu_count(),
+                       "python": platform.python_version()},
+           "problem": PROBLEM, "seed": args.seed}
+    work = Path(tempfile.mkdtemp(prefix="trifocal-bench-"))
+    pay = instances(args.overhead_jobs + args.jobs + args.submit_jobs, args.seed)
+    a, b = args.overhead_jobs, args.overhead_jobs + args.jobs
+    with Stack(work / "one", workers=1) as stack:
+        out["overhead"] = overhead(stack, pay[:a])
+    print(json.dumps(out["overhead"]), file=sys.stderr)
+    with Stack(work / "two", workers=2) as stack:
+        out["throughput"] = throughput(stack, pay[a:b], args.batch_size)
+        print(json.dumps(out["throughput"]), file=sys.stderr)
+        out["submit"] = submit_latency(stack, pay[b:], args.clients)
+    out["raw"] = raw(pay[a:a + min(args.raw_jobs, args.jobs)])
+    out["throughput_ratio"] = round(out["throughput"]["jobs_per_s"] / out["raw"]["jobs_per_s"],
+                                    3)
+    text = json.dumps(out, indent=2)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()

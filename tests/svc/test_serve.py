@@ -1,0 +1,85 @@
+"""`trifocal serve` as a user runs it: embedded Redis (no REDIS_URL), supervised
+workers, a clean SIGTERM, and a restart that keeps every job (append-only file)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+from tests.svc.stack import ROOT, children, free_port, instance
+
+pytestmark = pytest.mark.integration
+
+
+def _serve(data_dir, port):
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("REDIS_URL",) and not k.startswith("TRIFOCAL_")}
+    env["TRIFOCAL_DATA_DIR"] = str(data_dir)
+    p = subprocess.Popen([sys.executable, "-m", "solver_core.cli", "serve", "--port", str(port),
+                          "--workers", "1"], cwd=ROOT, env=env, stdin=subprocess.DEVNULL,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    url = f"http://127.0.0.1:{port}"
+    end = time.monotonic() + 120
+    while time.monotonic() < end:
+        try:
+            if httpx.get(url + "/readyz", timeout=2).status_code == 200:
+                return p, url
+        except httpx.HTTPError:
+            pass
+        assert p.poll() is None, "trifocal serve exited"
+        time.sleep(0.2)
+    p.kill()
+    raise AssertionError("not ready")
+
+
+def _term(p):
+    kids = children(p.pid)
+    p.send_signal(signal.SIGTERM)
+    p.wait(60)
+    time.sleep(0.5)
+    alive = [k for k in kids if os.path.exists(f"/proc/{k}") and
+             "zombie" not in open(f"/proc/{k}/status").read().lower()]
+    return kids, alive
+
+
+def test_serve_embedded_redis_restart_keeps_jobs(tmp_path, rng):
+    payload, _ = instance(rng)
+    port = free_port()
+    p, url = _serve(tmp_path, port)
+    try:
+        r = httpx.post(url + "/v1/solve", json=payload, params={"wait_s": 60}, timeout=90)
+        assert r.status_code == 200, r.text
+        job = r.json()
+        assert job["status"] == "finished" and job["result"]["n_solutions"] == 160
+        # a worker killed by a user is respawned by the supervisor
+        [worker] = [k for k in children(p.pid)
+                    if b"worker" in open(f"/proc/{k}/cmdline", "rb").read()]
+        os.kill(worker, signal.SIGKILL)
+        end = time.monotonic() + 60
+        while time.monotonic() < end:
+            new = [k for k in children(p.pid) if k != worker and
+                   b"worker" in open(f"/proc/{k}/cmdline", "rb").read()]
+            if new:
+                break
+            time.sleep(0.2)
+        assert new, "worker not respawned"
+    finally:
+        kids, alive = _term(p)
+    assert p.returncode is not None and not alive, (kids, alive)
+    assert (tmp_path / "appendonly.aof").exists() or (tmp_path / "appendonlydir").exists()
+
+    p, url = _serve(tmp_path, free_port())
+    try:
+        again = httpx.get(url + f"/v1/jobs/{job['id']}", timeout=10).json()
+        assert again["status"] == "finished"
+        assert again["result"]["solutions"] == job["result"]["solutions"]
+        # identical payload after the restart: the stored job, not a new solve
+        d = httpx.post(url + "/v1/jobs", json=payload, timeout=10)
+        assert d.status_code == 200 and d.json()["id"] == job["id"]
+    finally:
+        _term(p)
