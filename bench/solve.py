@@ -107,7 +107,7 @@ def _noisy(corr, rng, sigma):
     return out
 
 
-def bench_problem(name, scenes, witness_scenes, threads, noise):
+def bench_problem(name, scenes, witness_scenes, threads, noise, noise_scenes=None):
     p = REGISTRY[name]
     rows = []
     for i in range(scenes):
@@ -125,7 +125,7 @@ def bench_problem(name, scenes, witness_scenes, threads, noise):
             wit = solve_canonical(p, corr, seed=seed, method="witness", threads=threads)
             row.update(t_witness=wit.stats["seconds"], witness_n=wit.n_solutions,
                        same_set=same_set(opt, wit))
-        if noise:
+        if noise and (noise_scenes is None or i < noise_scenes):
             sigma = NOISE_PX / FOCAL_PX
             noisy = solve_canonical(p, _noisy(corr, rng, sigma), seed=seed, method="auto",
                                     threads=threads)
@@ -155,11 +155,13 @@ def bench_problem(name, scenes, witness_scenes, threads, noise):
         out["speedup"] = out["witness_median_s"] / out["optimal_median_s"]
         out["speedup_target"] = 0.8 * 4912 / p.degree
     if noise:
-        nz = [r for r in rows if np.isfinite(r["noise_rot_deg"])]
+        noisy_rows = [r for r in rows if "noise_rot_deg" in r]
+        out["noise_scenes"] = len(noisy_rows)
+        nz = [r for r in noisy_rows if np.isfinite(r["noise_rot_deg"])]
         med = (lambda key: float(np.median([r[key] for r in nz])) if nz else None)  # noqa: E731
         out["noise_median_rot_deg"] = med("noise_rot_deg")
         out["noise_median_trans_deg"] = med("noise_trans_deg")
-        out["noise_no_real_solution"] = len(rows) - len(nz)
+        out["noise_no_real_solution"] = len(noisy_rows) - len(nz)
     return out
 
 
@@ -194,6 +196,8 @@ def main():
     ap.add_argument("--witness-scenes", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--noise", action="store_true", help="also solve with 0.5 px noise")
+    ap.add_argument("--noise-scenes", type=int, default=None,
+                    help="noisy solves on the first N scenes only (default: all)")
     ap.add_argument("--out", default=None, help="JSON lines file (appended)")
     ap.add_argument("--resume", action="store_true", help="skip problems already in --out")
     ap.add_argument("--markdown", default=None, help="write the summary of --out here")
@@ -211,7 +215,8 @@ def main():
         for name in names:
             if args.resume and name in done:
                 continue
-            r = bench_problem(name, args.scenes, args.witness_scenes, args.threads, args.noise)
+            r = bench_problem(name, args.scenes, args.witness_scenes, args.threads, args.noise,
+                              args.noise_scenes)
             summary = {k: v for k, v in r.items() if k != "rows"}
             print(json.dumps(summary), flush=True)
             if args.out:

@@ -8,7 +8,6 @@ import sys
 import time
 
 import httpx
-import numpy as np
 import pytest
 
 from tests.svc.stack import ROOT, children, free_port, instance
