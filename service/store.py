@@ -70,6 +70,18 @@ def dedup_key(instance) -> str:
     return hashlib.sha256(f"{instance.data_hash()}:{seed}".encode()).hexdigest()[:32]
 
 
+# Compare-and-set of a dedup key: claim it for a new job unless a concurrent identical
+# submission already replaced what we read (returns the id that holds the key).
+_CLAIM = """
+local cur = redis.call('GET', KEYS[1])
+if (cur == false and ARGV[1] == '') or cur == ARGV[1] then
+  redis.call('SET', KEYS[1], ARGV[2], 'EX', ARGV[3])
+  return ARGV[2]
+end
+return cur
+"""
+
+
 class QueueFull(Exception):
     """More than Settings.max_queue jobs are waiting."""
 
@@ -143,6 +155,7 @@ class Store:
         self.settings = settings
         self.prefix = settings.key_prefix
         self.queue = Queue(settings.queue, connection=redis, serializer=JSONSerializer)
+        self._claim = redis.register_script(_CLAIM)
 
     # -- keys
     def _dedup(self, scope, key):
@@ -190,9 +203,19 @@ class Store:
             raise QueueFull()
 
     def _reusable(self, ids: list[str | None], scope: str) -> list[JobView | None]:
-        """Existing jobs worth returning again: queued, running or finished."""
+        """Existing jobs worth returning again: queued, running or finished. A key that
+        names no job yet may belong to a concurrent submission between its claim and
+        its enqueue: give it a moment before treating the key as stale."""
         real = [i for i in ids if i]
         views = dict(zip(real, self.fetch_many(real, scope))) if real else {}
+        missing = [i for i in real if views[i] is None]
+        end = time.monotonic() + 1.0
+        while missing and time.monotonic() < end:
+            time.sleep(0.005)
+            again = self.fetch_many(missing, scope)
+            for i, v in zip(missing, again):
+                views[i] = v
+            missing = [i for i, v in zip(missing, again) if v is None]
         out = []
         for i in ids:
             v = views.get(i) if i else None
@@ -237,18 +260,27 @@ class Store:
         first = {}
         for k, (payload, inst) in zip(keys, items):
             first.setdefault(k, (payload, inst))
-        datas = []
+        old_of = dict(zip(unique, existing))
         ttl = self.settings.result_ttl_s
-        with self.redis.pipeline() as pipe:
+        claims = []
+        with self.redis.pipeline(transaction=False) as pipe:
             for k in to_create:
                 jid = new_id()
+                self._claim(keys=[self._dedup(scope, k)], args=[old_of[k] or "", jid, ttl],
+                            client=pipe)
+                claims.append((k, jid))
+            winners = pipe.execute() if claims else []
+        datas = []
+        for (k, jid), w in zip(claims, winners):
+            w = w.decode() if isinstance(w, bytes) else w
+            if w == jid:
                 payload, inst = first[k]
                 datas.append(self._job_data(jid, payload, inst, scope, k, batch_id))
-                pipe.set(self._dedup(scope, k), jid, ex=ttl)
                 job_of[k] = (jid, False)
-            if datas:
-                self.queue.enqueue_many(datas, pipeline=pipe)
-            pipe.execute()
+            else:  # an identical submission running concurrently claimed the key first
+                job_of[k] = (w, True)
+        if datas:
+            self.queue.enqueue_many(datas)
         seen = set()
         out = []
         for k in keys:

@@ -1,3 +1,4 @@
+import time
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Response
@@ -44,6 +45,23 @@ def filtered(result: dict | None, real_only: bool) -> dict | None:
     return {**result, "solutions": [s for s in result["solutions"] if s["real"]]}
 
 
+def submit_one(store, payload, inst, scope):
+    """(JobView, deduplicated). A concurrent identical submission may have claimed the
+    job id a moment before enqueueing it: wait for it briefly, and claim anew if its
+    submitter died in between (the key then names no job)."""
+    for _ in range(2):
+        [(job_id, dedup)] = store.submit_many([(payload, inst)], scope)
+        end = time.monotonic() + 2.0
+        while True:
+            v = store.fetch(job_id, scope)
+            if v is not None:
+                return v, dedup
+            if time.monotonic() > end:
+                break
+            time.sleep(0.005)
+    raise ApiError(503, "could not queue the job; retry", headers={"Retry-After": "1"})
+
+
 def _get(store, job_id, scope):
     v = store.fetch(job_id, scope)
     if v is None:
@@ -59,9 +77,8 @@ def create_job(body: SolveRequest, store: StoreDep, settings: SettingsDep, scope
     """Queue one instance. An identical earlier job (same data and options) that is
     queued, running or finished is returned instead (200, `deduplicated: true`)."""
     payload, inst = validate(body, settings)
-    [(job_id, dedup)] = store.submit_many([(payload, inst)], scope)
-    v = _get(store, job_id, scope)
-    response.headers["Location"] = f"/v1/jobs/{job_id}"
+    v, dedup = submit_one(store, payload, inst, scope)
+    response.headers["Location"] = f"/v1/jobs/{v.id}"
     if dedup:
         response.status_code = 200
     return v.public(deduplicated=dedup)
@@ -120,7 +137,8 @@ def solve(body: SolveRequest, store: StoreDep, settings: SettingsDep, scope: Sco
     the job to poll (as POST /v1/jobs)."""
     payload, inst = validate(body, settings)
     wait = settings.solve_wait_s if wait_s is None else min(wait_s, settings.max_solve_wait_s)
-    [(job_id, dedup)] = store.submit_many([(payload, inst)], scope)
+    v, dedup = submit_one(store, payload, inst, scope)
+    job_id = v.id
     response.headers["Location"] = f"/v1/jobs/{job_id}"
     v = store.wait(job_id, scope, wait)
     if v is None:

@@ -253,3 +253,12 @@ def test_wrong_method_and_media(client, path):
     _is_problem(client.put(path, json={}), 405)
     r = client.post(path, content=json.dumps({"x": 1}), headers={"content-type": "text/plain"})
     assert r.status_code in (415, 422)
+
+
+def test_concurrent_identical_submissions_share_one_job(client, rng):
+    from concurrent.futures import ThreadPoolExecutor
+
+    a, _ = _instance(rng)
+    with ThreadPoolExecutor(8) as pool:
+        ids = list(pool.map(lambda _: client.post("/v1/jobs", json=a).json()["id"], range(16)))
+    assert len(set(ids)) == 1
