@@ -1,5 +1,5 @@
 """Faults survived by a live stack (real redis-server, API and worker processes on
-loopback). Behind the slow marker; scripts/reliability repeats each and reports."""
+loopback). CI runs each once; scripts/reliability repeats each and reports."""
 
 import signal
 import time
@@ -9,7 +9,7 @@ import pytest
 
 from tests.svc.stack import Stack, instance, wait_terminal
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = [pytest.mark.integration, pytest.mark.faults]
 
 
 def _batch(client, n, seed):

@@ -85,7 +85,7 @@ def test_killed_work_horse_is_retried(client, live_worker, example5):
     assert w.poll() is None  # the worker itself survived
 
 
-@pytest.mark.slow
+@pytest.mark.faults
 def test_killed_worker_job_runs_on_another(client, live_worker, example5, settings):
     """kill -9 of a worker and its horse: the job stays 'running' until its heartbeat
     expires (monitoring interval + 60 s), then a live worker's maintenance retries it."""
