@@ -60,7 +60,7 @@ def overhead(stack, payloads):
 
 
 def throughput(stack, payloads, batch_size):
-    ids, batch_ms = [], []
+    ids, batch_ms, bids = [], [], []
     pids = [w.pid for w in stack.workers]
     rss0 = {p: rss_kib(p) for p in pids}
     t0 = time.perf_counter()
@@ -71,8 +71,16 @@ def throughput(stack, payloads, batch_size):
             batch_ms.append(1e3 * (time.perf_counter() - tb))
             assert r.status_code == 202, r.text
             ids += r.json()["job_ids"]
-        jobs = wait_terminal(c, ids, timeout_s=3600, poll_s=1.0)
-    wall = time.perf_counter() - t0
+            bids.append(r.json()["id"])
+        # batch counts every 3 s: polling each job would take the CPU it measures
+        while time.perf_counter() - t0 < 3600:
+            time.sleep(3.0)
+            counts = [c.get(f"/v1/batches/{b}").json()["counts"] for b in bids]
+            if sum(k[s] for k in counts for s in ("finished", "failed", "cancelled")) \
+                    >= len(ids):
+                break
+        wall = time.perf_counter() - t0
+        jobs = wait_terminal(c, ids, timeout_s=60)
     statuses = {}
     for j in jobs.values():
         statuses[j["status"]] = statuses.get(j["status"], 0) + 1

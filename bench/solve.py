@@ -166,13 +166,35 @@ def bench_problem(name, scenes, witness_scenes, threads, noise, noise_scenes=Non
 
 
 def markdown(results):
+    rows = [row for r in results for row in r["rows"]]
+    n = len(rows)
+    alone = sum(row["method"] == "optimal" and row["status"] == "complete" for row in rows)
+    complete = sum(row["status"] == "complete" for row in rows)
+    truth = sum(row["truth_found"] for row in rows)
+    compared = [row for row in rows if "same_set" in row]
+    same = sum(row["same_set"] for row in compared)
+    met = sum(r.get("speedup", 0) >= r.get("speedup_target", np.inf) for r in results)
+    bad = [(r["problem"], row) for r in results for row in r["rows"]
+           if row["status"] != "complete"]
     lines = ["# Optimal vs witness method (bench/solve.py)", "",
              f"Machine: {platform.machine()}, {len(os.sched_getaffinity(0))} cores, one thread "
              "per solve. Times include filtering and output objects.", "",
-             "| problem | deg | optimal median / p95 (s) | witness median / p95 (s) | speedup "
-             "(target) | optimal alone | complete | truth found | same set | mean real | "
-             "real histogram | noise rot / trans (deg) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             f"- Problems: {len(results)}; noiseless instances: {n}.",
+             f"- Optimal method alone complete: {alone}/{n} ({alone / max(n, 1):.1%}); "
+             f"complete with the fallbacks: {complete}/{n} ({complete / max(n, 1):.1%}).",
+             f"- True configuration among the real solutions: {truth}/{n}.",
+             f"- Same solution set as the witness method: {same}/{len(compared)} compared.",
+             f"- Speedup target (0.8 × 4912/deg) met: {met} of {len(results)} problems.",
+             ""]
+    if bad:
+        lines += ["Instances not complete (problem, seed, found, method):", ""]
+        lines += [f"- {name}, seed {row['seed']}: {row['n']} found ({row['method']})"
+                  for name, row in bad]
+        lines.append("")
+    lines += ["| problem | deg | optimal median / p95 (s) | witness median / p95 (s) | speedup "
+              "(target) | optimal alone | complete | truth found | same set | mean real | "
+              "real histogram | noise rot / trans (deg) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         sp = (f"{r['speedup']:.1f} ({r['speedup_target']:.1f})" if r.get("speedup") else "–")
         wit = (f"{r['witness_median_s']:.2f} / {r['witness_p95_s']:.2f}"

@@ -32,6 +32,16 @@ def warm() -> dict:
     scene = synthetic_scene(rng)
     res = solve_canonical(p, [scene.correspondence(k, rng) for k in p.kinds], seed=0,
                           method="auto", threads=1)
+    # the job's own path once (validation, settings, output): every forked horse starts
+    # from this process, so nothing it does first is paid again per job
+    from service.config import get_settings
+    from solver_core.solve import solve
+
+    get_settings()
+    payload = {"correspondences": [{"type": k, "views": [list(map(float, v)) for v in vs]}
+                                   for k, vs in (scene.correspondence(k, rng) for k in p.kinds)]}
+    res = solve(payload, threads=1)
+    res.to_json()
     t2 = time.perf_counter()
     info = {"start_systems": len(names), "load_s": round(t1 - t0, 2),
             "warm_solve_s": round(t2 - t1, 2), "warm_status": res.status}

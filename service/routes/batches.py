@@ -5,7 +5,7 @@ from fastapi import APIRouter, Query, Response
 from ..deps import ScopeDep, SettingsDep, StoreDep
 from ..errors import ApiError
 from ..schemas import BatchCreate, BatchPublic, BatchResults
-from .jobs import _errors, filtered, validate
+from .jobs import _errors, filtered, raw_json, validate
 
 router = APIRouter(prefix="/v1/batches", tags=["batches"])
 
@@ -65,8 +65,8 @@ def get_batch_results(batch_id: str, store: StoreDep, scope: ScopeDep,
         items.append({"index": cursor + k, "job_id": jid, "status": v.status,
                       "error": v.error, "result": filtered(store.result(v), real_only)})
     nxt = cursor + limit if cursor + limit < b["size"] else None
-    return {"batch_id": batch_id, "items": items,
-            "next_cursor": None if nxt is None else str(nxt)}
+    return raw_json({"batch_id": batch_id, "items": items,
+                     "next_cursor": None if nxt is None else str(nxt)})
 
 
 @router.delete("/{batch_id}", operation_id="cancel_batch", response_model=BatchPublic,

@@ -1,3 +1,4 @@
+import json
 import time
 from typing import Annotated
 
@@ -43,6 +44,14 @@ def filtered(result: dict | None, real_only: bool) -> dict | None:
     if result is None or not real_only:
         return result
     return {**result, "solutions": [s for s in result["solutions"] if s["real"]]}
+
+
+def raw_json(content, status_code=200, headers=None) -> Response:
+    """Send a body that holds a solve result as it is: the result is the worker's JSON
+    already, and re-validating it against the response model costs ~15 ms for 160
+    solutions (the model still documents it)."""
+    return Response(json.dumps(content, separators=(",", ":")).encode(), status_code,
+                    headers, media_type="application/json")
 
 
 def submit_one(store, payload, inst, scope):
@@ -92,7 +101,7 @@ def get_job(job_id: str, store: StoreDep, scope: ScopeDep,
     """Status, timestamps, attempts, progress; the result once finished (for large
     results use real_only or /solutions)."""
     v = _get(store, job_id, scope)
-    return v.public(result=filtered(store.result(v), real_only) if result else None)
+    return raw_json(v.public(result=filtered(store.result(v), real_only) if result else None))
 
 
 @router.delete("/v1/jobs/{job_id}", operation_id="cancel_job", response_model=JobPublic,
@@ -122,8 +131,9 @@ def list_solutions(job_id: str, store: StoreDep, scope: ScopeDep,
     sols = res["solutions"]
     page = sols[cursor:cursor + limit]
     nxt = cursor + limit if cursor + limit < len(sols) else None
-    return {"job_id": job_id, "n_solutions": res["n_solutions"], "n_real": res["n_real"],
-            "solutions": page, "next_cursor": None if nxt is None else str(nxt)}
+    return raw_json({"job_id": job_id, "n_solutions": res["n_solutions"],
+                     "n_real": res["n_real"], "solutions": page,
+                     "next_cursor": None if nxt is None else str(nxt)})
 
 
 @router.post("/v1/solve", operation_id="solve", response_model=JobPublic,
@@ -146,4 +156,5 @@ def solve(body: SolveRequest, store: StoreDep, settings: SettingsDep, scope: Sco
     if v.status in ("queued", "running"):
         response.status_code = 202
         return v.public(deduplicated=dedup)
-    return v.public(result=filtered(store.result(v), real_only), deduplicated=dedup)
+    return raw_json(v.public(result=filtered(store.result(v), real_only), deduplicated=dedup),
+                    headers={"Location": f"/v1/jobs/{job_id}"})
