@@ -143,6 +143,9 @@ def main():
     ap.add_argument("--submit-jobs", type=int, default=300)
     ap.add_argument("--clients", type=int, default=8)
     ap.add_argument("--seed", type=int, default=20261212)
+    ap.add_argument("--overhead-modes", nargs="*", default=["fork", "simple"],
+                    help="worker modes whose per-job overhead is measured")
+    ap.add_argument("--throughput-mode", default="fork")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
 
@@ -152,10 +155,15 @@ def main():
     work = Path(tempfile.mkdtemp(prefix="trifocal-bench-"))
     pay = instances(args.overhead_jobs + args.jobs + args.submit_jobs, args.seed)
     a, b = args.overhead_jobs, args.overhead_jobs + args.jobs
-    with Stack(work / "one", workers=1) as stack:
-        out["overhead"] = overhead(stack, pay[:a])
-    print(json.dumps(out["overhead"]), file=sys.stderr)
-    with Stack(work / "two", workers=2) as stack:
+    out["overhead"] = {}
+    for mode in args.overhead_modes:
+        with Stack(work / f"one-{mode}", workers=1,
+                   env={"TRIFOCAL_WORKER_MODE": mode}) as stack:
+            out["overhead"][mode] = overhead(stack, pay[:a])
+        print(mode, json.dumps(out["overhead"][mode]), file=sys.stderr)
+    out["throughput_mode"] = args.throughput_mode
+    with Stack(work / "two", workers=2,
+               env={"TRIFOCAL_WORKER_MODE": args.throughput_mode}) as stack:
         out["throughput"] = throughput(stack, pay[a:b], args.batch_size)
         print(json.dumps(out["throughput"]), file=sys.stderr)
         out["submit"] = submit_latency(stack, pay[b:], args.clients)

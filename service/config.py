@@ -6,6 +6,7 @@ Every default is named here, in one place; README's configuration table lists th
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -52,6 +53,9 @@ class Settings(BaseSettings):
                     "about this + 60 s after its last heartbeat")
     worker_maintenance_interval_s: int = Field(
         default=15, ge=1, description="how often a live worker looks for abandoned jobs")
+    worker_mode: Literal["fork", "simple"] = Field(
+        default="fork", description="fork: a process per job (isolated, stoppable); "
+                                    "simple: jobs run in the worker (no fork cost)")
     threads: int = Field(default=1, ge=1,
                          description="solver threads per worker process (TRIFOCAL_THREADS)")
 

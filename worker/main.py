@@ -49,23 +49,29 @@ def warm() -> dict:
     return info
 
 
-def _worker_class():
-    from rq import Worker
+class _BoundedUnsubscribe:
+    def unsubscribe(self):
+        # redis-py ≥ 8.2's PubSubWorkerThread.stop() joins without a timeout while the
+        # thread sleeps up to 60 s (rq's sleep_time): bound the wait.
+        if self.pubsub_thread:
+            self.pubsub.unsubscribe()
+            try:
+                self.pubsub_thread.stop(timeout=1)
+            except TypeError:  # older redis-py: stop() does not join
+                self.pubsub_thread.stop()
+            self.pubsub_thread.join(timeout=1)
+            self.pubsub.close()
 
-    class TrifocalWorker(Worker):
-        def unsubscribe(self):
-            # redis-py ≥ 8.2's PubSubWorkerThread.stop() joins without a timeout while
-            # the thread sleeps up to 60 s (rq's sleep_time): bound the wait.
-            if self.pubsub_thread:
-                self.pubsub.unsubscribe()
-                try:
-                    self.pubsub_thread.stop(timeout=1)
-                except TypeError:  # older redis-py: stop() does not join
-                    self.pubsub_thread.stop()
-                self.pubsub_thread.join(timeout=1)
-                self.pubsub.close()
 
-    return TrifocalWorker
+def _worker_class(mode: str):
+    """fork: a work horse per job (isolation: a crash or a stop kills only the horse;
+    costs a fork per job). simple: jobs run in the worker process itself (no fork;
+    a running job cannot be stopped, and a crash takes the worker, which `trifocal
+    serve` respawns and rq's maintenance then retries the job)."""
+    from rq import SimpleWorker, Worker
+
+    base = SimpleWorker if mode == "simple" else Worker
+    return type(f"Trifocal{base.__name__}", (_BoundedUnsubscribe, base), {})
 
 
 def build_worker(redis, settings, name=None):
@@ -73,12 +79,13 @@ def build_worker(redis, settings, name=None):
     from rq.serializers import JSONSerializer
 
     q = Queue(settings.queue, connection=redis, serializer=JSONSerializer)
-    return _worker_class()([q], connection=redis, serializer=JSONSerializer, name=name,
-                  job_monitoring_interval=settings.worker_monitoring_interval_s,
-                  maintenance_interval=settings.worker_maintenance_interval_s,
-                  # rq blocks on the queue for worker_ttl - 15 s between maintenance
-                  # passes: this keeps an idle worker's passes maintenance_interval apart
-                  worker_ttl=settings.worker_maintenance_interval_s + 16)
+    return _worker_class(settings.worker_mode)(
+        [q], connection=redis, serializer=JSONSerializer, name=name,
+        job_monitoring_interval=settings.worker_monitoring_interval_s,
+        maintenance_interval=settings.worker_maintenance_interval_s,
+        # rq blocks on the queue for worker_ttl - 15 s between maintenance passes:
+        # this keeps an idle worker's passes maintenance_interval apart
+        worker_ttl=settings.worker_maintenance_interval_s + 16)
 
 
 def main(argv=None) -> int:

@@ -262,3 +262,24 @@ def test_concurrent_identical_submissions_share_one_job(client, rng):
     with ThreadPoolExecutor(8) as pool:
         ids = list(pool.map(lambda _: client.post("/v1/jobs", json=a).json()["id"], range(16)))
     assert len(set(ids)) == 1
+
+
+def test_simple_worker_mode_solves_without_forking(client, settings, redis, rng, monkeypatch):
+    import worker.tasks
+    from worker.main import build_worker
+
+    calls = []
+    real = worker.tasks.solve
+    monkeypatch.setattr(worker.tasks, "solve", lambda *a, **k: calls.append(1) or real(*a, **k))
+    a, _ = _instance(rng)
+    b, _ = _instance(rng)
+    client.post("/v1/jobs", json=a)
+    burst(settings, redis)  # fork mode: the solve runs in a horse, invisible here
+    assert calls == []
+    settings.worker_mode = "simple"
+    assert type(build_worker(redis, settings)).__name__ == "TrifocalSimpleWorker"
+    job = client.post("/v1/jobs", json=b).json()
+    burst(settings, redis)
+    assert calls == [1]  # ran in this very process
+    j = client.get(f"/v1/jobs/{job['id']}").json()
+    assert j["status"] == "finished" and j["result"]["n_solutions"] == 160
