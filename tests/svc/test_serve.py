@@ -82,3 +82,12 @@ def test_serve_embedded_redis_restart_keeps_jobs(tmp_path, rng):
         assert d.status_code == 200 and d.json()["id"] == job["id"]
     finally:
         _term(p)
+
+
+def test_serve_refuses_a_public_address_without_api_keys(tmp_path):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("TRIFOCAL_")}
+    env["TRIFOCAL_DATA_DIR"] = str(tmp_path)
+    r = subprocess.run([sys.executable, "-m", "solver_core.cli", "serve", "--host", "0.0.0.0"],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "TRIFOCAL_API_KEYS" in r.stderr
+    assert not (tmp_path / "redis.sock").exists()  # refused before starting anything
