@@ -481,13 +481,17 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
                         f"{timed_out} of {stats['paths']} paths not finished")
     elif n == problem.degree:
         status = "complete"
+    elif n > problem.degree:
+        # an instance has at most deg(w) isolated solutions: the set holds near-duplicates
+        # of ill-conditioned solutions (or spurious points) that the checks did not part
+        status = "excess"
+        warnings.append(f"found {n} solutions, more than the degree {problem.degree}: at "
+                        f"least {n - problem.degree} are near-duplicates of ill-conditioned "
+                        "solutions or spurious (near-degenerate data)")
     else:
         status = "incomplete"
         warnings.append(f"found {n} of {problem.degree} solutions; "
                         f"{stats['failed_paths']} paths failed")
-    if n > problem.degree:
-        warnings.append(f"found {n} > degree {problem.degree} solutions: the data may be "
-                        "non-generic (solutions counted with multiplicity separated)")
     stats["seconds"] = round(time.perf_counter() - t0, 4)
     return SolveResult(status=status, warnings=warnings, solutions=sols, stages=stages,
                        stats=stats, **base)
