@@ -417,7 +417,7 @@ def test_degenerate_geometry_is_refused_or_ends_with_a_reason(client, settings, 
             assert not any(leak in j["error"] for leak in LEAKS), j["error"]
         res = j["result"]
         if res is not None:
-            assert res["status"] in ("complete", "incomplete", "degenerate", "time_limit")
+            assert res["status"] in ("complete", "incomplete", "excess", "degenerate", "time_limit")
             assert 0 <= res["n_solutions"] <= res["degree"] == 160
             assert all(math.isfinite(x) for s in res["solutions"] for cam in s["cameras"]
                        for row in cam for x in row)
