@@ -40,6 +40,10 @@ L_SPECIAL_TOL = 1e-6  # stacked-row residual of an endpoint in L_special (incl. 
 PHYSICAL_TOL = 1e-6  # |q·q| / |q|² below this: non-physical (isotropic quaternion)
 REAL_TOL = 1e-8  # max |imaginary part| of normalised R2, R3, t for a real solution
 DISTINCT_TOL = 1e-6  # relative tolerance between normalised configurations
+# auto uses the optimal method up to this degree: above it, deg(w) data-homotopy paths
+# (~4 ms each) cost more than the 4912 witness paths (~6 s); results/solve.md, where the
+# median speedup falls below 1 from degree 2176 on
+AUTO_OPTIMAL_MAX_DEGREE = 2100
 # full optimal runs with a new γ before the witness fallback, when solutions are missing
 OPTIMAL_EXTRA_GAMMAS = 1
 SOLUTION_COND_MAX = 1e10  # endpoint condition above this: singular, not a solution
@@ -405,7 +409,9 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
 
     rng = np.random.default_rng(seed)
     gamma = random_gamma(rng)
-    start = load_start_system(problem.name) if method in ("auto", "optimal") else None
+    use_start = method == "optimal" or (method == "auto"
+                                         and problem.degree <= AUTO_OPTIMAL_MAX_DEGREE)
+    start = load_start_system(problem.name) if use_start else None
     timed_out = 0
     if start is not None:
         versions["start_system"] = start.version
