@@ -115,7 +115,7 @@ def bench_problem(name, scenes, witness_scenes, threads, noise, noise_scenes=Non
         rng = np.random.default_rng(seed)
         scene = synthetic_scene(rng)
         corr = [scene.correspondence(k, rng) for k in p.kinds]
-        opt = solve_canonical(p, corr, seed=seed, method="auto", threads=threads)
+        opt = solve_canonical(p, corr, seed=seed, method="optimal", threads=threads)
         truth = _truth(scene)
         rot, tr = _errors(opt, truth)
         row = {"seed": seed, "t_optimal": opt.stats["seconds"], "method": opt.stats["method"],
@@ -127,7 +127,7 @@ def bench_problem(name, scenes, witness_scenes, threads, noise, noise_scenes=Non
                        same_set=same_set(opt, wit))
         if noise and (noise_scenes is None or i < noise_scenes):
             sigma = NOISE_PX / FOCAL_PX
-            noisy = solve_canonical(p, _noisy(corr, rng, sigma), seed=seed, method="auto",
+            noisy = solve_canonical(p, _noisy(corr, rng, sigma), seed=seed, method="optimal",
                                     threads=threads)
             nrot, ntr = _errors(noisy, truth)
             row.update(noise_status=noisy.status, noise_n_real=noisy.n_real,
