@@ -17,7 +17,6 @@ def warm() -> dict:
 
     from solver_core.geometry import synthetic_scene
     from solver_core.problems import PROBLEMS, REGISTRY, has_start_system
-    from solver_core.solve import solve_canonical
     from solver_core.start_systems import load_start_system
     from solver_core.witness_set import load_witness_set
 
@@ -27,16 +26,14 @@ def warm() -> dict:
     for name in names:
         load_start_system(name)
     t1 = time.perf_counter()
-    p = REGISTRY["1PPP+4PPL"]
-    rng = np.random.default_rng(0)
-    scene = synthetic_scene(rng)
-    res = solve_canonical(p, [scene.correspondence(k, rng) for k in p.kinds], seed=0,
-                          method="auto", threads=1)
-    # the job's own path once (validation, settings, output): every forked horse starts
-    # from this process, so nothing it does first is paid again per job
+    # the job's own path once (validation, settings, optimal solve, output): every forked
+    # horse starts from this process, so nothing it does first is paid again per job
     from service.config import get_settings
     from solver_core.solve import solve
 
+    p = REGISTRY["1PPP+4PPL"]
+    rng = np.random.default_rng(0)
+    scene = synthetic_scene(rng)
     get_settings()
     payload = {"correspondences": [{"type": k, "views": [list(map(float, v)) for v in vs]}
                                    for k, vs in (scene.correspondence(k, rng) for k in p.kinds)]}

@@ -89,16 +89,21 @@ def test_relabelled_input_uses_the_canonical_start_system(rng):
     assert out["stats"]["method"] == "optimal" and out["status"] == "complete"
 
 
-def test_lost_start_solutions_found_by_a_second_gamma(rng, monkeypatch):
-    """Another γ is another homotopy: its paths permute the endpoints (monodromy), so
-    213 start points reach solutions the first run missed; the merged set is complete."""
+def _solve_with_lost_starts(rng, monkeypatch, lost=3):
+    """Solve a 3PPP+1LLL scene from a start system with `lost` solutions removed."""
     ss = load_start_system("3PPP+1LLL")
-    crippled = dataclasses.replace(ss, points=ss.points[:-3])  # 3 solutions "lost"
+    crippled = dataclasses.replace(ss, points=ss.points[:-lost])
     monkeypatch.setattr(start_systems, "load_start_system", lambda name, *a: crippled)
     p = REGISTRY["3PPP+1LLL"]
     scene = synthetic_scene(rng)
     corr = [scene.correspondence(k, rng) for k in p.kinds]
-    res = solve_canonical(p, corr, seed=1, method="auto")
+    return p, solve_canonical(p, corr, seed=1, method="auto")
+
+
+def test_lost_start_solutions_found_by_a_second_gamma(rng, monkeypatch):
+    """Another γ is another homotopy: its paths permute the endpoints (monodromy), so
+    213 start points reach solutions the first run missed; the merged set is complete."""
+    p, res = _solve_with_lost_starts(rng, monkeypatch)
     assert res.stats["method"] == "optimal" and res.stats["optimal_runs"] == 2
     assert res.status == "complete" and res.n_solutions == p.degree
 
@@ -107,13 +112,7 @@ def test_lost_start_solution_falls_back_to_the_witness_method(rng, monkeypatch):
     import solver_core.solve as solve_module
 
     monkeypatch.setattr(solve_module, "OPTIMAL_EXTRA_GAMMAS", 0)
-    ss = load_start_system("3PPP+1LLL")
-    crippled = dataclasses.replace(ss, points=ss.points[:-3])  # 3 solutions "lost"
-    monkeypatch.setattr(start_systems, "load_start_system", lambda name, *a: crippled)
-    p = REGISTRY["3PPP+1LLL"]
-    scene = synthetic_scene(rng)
-    corr = [scene.correspondence(k, rng) for k in p.kinds]
-    res = solve_canonical(p, corr, seed=1, method="auto")
+    p, res = _solve_with_lost_starts(rng, monkeypatch)
     assert res.stats["method"] == "optimal+witness"
     assert res.stats["optimal_found"] == p.degree - 3
     assert res.status == "complete" and res.n_solutions == p.degree
