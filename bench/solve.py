@@ -27,7 +27,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from solver_core.geometry import synthetic_scene  # noqa: E402
 from solver_core.problems import PROBLEMS, REGISTRY  # noqa: E402
-from solver_core.solve import solve_canonical  # noqa: E402
+from solver_core.solve import DISTINCT_TOL, solve_canonical  # noqa: E402
 
 NOISE_PX = 0.5
 FOCAL_PX = 1000.0
@@ -70,9 +70,12 @@ def _solution_keys(res):
                      for s in res.solutions])
 
 
-def same_set(a, b, tol=1e-7):
+def same_set(a, b, tol=DISTINCT_TOL):
     """The two results hold the same configurations (up to order), relative to the
-    size of each configuration (complex ones far from real reach entries of 1e2+)."""
+    size of each configuration (complex ones far from real reach entries of 1e2+).
+
+    The tolerance is the solver's own distinctness test: ill-conditioned solutions
+    (entries ~3e3) from the two methods agree to ~2e-7 only."""
     if a.n_solutions != b.n_solutions:
         return False
     if not a.n_solutions:

@@ -37,7 +37,13 @@ from .tracker import (
 
 TIGHT_TOL = 1e-10  # true solutions sit near 1e-14; spurious near-solutions at 1e-9..1e-7
 L_SPECIAL_TOL = 1e-6  # stacked-row residual of an endpoint in L_special (incl. singular)
-PHYSICAL_TOL = 1e-6  # |q·q| / |q|² below this: non-physical (isotropic quaternion)
+# |q·q| / |q|² must exceed both: the floor, and the endpoint's forward error bound
+# (condition × backward error, the latter ≤ the tracker's polish_tol = 1e-12). Points of
+# the non-physical loci (q·q = 0) come out at 1e-12..1e-6 depending on their condition;
+# genuine solutions of real data were seen down to q·q/|q|² = 1.6e-8 (results/solve.md)
+PHYSICAL_TOL = 1e-10
+PHYSICAL_ERROR = 1e-12
+BOTH_ISOTROPIC_TOL = 1e-6  # both quaternions this close: the T ≡ 0 family
 REAL_TOL = 1e-8  # max |imaginary part| of normalised R2, R3, t for a real solution
 DISTINCT_TOL = 1e-6  # relative tolerance between normalised configurations
 # auto uses the optimal method up to this degree: above it, deg(w) data-homotopy paths
@@ -418,20 +424,20 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
         r = start.track_to(corr, gamma, deadline=deadline, threads=threads, options=options)
         stats.update(method="optimal", paths=int(start.degree), path_status=r.counts(),
                      retried_paths=int(r.retried))
-        sols, stages, timed_out, failed = _solutions_from_endpoints(
-            start.system, rows, corr, r, stats)
+        f = _solutions_from_endpoints(start.system, rows, corr, r, stats)
+        sols, stages, timed_out, failed = f.solutions, f.stages, f.timed_out, f.failed
         if len(sols) < problem.degree and not timed_out:
             # a path that jumped ends on a non-solution or on another path's solution;
             # which of two coinciding paths jumped is unknown, so every path without a
             # solution of its own is retracked, same homotopy, conservatively
-            own = {s_.path for s_ in sols} - set(stats.pop("_duplicate_paths", ()))
+            own = {s_.path for s_ in sols} - set(f.duplicate_paths)
             lost = np.setdiff1d(np.arange(start.degree), sorted(own))
             r2 = start.track_to(corr, gamma, deadline=deadline, threads=threads,
                                 options=CONSERVATIVE, paths=lost)
             r.x[lost], r.codes[lost], r.condition[lost] = r2.x, r2.codes, r2.condition
             stats["retried_paths"] += len(lost)
-            sols, stages, timed_out, failed = _solutions_from_endpoints(
-                start.system, rows, corr, r, stats)
+            f = _solutions_from_endpoints(start.system, rows, corr, r, stats)
+            sols, stages, timed_out, failed = f.solutions, f.stages, f.timed_out, f.failed
         for _ in range(OPTIMAL_EXTRA_GAMMAS):
             if len(sols) >= problem.degree or timed_out:
                 break
@@ -439,13 +445,12 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
             # the solution sets are merged (each solution is certified on its own)
             r3 = start.track_to(corr, random_gamma(rng), deadline=deadline,
                                 threads=threads, options=options)
-            more, _, timed_out, _ = _solutions_from_endpoints(start.system, rows, corr, r3,
-                                                              stats)
-            sols = _merge_solutions(sols, more)
+            f = _solutions_from_endpoints(start.system, rows, corr, r3, stats)
+            timed_out = f.timed_out
+            sols = _merge_solutions(sols, f.solutions)
             stages["distinct"] = len(sols)
             stats["paths"] += int(start.degree)
             stats["optimal_runs"] = stats.get("optimal_runs", 1) + 1
-        stats.pop("_duplicate_paths", None)
         stats["failed_paths"] = failed
         if len(sols) < problem.degree and not timed_out:
             # lost solutions: the witness method recomputes the full set
@@ -460,24 +465,23 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
         stats.update(method="optimal+witness" if was_optimal else "witness",
                      paths=int(ws.degree) + (stats["paths"] if was_optimal else 0),
                      path_status=r.counts(), retried_paths=int(r.retried))
-        sols, stages, timed_out, failed = _solutions_from_endpoints(
-            ws.system, rows, corr, r, stats)
+        f = _solutions_from_endpoints(ws.system, rows, corr, r, stats)
+        sols, stages, timed_out, failed = f.solutions, f.stages, f.timed_out, f.failed
         if len(sols) < problem.degree and not timed_out:
             # a solution lost to this γ (a near-collision of paths): one more witness
             # run with another γ, solution sets merged (each solution is certified)
             P, Q = gamma_homotopy(ws.L, target, random_gamma(rng))
             r2 = track(ws.system, P, Q, ws.points, options, threads=threads,
                        deadline=deadline)
-            more, _, timed_out, failed2 = _solutions_from_endpoints(
-                ws.system, rows, corr, r2, stats)
-            sols = _merge_solutions(sols, more)
+            f = _solutions_from_endpoints(ws.system, rows, corr, r2, stats)
+            timed_out = f.timed_out
+            sols = _merge_solutions(sols, f.solutions)
             stages["distinct"] = len(sols)
-            failed = min(failed, failed2)
+            failed = min(failed, f.failed)
             stats["paths"] += int(ws.degree)
             stats["witness_runs"] = 2
         stats["failed_paths"] = failed
 
-    stats.pop("_duplicate_paths", None)
     _finish_solutions(sols, corr)
     sols.sort(key=lambda s: (not s.real, s.residual))
     n = len(sols)
@@ -534,8 +538,40 @@ def _duplicate_paths(sols, tol=DISTINCT_TOL):
     return sorted(dup)
 
 
+@dataclass
+class Filtered:
+    """What the filters of DESIGN §6 keep of one tracking run."""
+
+    solutions: list  # distinct certified Solutions, each with the path that found it
+    stages: dict  # how many endpoints passed each filter
+    timed_out: int  # paths stopped by the deadline
+    failed: int  # paths that did not reach s = 1
+    duplicate_paths: list  # paths whose solution another path also reached (one jumped)
+
+
+def isotropy(q):
+    """|q·q| / |q|² per row: 0 on the non-physical locus, 1 for a real quaternion."""
+    return np.abs(np.einsum("ij,ij->i", q, q)) / np.einsum("ij,ij->i", q, q.conj()).real
+
+
+def physical_mask(X, cond):
+    """Endpoints that are physical: neither quaternion isotropic beyond its error.
+
+    A regular point of a non-physical locus (q2·q2 = 0 or q3·q3 = 0) has q·q = 0 to
+    within its forward error, condition × 1e-12, while a genuine solution of real data
+    can sit as close as 1e-8 to such a locus (rotation entries ~1e8) and be well
+    conditioned. Points of the T ≡ 0 family (both quaternions isotropic) stall at
+    q·q/|q|² ≈ 1e-9..1e-6 with any condition estimate: both isotropic within
+    BOTH_ISOTROPIC_TOL is non-physical.
+    """
+    cond = np.minimum(np.asarray(cond, float), SOLUTION_COND_MAX)  # beyond: dropped as singular
+    thr = np.maximum(PHYSICAL_TOL, PHYSICAL_ERROR * cond)
+    i2, i3 = isotropy(X[:, 0:4]), isotropy(X[:, 4:8])
+    return (np.minimum(i2, i3) > thr) & (np.maximum(i2, i3) > BOTH_ISOTROPIC_TOL)
+
+
 def _solutions_from_endpoints(system, rows, corr, r, stats):
-    """Filters of DESIGN §6 on a TrackResult: (solutions, stages, #timed out, #failed)."""
+    """Filters of DESIGN §6 on a TrackResult (stats gets singular_near_solutions)."""
     reached = np.isin(r.codes, (Code.SUCCESS, Code.SINGULAR_ENDPOINT, Code.ACCURACY_LIMIT))
     timed_out = int(np.sum(np.isin(r.codes, (Code.TIME_LIMIT, Code.NOT_STARTED))))
     failed = int(np.sum(~reached))
@@ -555,11 +591,8 @@ def _solutions_from_endpoints(system, rows, corr, r, stats):
     # Gauss–Newton on all stacked rows: isolated exact solutions sharpen to ~1e-16
     X, _ = refine(system, rows, X, iters=4)
 
-    # 2. physical: neither quaternion isotropic
-    def iso(q):
-        return np.abs(np.einsum("ij,ij->i", q, q)) / np.einsum("ij,ij->i", q, q.conj()).real
-
-    keep = (iso(X[:, 0:4]) > PHYSICAL_TOL) & (iso(X[:, 4:8]) > PHYSICAL_TOL)
+    # 2. physical: neither quaternion isotropic, beyond the endpoint's accuracy
+    keep = physical_mask(X, cond)
     X, cond, path = X[keep], cond[keep], path[keep]
     stages["physical"] = int(len(X))
 
@@ -579,13 +612,13 @@ def _solutions_from_endpoints(system, rows, corr, r, stats):
     stages["tight"] = len(sols)
 
     # 4. distinct (modulo the translation sign, fixed in normal_form)
-    stats["_duplicate_paths"] = _duplicate_paths(sols)
+    duplicates = _duplicate_paths(sols)
     if sols:
         keys = _solution_keys(sols)
         keep = PointSet(keys.shape[1], DISTINCT_TOL).add_mask(keys)
         sols = [s for s, k in zip(sols, keep) if k]
     stages["distinct"] = len(sols)
-    return sols, stages, timed_out, failed
+    return Filtered(sols, stages, timed_out, failed, duplicates)
 
 
 def _finish_solutions(sols, corr):

@@ -32,6 +32,7 @@ from .tracker import CONSERVATIVE, DATA, Code, refine, track_polynomial
 FORMAT_VERSION = 1
 DEFAULT_DIR = START_SYSTEM_DIR
 MONODROMY_LOOPS = 2
+START_PHYSICAL_TOL = 1e-6  # |q·q| / |q|² of a genuine start solution exceeds this
 
 
 def _file(name, directory=DEFAULT_DIR):
@@ -219,7 +220,6 @@ def monodromy_check(ss, rng, loops=MONODROMY_LOOPS, threads=1, max_attempts=None
 def _genuine(ss, X):
     """Mask of points of X that are solutions of p0 (refined, physical, tight)."""
     from .solve import (
-        PHYSICAL_TOL,
         TIGHT_TOL,
         canonical_order,
         normal_forms,
@@ -236,7 +236,10 @@ def _genuine(ss, X):
     iso3 = np.abs(np.einsum("ij,ij->i", q3, q3)) / np.sum(np.abs(q3) ** 2, axis=1)
     R2, R3, t = normal_forms(X)
     tight = tight_residuals(corr, R2, R3, t)
-    return (res < 1e-13) & (iso2 > PHYSICAL_TOL) & (iso3 > PHYSICAL_TOL) & (tight <= TIGHT_TOL)
+    # start instances are random complex data, where solutions this close to the
+    # non-physical locus do not occur: the certificate keeps its fixed margin
+    return (res < 1e-13) & (iso2 > START_PHYSICAL_TOL) & (iso3 > START_PHYSICAL_TOL) & (
+        tight <= TIGHT_TOL)
 
 
 def build_start_system(name, witness_set=None, threads=None):

@@ -10,7 +10,7 @@ from solver_core.geometry import constraint_rows, synthetic_scene
 from solver_core.monodromy import complex_normal
 from solver_core.payload import InputError
 from solver_core.problems import REGISTRY
-from solver_core.solve import solve, solve_canonical
+from solver_core.solve import TIGHT_TOL, isotropy, physical_mask, solve, solve_canonical
 from solver_core.start_systems import (
     data_rows_polynomial,
     load_start_system,
@@ -150,3 +150,43 @@ def test_auto_uses_the_witness_method_above_the_crossover_degree(rng):
     corr = [scene.correspondence(k, rng) for k in p.kinds]
     res = solve_canonical(p, corr, seed=2, method="auto")
     assert res.stats["method"] == "witness" and res.n_solutions == p.degree
+
+
+def _bench_scene(name, seed):
+    """The correspondences bench/solve.py builds for (name, seed)."""
+    p = REGISTRY[name]
+    rng = np.random.default_rng(seed)
+    scene = synthetic_scene(rng)
+    return p, scene, [scene.correspondence(k, rng) for k in p.kinds]
+
+
+def test_genuine_solutions_near_the_isotropic_locus_are_kept():
+    # a benchmark scene (seed from results/solve.md) with 4 well-conditioned complex
+    # solutions whose q2·q2/|q2|² is ~1e-6: an absolute 1e-6 physical test dropped them
+    # and the solve ended "incomplete" at 892 of 896 after two witness runs
+    p, scene, corr = _bench_scene("1PPP+1PPL+1PLP+1LLL+2PLL", 29917506)
+    res = solve_canonical(p, corr, seed=1, method="optimal", threads=2)
+    assert res.status == "complete" and res.n_solutions == p.degree == 896
+    assert res.stats["method"] == "optimal"
+    iso = np.array([min(isotropy(s.x[None, 0:4])[0], isotropy(s.x[None, 4:8])[0])
+                    for s in res.solutions])
+    near = np.flatnonzero(iso < 1e-5)
+    assert len(near) >= 4
+    assert all(res.solutions[i].residual <= TIGHT_TOL and not res.solutions[i].real
+               for i in near)
+
+
+def test_physical_mask_separates_genuine_from_non_physical_points(rng):
+    q = complex_normal(rng, 4)
+    # q + ε·v with q·q = 0: isotropy ~ε (an isotropic quaternion: (1, i, 0, 0))
+    iso_q = np.array([1.0, 1j, 0.0, 0.0])
+    near = lambda eps: iso_q + eps * complex_normal(rng, 4)  # noqa: E731
+    t = complex_normal(rng, 6)
+    X = np.array([np.concatenate([near(1e-8), q, t]),      # genuine, well conditioned
+                  np.concatenate([near(1e-8), q, t]),      # same point, condition 1e6
+                  np.concatenate([near(1e-13), q, t]),     # on the locus (rounding)
+                  np.concatenate([near(1e-8), near(1e-8), t])])  # T ≡ 0 family
+    cond = np.array([1e3, 1e6, 1e2, 1e2])
+    iso = isotropy(X[:, 0:4])
+    assert np.all((iso[[0, 1, 3]] > 1e-9) & (iso[[0, 1, 3]] < 1e-7))
+    assert physical_mask(X, cond).tolist() == [True, False, False, False]
