@@ -34,8 +34,6 @@ JOB_TIMEOUT_MARGIN_S = 120
 
 _ID = re.compile(r"^[0-9a-f]{32}$")
 
-_QUEUED = {JobStatus.CREATED, JobStatus.QUEUED, JobStatus.DEFERRED, JobStatus.SCHEDULED,
-           JobStatus.READY_TO_ENQUEUE, JobStatus.RATE_LIMITED}
 _CANCELLED = {JobStatus.STOPPED, JobStatus.CANCELED}
 
 
@@ -129,24 +127,31 @@ def _failure_reason(job: Job, attempts: int) -> str:
     return f"internal error in the solver ({name}); reported in the worker log"
 
 
+def _api_status(s: JobStatus | None, meta: dict) -> str:
+    """The API status of an rq status (a finished solve can carry a failure)."""
+    if s == JobStatus.STARTED:
+        return "running"
+    if s == JobStatus.FINISHED:
+        return "failed" if meta.get("error") else "finished"
+    if s in _CANCELLED:
+        return "cancelled"
+    if s == JobStatus.FAILED:
+        return "failed"
+    return "queued"  # created, queued, deferred, scheduled, or no status written yet
+
+
 def public_status(job: Job, attempts: int = 0) -> tuple[str, str | None]:
     """(API status, failure reason) of an rq job."""
     try:
         s = job.get_status(refresh=False)
     except InvalidJobOperation:
         s = None
-    if s in _QUEUED:
-        return "queued", None
-    if s == JobStatus.STARTED:
-        return "running", None
+    status = _api_status(s, job.meta)
+    if status != "failed":
+        return status, None
     if s == JobStatus.FINISHED:
-        err = job.meta.get("error")
-        return ("failed", err) if err else ("finished", None)
-    if s in _CANCELLED:
-        return "cancelled", None
-    if s == JobStatus.FAILED:
-        return "failed", _failure_reason(job, attempts)
-    return "queued", None
+        return status, job.meta.get("error")
+    return status, _failure_reason(job, attempts)
 
 
 class Store:
@@ -354,7 +359,20 @@ class Store:
         counts = dict.fromkeys(("queued", "running", "finished", "failed", "cancelled"), 0)
         counts["expired"] = 0
         ids = self.batch_job_ids(bid)
+        # status and meta only: the payload and result stay in Redis
         for i in range(0, len(ids), 500):
-            for v in self.fetch_many(ids[i:i + 500], scope):
-                counts[v.status if v is not None else "expired"] += 1
+            with self.redis.pipeline(transaction=False) as pipe:
+                for j in ids[i:i + 500]:
+                    pipe.hmget(Job.key_for(j), "status", "meta")
+                rows = pipe.execute()
+            for status, meta in rows:
+                meta = JSONSerializer.loads(meta) if meta else {}
+                if status is None or meta.get("scope") != scope:
+                    counts["expired"] += 1
+                    continue
+                try:
+                    s = JobStatus(status.decode())
+                except ValueError:
+                    s = None
+                counts[_api_status(s, meta)] += 1
         return counts

@@ -125,6 +125,30 @@ def _instance(rng, name="1PPP+4PPL"):
                                 for k, views in corr]}, scene
 
 
+def test_batch_counts_agree_with_each_jobs_status(client, settings, redis, rng):
+    from rq.job import Job, JobStatus
+    from rq.serializers import JSONSerializer
+
+    items = [_instance(rng)[0] for _ in range(6)]
+    batch = client.post("/v1/batches", json={"items": items}).json()
+    ids = batch["job_ids"]
+    jobs = [Job.fetch(i, connection=redis, serializer=JSONSerializer) for i in ids]
+    jobs[0].set_status(JobStatus.FINISHED)  # a solve that hit its time limit
+    jobs[0].meta["error"] = "time limit: 10 of 160 solutions found"
+    jobs[0].save_meta()
+    jobs[1].set_status(JobStatus.FINISHED)
+    jobs[2].set_status(JobStatus.FAILED)
+    jobs[3].set_status(JobStatus.STARTED)
+    client.delete(f"/v1/jobs/{ids[4]}")
+    redis.delete(Job.key_for(ids[5]))  # expired
+    want = {"queued": 0, "running": 1, "finished": 1, "failed": 2, "cancelled": 1,
+            "expired": 1}
+    assert client.get(f"/v1/batches/{batch['id']}").json()["counts"] == want
+    seen = [client.get(f"/v1/jobs/{i}") for i in ids]
+    assert [r.json()["status"] if r.status_code == 200 else "expired" for r in seen] == [
+        "failed", "finished", "failed", "running", "cancelled", "expired"]
+
+
 def test_batch_in_input_order_with_duplicates(client, settings, redis, rng):
     a, sa = _instance(rng)
     b, sb = _instance(rng, "3PPP+1PPL")

@@ -1,6 +1,7 @@
 """Solving minimal problems end to end: counts, ground truth, relabelling, Example 5."""
 
 import json
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -74,7 +75,7 @@ def _closest_to_truth(result_json, truth):
 @pytest.mark.parametrize("name", SAMPLE)
 def test_random_complex_instance_has_the_paper_degree(name):
     p = REGISTRY[name]
-    rng = np.random.default_rng(abs(hash(name)) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(name.encode()))  # hash() differs per process
     res = solve_canonical(p, random_complex_instance(p, rng), seed=7)
     assert res.status == "complete", res.warnings
     assert res.n_solutions == p.degree
