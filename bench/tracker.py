@@ -1,8 +1,11 @@
-"""Tracker benchmark: a generic 4912-path parameter homotopy from the stored witness set.
+"""Tracker benchmark: a generic 4912-path parameter homotopy from the stored witness set,
+and a data homotopy (the optimal solver's paths) from a stored start system.
 
 Prints JSON: paths, failures by status, steps per path (median/p95), µs per path on 1
-thread and on 2, whether all endpoints are distinct; with --build, the wall time of a
-full witness-set build. Run: python bench/tracker.py [--seed N] [--preset NAME] [--build]
+thread and on 2, whether all endpoints are distinct; for the data homotopy (1PPP+4PPL,
+160 paths to a seeded real scene, one thread) µs per path and per step attempt and the
+solutions found; with --build, the wall time of a full witness-set build.
+Run: python bench/tracker.py [--seed N] [--preset NAME] [--build]
 """
 
 import argparse
@@ -65,6 +68,36 @@ def homotopy_bench(seed, preset, repeats):
     return out
 
 
+def data_homotopy_bench(seed, preset, repeats, name="1PPP+4PPL"):
+    """The optimal solver's tracking alone: deg(w) paths p0 → a real scene, 1 thread."""
+    from solver_core.geometry import synthetic_scene
+    from solver_core.problems import REGISTRY
+    from solver_core.solve import _solutions_from_endpoints, canonical_order, stacked_rows
+    from solver_core.start_systems import load_start_system
+
+    p = REGISTRY[name]
+    ss = load_start_system(name)
+    rng = np.random.default_rng(seed)
+    scene = synthetic_scene(rng)
+    corr = canonical_order([scene.correspondence(k, rng) for k in p.kinds])
+    gamma = random_gamma(rng)
+    opts = PRESETS[preset]
+    ss.track_to(corr, gamma, threads=1, options=opts, paths=[0])  # JIT
+    times = []
+    for _ in range(repeats):
+        r = ss.track_to(corr, gamma, threads=1, options=opts)
+        times.append(r.seconds)
+    attempts = int((r.steps + r.rejected).sum())
+    found = _solutions_from_endpoints(ss.system, stacked_rows(corr), corr, r, {})
+    t = float(np.median(times))
+    return {"problem": name, "paths": int(ss.degree), "wall_s_1_thread": round(t, 3),
+            "us_per_path_1_thread": round(1e6 * t / ss.degree, 1),
+            "us_per_step_attempt": round(1e6 * t / attempts, 2),
+            "median_steps": float(np.median(r.steps)),
+            "median_rejected": float(np.median(r.rejected)),
+            "status_counts": r.counts(), "solutions_found": len(found.solutions)}
+
+
 _COLD = """
 import time; t0 = time.perf_counter()
 import numpy as np
@@ -98,6 +131,7 @@ def main():
     res = {"benchmark": "tracker", "seed": args.seed, "preset": args.preset,
            "machine": machine()}
     res["homotopy"] = homotopy_bench(args.seed, args.preset, args.repeats)
+    res["data_homotopy"] = data_homotopy_bench(args.seed, args.preset, args.repeats)
     res["second_process_start_s"] = second_process_start()
     if args.build:
         t0 = time.perf_counter()

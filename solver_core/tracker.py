@@ -269,26 +269,17 @@ def _eval_L(C, s, out):
 
 
 @njit(cache=True, nogil=True)
-def _taylor_of_L(C, s, Lam):
-    """Lam[j] ← Σ_{i≥j} binom(i, j) s^(i−j) C_i: L(s + h) = Σ_j Lam[j] h^j."""
-    D = C.shape[0] - 1
-    if D == 1:  # affine: Lam[0] = C0 + s C1, Lam[1] = C1
-        for a in range(C.shape[1]):
-            for e in range(C.shape[2]):
-                Lam[0, a, e] = C[0, a, e] + s * C[1, a, e]
-                Lam[1, a, e] = C[1, a, e]
-        return
-    coef = np.zeros((D + 1, D + 1))
-    for j in range(D + 1):
-        for i in range(j, D + 1):
-            coef[j, i] = _binom(i, j)
-    for a in range(C.shape[1]):
-        for e in range(C.shape[2]):
-            for j in range(D + 1):
-                v = 0j
-                for i in range(D, j - 1, -1):
-                    v = v * s + C[i, a, e] * coef[j, i]
-                Lam[j, a, e] = v
+def _lam_combine(CV, D, s, j, out):
+    """out ← Λ_j·v from CV[i] = C_i·v, where L(s + h) = Σ_j Λ_j h^j, i.e.
+    Λ_j = Σ_{i≥j} binom(i, j) s^(i−j) C_i (the matrices Λ_j are never formed)."""
+    for a in range(out.shape[0]):
+        out[a] = 0j
+    w = 1.0
+    for i in range(j, D + 1):
+        c = _binom(i, j) * w
+        for a in range(out.shape[0]):
+            out[a] += c * CV[i, a]
+        w *= s
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -334,10 +325,12 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, C, x0, opts, x
     Jx = ws[o : o + m * n].reshape((m, n)); o += m * n
     LUa = ws[o : o + d * d].reshape((d, d)); o += d * d
     LUb = ws[o : o + d * d].reshape((d, d)); o += d * d
-    Lam = ws[o : o + (MAX_L_DEGREE + 1) * m * nf].reshape((MAX_L_DEGREE + 1, m, nf))
-    o += (MAX_L_DEGREE + 1) * m * nf
-    Ls = Lam[0]  # L(s); Lam[j] = j-th Taylor coefficient of L at s
-    Ls1 = ws[o : o + m * nf].reshape((m, nf)); o += m * nf
+    Ls = ws[o : o + m * nf].reshape((m, nf)); o += m * nf  # L(s)
+    Ls1 = ws[o : o + m * nf].reshape((m, nf)); o += m * nf  # L(s + h) of a trial step
+    # CS[l, i] = C_i · ser[l]: every Λ_j · ser[l] of the Taylor recursion is a scalar
+    # combination of these (11 matrix-vector products per step at order 3, cubic L)
+    CS = ws[o : o + (KM + 1) * (MAX_L_DEGREE + 1) * m].reshape((KM + 1, MAX_L_DEGREE + 1, m))
+    o += (KM + 1) * (MAX_L_DEGREE + 1) * m
     scratch = ws[o:]
     piva = wi[0:d]
     pivb = wi[d : 2 * d]
@@ -359,7 +352,7 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, C, x0, opts, x
         info[i] = 0.0
     s = 0.0
     h = opts[H_INIT]
-    _taylor_of_L(C, s, Lam)
+    _eval_L(C, s, Ls)
     residual_and_jacobian(kind, E, Ls, x, phi, F, Jx, scratch)
     fold_jacobian(Jx, red, pivot_of, fold_coef, LUa)
     if lu_factor(LUa, piva) < 1e-14:
@@ -380,7 +373,9 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, C, x0, opts, x
             code = _TIME_LIMIT
             break
         # --- Taylor coefficients of the path at (x, s), one LU for all orders
-        _matvec(Lam[1], phi, tmp)
+        for i in range(1, D + 1):
+            _matvec(C[i], phi, CS[0, i])
+        _lam_combine(CS[0], D, s, 1, tmp)
         for a in range(m):
             rhs[a] = -tmp[a]
         lu_solve(LUa, piva, rhs, du)
@@ -392,10 +387,12 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, C, x0, opts, x
                 xs[k, i] = 0j
             # orders k − 1 (now with x_{k−1}) and k (with x_k = 0 so far)
             features_series(kind, E, xs, k - 1 if k > 2 else 0, k, ser, serwork)
-            # order k of Σ_j Lam_j h^j · Φ(x(h)) = 0 with x_k unknown (term J x_k)
+            for i in range(1, D + 1):  # ser[k − 1] is final now
+                _matvec(C[i], ser[k - 1], CS[k - 1, i])
+            # order k of Σ_j Λ_j h^j · Φ(x(h)) = 0 with x_k unknown (term J x_k)
             _matvec(Ls, ser[k], rhs)
             for j in range(1, min(k, D) + 1):
-                _matvec(Lam[j], ser[k - j], tmp)
+                _lam_combine(CS[k - j], D, s, j, tmp)
                 for a in range(m):
                     rhs[a] += tmp[a]
             for a in range(m):
@@ -496,7 +493,7 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, C, x0, opts, x
                 # swap LU buffers: the corrector's LU serves the next predictor
                 LUa, LUb = LUb, LUa
                 piva, pivb = pivb, piva
-                _taylor_of_L(C, s, Lam)
+                Ls, Ls1 = Ls1, Ls  # L(s1) is L at the new s
                 if upd1 > 0.0:
                     fac = 0.9 * (pred_tol * scale / upd1) ** (1.0 / (K + 1))
                     fac = min(2.0, max(0.5, fac))
@@ -570,7 +567,7 @@ N_INFO = 6
 def _workspace_sizes(n, d, m, nf):
     K = MAX_ORDER
     nc = (nf + 3 * m + d + 3 * n + (K + 1) * n + (K + 1) * nf + SERIES_WORK + m * n
-          + 2 * d * d + (MAX_L_DEGREE + 2) * m * nf + max(27 * 14 + 200, nf * n + 8))
+          + 2 * d * d + 2 * m * nf + (K + 1) * (MAX_L_DEGREE + 1) * m + max(27 * 14 + 200, nf * n + 8))
     return nc, 2 * d
 
 
