@@ -207,9 +207,13 @@ def _depths(cams, X):
 
 
 def cheirality(cams, correspondences):
-    """(n_in_front, n_points): triangulated points of correspondences with ≥ 2 point
-    views, counted in front of all three cameras; n_points = 0 means not applicable."""
-    front = total = 0
+    """(n_in_front, n_behind, n_points): triangulated points of correspondences with
+    ≥ 2 point views, in front of / behind all three cameras; n_points = 0: not applicable.
+
+    n_behind is n_in_front of the configuration with t negated: it has the same images,
+    the same triangulated points with w negated, and every depth negated.
+    """
+    front = back = total = 0
     for kind, views in correspondences:
         X = _triangulate(cams, views, kind)
         if X is None:
@@ -219,7 +223,8 @@ def cheirality(cams, correspondences):
             continue
         total += 1
         front += all(z > 0 for z in d)
-    return front, total
+        back += all(z < 0 for z in d)
+    return front, back, total
 
 
 def epipole_warnings(R2, R3, t, correspondences):
@@ -623,15 +628,13 @@ def _solutions_from_endpoints(system, rows, corr, r, stats):
 
 def _finish_solutions(sols, corr):
     """Sign of real translations by cheirality, then the checks that only warn."""
-    flip = np.diag([1.0, 1.0, 1.0, -1.0])  # [R | t] → [R | −t]
     for s in sols:
         if not s.real:
             continue
         s.R2, s.R3, s.t2, s.t3 = s.R2.real, s.R3.real, s.t2.real, s.t3.real
         A, B, C = (P.real for P in s.cameras())
-        front, total = cheirality((A, B, C), corr)
+        front, back, total = cheirality((A, B, C), corr)
         if total:
-            back, _ = cheirality((A, B @ flip, C @ flip), corr)
             if back > front:  # negating t keeps every image and reverses every depth
                 s.t2, s.t3 = -s.t2, -s.t3
                 front = back

@@ -18,6 +18,7 @@ from solver_core.payload import InputError
 from solver_core.problems import REGISTRY
 from solver_core.solve import (
     TIGHT_TOL,
+    cheirality,
     normal_forms,
     solve,
     solve_canonical,
@@ -277,3 +278,13 @@ def test_bad_input_names_the_element():
         solve({"correspondences": [{"type": "PPP", "views": [[1, 2, 3], [0, 0, 0], [1, 1]]}]})
     locs = [err["loc"] for err in e.value.errors]
     assert "correspondences[0].views[1]" in locs
+
+
+def test_cheirality_counts_the_negated_translation_as_behind(rng):
+    p = REGISTRY["1PPP+2PPL+4PLL"]  # 3 correspondences with ≥ 2 point views
+    scene = synthetic_scene(rng)
+    corr = [scene.correspondence(k, rng) for k in p.kinds]
+    A, B, C = scene.A, scene.B, scene.C
+    assert cheirality((A, B, C), corr) == (3, 0, 3)
+    flip = np.diag([1.0, 1.0, 1.0, -1.0])  # [R | t] → [R | −t]: the same images
+    assert cheirality((A, B @ flip, C @ flip), corr) == (0, 3, 3)
