@@ -153,6 +153,7 @@ def bench_problem(name, scenes, witness_scenes, threads, noise, noise_scenes=Non
         "mean_real": float(np.mean([r["n_real"] for r in rows])),
         "real_histogram": dict(sorted(Counter(r["n_real"] for r in rows).items())),
         "rows": rows,
+        "commit": _commit(),
     }
     if t_wit:
         out["speedup"] = out["witness_median_s"] / out["optimal_median_s"]
@@ -168,6 +169,17 @@ def bench_problem(name, scenes, witness_scenes, threads, noise, noise_scenes=Non
     return out
 
 
+def _commit():
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True,
+                              cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
 def markdown(results):
     rows = [row for r in results for row in r["rows"]]
     n = len(rows)
@@ -179,6 +191,12 @@ def markdown(results):
     met = sum(r.get("speedup", 0) >= r.get("speedup_target", np.inf) for r in results)
     bad = [(r["problem"], row) for r in results for row in r["rows"]
            if row["status"] != "complete"]
+    noisy = [row for row in rows if "noise_status" in row]
+    noisy_status = Counter(row["noise_status"] for row in noisy)
+    ratios = [r["speedup"] / r["speedup_target"] for r in results if r.get("speedup")]
+    per_path_ms = [1e3 * r["optimal_median_s"] / r["degree"] for r in results]
+    slower = [r["degree"] for r in results if r.get("speedup") is not None and r["speedup"] < 1]
+    by_name = {r["problem"]: r for r in results}
     lines = ["# Optimal vs witness method (bench/solve.py)", "",
              f"Machine: {platform.machine()}, {len(os.sched_getaffinity(0))} cores, one thread "
              "per solve. Times include filtering and output objects.", "",
@@ -187,12 +205,33 @@ def markdown(results):
              f"complete with the fallbacks: {complete}/{n} ({complete / max(n, 1):.1%}).",
              f"- True configuration among the real solutions: {truth}/{n}.",
              f"- Same solution set as the witness method: {same}/{len(compared)} compared.",
-             f"- Speedup target (0.8 × 4912/deg) met: {met} of {len(results)} problems.",
-             ""]
+             f"- Speedup target (0.8 × 4912/deg) met: {met} of {len(results)} problems; "
+             f"speedup / target: median {np.median(ratios):.2f}, range "
+             f"{min(ratios):.2f}–{max(ratios):.2f}." if ratios else "- Speedup: –",
+             f"- Optimal solve time per path (median solve / degree): median "
+             f"{np.median(per_path_ms):.2f} ms, range {min(per_path_ms):.2f}–"
+             f"{max(per_path_ms):.2f} ms.",
+             f"- The witness method is faster (speedup < 1) on {len(slower)} problems, degrees "
+             f"{min(slower)}–{max(slower)}; the optimal one on every problem of degree "
+             f"< {min(slower)}." if slower else "- The optimal method is faster on every problem.",
+             ]
+    if "1PPP+4PPL" in by_name:
+        r = by_name["1PPP+4PPL"]
+        lines.append(f"- 1PPP+4PPL: median {1e3 * r['optimal_median_s']:.0f} ms, p95 "
+                     f"{1e3 * r['optimal_p95_s']:.0f} ms (target: 50 ms median).")
+    if noisy:
+        lines.append(f"- Noisy solves ({NOISE_PX} px at focal {FOCAL_PX:g} px): {len(noisy)}; "
+                     + ", ".join(f"{k}: {v}" for k, v in sorted(noisy_status.items()))
+                     + f"; without a real solution: "
+                     f"{sum(r.get('noise_no_real_solution', 0) for r in results)}.")
+    commits = sorted({r["commit"] for r in results if r.get("commit")})
+    if commits:
+        lines.append(f"- Code: commit {', '.join(commits)}.")
+    lines.append("")
     if bad:
-        lines += ["Instances not complete (problem, seed, found, method):", ""]
-        lines += [f"- {name}, seed {row['seed']}: {row['n']} found ({row['method']})"
-                  for name, row in bad]
+        lines += ["Instances not complete (problem, seed, status, found, method):", ""]
+        lines += [f"- {name}, seed {row['seed']}: {row['status']}, {row['n']} found "
+                  f"({row['method']})" for name, row in bad]
         lines.append("")
     lines += ["| problem | deg | optimal median / p95 (s) | witness median / p95 (s) | speedup "
               "(target) | optimal alone | complete | truth found | same set | mean real | "

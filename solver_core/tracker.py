@@ -567,7 +567,8 @@ N_INFO = 6
 def _workspace_sizes(n, d, m, nf):
     K = MAX_ORDER
     nc = (nf + 3 * m + d + 3 * n + (K + 1) * n + (K + 1) * nf + SERIES_WORK + m * n
-          + 2 * d * d + 2 * m * nf + (K + 1) * (MAX_L_DEGREE + 1) * m + max(27 * 14 + 200, nf * n + 8))
+          + 2 * d * d + 2 * m * nf + (K + 1) * (MAX_L_DEGREE + 1) * m
+          + max(27 * 14 + 200, nf * n + 8))
     return nc, 2 * d
 
 
