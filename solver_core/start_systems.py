@@ -222,6 +222,7 @@ def _genuine(ss, X):
     from .solve import (
         TIGHT_TOL,
         canonical_order,
+        isotropy,
         normal_forms,
         tight_residuals,
     )
@@ -231,9 +232,7 @@ def _genuine(ss, X):
     corr = canonical_order(ss.correspondences())
     rows = np.vstack([constraint_rows(k, v) for k, v in corr])
     X, res = refine(ss.system, rows, X, iters=4)
-    q2, q3 = X[:, 0:4], X[:, 4:8]
-    iso2 = np.abs(np.einsum("ij,ij->i", q2, q2)) / np.sum(np.abs(q2) ** 2, axis=1)
-    iso3 = np.abs(np.einsum("ij,ij->i", q3, q3)) / np.sum(np.abs(q3) ** 2, axis=1)
+    iso2, iso3 = isotropy(X[:, 0:4]), isotropy(X[:, 4:8])
     R2, R3, t = normal_forms(X)
     tight = tight_residuals(corr, R2, R3, t)
     # start instances are random complex data, where solutions this close to the
