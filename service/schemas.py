@@ -12,7 +12,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from solver_core.payload import MAX_CORRESPONDENCES, MAX_TIME_LIMIT_S, METHODS
-from solver_core.problems import ALL_KINDS
+from solver_core.problems import ALL_KINDS, AUTO_OPTIMAL_MAX_DEGREE
 
 Kind = Literal[ALL_KINDS]  # type: ignore[valid-type]
 Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
@@ -35,7 +35,10 @@ class Correspondence(BaseModel):
 class SolveOptions(BaseModel):
     model_config = _STRICT
     method: Literal[METHODS] | None = Field(  # type: ignore[valid-type]
-        default=None, description="auto (default): optimal when a start system exists")
+        default=None,
+        description=f"auto (default): optimal when the problem's start system is stored and "
+                    f"its degree is ≤ {AUTO_OPTIMAL_MAX_DEGREE} (faster there), else witness; "
+                    "GET /v1/problems lists the choice per problem")
     seed: Annotated[int, Field(ge=0, lt=2**63)] | None = Field(
         default=None, description="default: derived from the data (deterministic)")
     real_only: bool | None = Field(default=None, description="omit complex solutions")
@@ -137,6 +140,8 @@ class ProblemPublic(BaseModel):
     counts: dict[str, int] = Field(description="correspondences per kind")
     degree: int = Field(description="number of complex solutions (Theorem 6)")
     optimal: bool = Field(description="a start system is stored: tracks `degree` paths")
+    auto_method: Literal["optimal", "witness"] = Field(
+        description="what method `auto` uses for this problem (the faster one)")
 
 
 class ProblemDetails(BaseModel):

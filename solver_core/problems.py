@@ -336,3 +336,16 @@ def start_system_path(name: str, directory=START_SYSTEM_DIR) -> Path:
 def has_start_system(name: str, directory=START_SYSTEM_DIR) -> bool:
     """Whether the optimal method can solve problem `name` (its start system is stored)."""
     return start_system_path(name, directory).exists()
+
+
+# `auto` uses the optimal method up to this degree: above it, deg(w) data-homotopy paths
+# (~2 ms each) cost more than the 4912 witness paths (~6 s). results/solve.md: median
+# speedup 1.03 at degree 3024, 0.82 / 0.88 / 0.65 at 3592 / 3936 / 4912
+AUTO_OPTIMAL_MAX_DEGREE = 3300
+
+
+def auto_method(problem: Problem, directory=START_SYSTEM_DIR) -> str:
+    """The method `auto` picks for a problem: "optimal" or "witness"."""
+    if problem.degree <= AUTO_OPTIMAL_MAX_DEGREE and has_start_system(problem.name, directory):
+        return "optimal"
+    return "witness"

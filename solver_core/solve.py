@@ -23,7 +23,7 @@ from .geometry import (
     quaternion_to_rotation,
 )
 from .monodromy import PointSet
-from .problems import KINDS5
+from .problems import KINDS5, auto_method
 from .tracker import (
     CONSERVATIVE,
     DEFAULT,
@@ -46,10 +46,6 @@ PHYSICAL_ERROR = 1e-12
 BOTH_ISOTROPIC_TOL = 1e-6  # both quaternions this close: the T ≡ 0 family
 REAL_TOL = 1e-8  # max |imaginary part| of normalised R2, R3, t for a real solution
 DISTINCT_TOL = 1e-6  # relative tolerance between normalised configurations
-# auto uses the optimal method up to this degree: above it, deg(w) data-homotopy paths
-# (~4 ms each) cost more than the 4912 witness paths (~6 s); results/solve.md, where the
-# median speedup falls below 1 from degree 2176 on
-AUTO_OPTIMAL_MAX_DEGREE = 2100
 # full optimal runs with a new γ before the witness fallback, when solutions are missing
 OPTIMAL_EXTRA_GAMMAS = 1
 SOLUTION_COND_MAX = 1e10  # endpoint condition above this: singular, not a solution
@@ -420,8 +416,7 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
 
     rng = np.random.default_rng(seed)
     gamma = random_gamma(rng)
-    use_start = method == "optimal" or (method == "auto"
-                                         and problem.degree <= AUTO_OPTIMAL_MAX_DEGREE)
+    use_start = method == "optimal" or (method == "auto" and auto_method(problem) == "optimal")
     start = load_start_system(problem.name) if use_start else None
     timed_out = 0
     if start is not None:

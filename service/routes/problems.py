@@ -1,7 +1,7 @@
 from fastapi import APIRouter
 
 from solver_core.geometry import KINDS
-from solver_core.problems import PROBLEMS, has_start_system
+from solver_core.problems import PROBLEMS, auto_method, has_start_system
 
 from ..schemas import ProblemPublic
 
@@ -11,7 +11,7 @@ router = APIRouter(prefix="/v1/problems", tags=["problems"])
 def _public(p) -> dict:
     counts = {k: int(c) for k, c in zip(KINDS, p.weights) if c}
     return {"name": p.name, "counts": counts, "degree": p.degree,
-            "optimal": has_start_system(p.name)}
+            "optimal": has_start_system(p.name), "auto_method": auto_method(p)}
 
 
 @router.get("", operation_id="list_problems", response_model=list[ProblemPublic])

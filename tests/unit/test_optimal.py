@@ -142,10 +142,10 @@ def test_every_stored_start_system_loads_with_the_paper_degree():
 
 def test_auto_uses_the_witness_method_above_the_crossover_degree(rng):
     """Above AUTO_OPTIMAL_MAX_DEGREE the witness method is the faster one (solve.md)."""
-    from solver_core.solve import AUTO_OPTIMAL_MAX_DEGREE
+    from solver_core.problems import AUTO_OPTIMAL_MAX_DEGREE
 
-    p = REGISTRY["1PPL+1LLL+7PLL"]
-    assert p.degree > AUTO_OPTIMAL_MAX_DEGREE
+    p = REGISTRY["1PPL+9PLL"]
+    assert p.degree > AUTO_OPTIMAL_MAX_DEGREE >= REGISTRY["2LLL+7PLL"].degree
     scene = synthetic_scene(rng)
     corr = [scene.correspondence(k, rng) for k in p.kinds]
     res = solve_canonical(p, corr, seed=2, method="auto")
