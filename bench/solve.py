@@ -27,7 +27,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from solver_core.geometry import synthetic_scene  # noqa: E402
 from solver_core.problems import PROBLEMS, REGISTRY  # noqa: E402
-from solver_core.solve import DISTINCT_TOL, solve_canonical  # noqa: E402
+from solver_core.solve import DISTINCT_TOL, solution_keys, solve_canonical  # noqa: E402
 
 NOISE_PX = 0.5
 FOCAL_PX = 1000.0
@@ -65,11 +65,6 @@ def _rot_angle(Ra, Rb):
     return float(np.degrees(2 * np.arcsin(min(1.0, d / (2 * np.sqrt(2))))))
 
 
-def _solution_keys(res):
-    return np.array([np.concatenate([s.R2.ravel(), s.R3.ravel(), s.t2, s.t3])
-                     for s in res.solutions])
-
-
 def same_set(a, b, tol=DISTINCT_TOL):
     """The two results hold the same configurations (up to order), relative to the
     size of each configuration (complex ones far from real reach entries of 1e2+).
@@ -80,7 +75,7 @@ def same_set(a, b, tol=DISTINCT_TOL):
         return False
     if not a.n_solutions:
         return True
-    A, B = _solution_keys(a), _solution_keys(b)
+    A, B = solution_keys(a.solutions), solution_keys(b.solutions)
     scale = np.maximum(1.0, np.abs(A).max(axis=1))
     d = np.abs(A[:, None, :] - B[None, :, :]).max(axis=2) / scale[:, None]
     return bool(np.all(d.min(axis=1) < tol) and np.all(d.min(axis=0) < tol))

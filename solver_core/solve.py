@@ -430,7 +430,7 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
             # a path that jumped ends on a non-solution or on another path's solution;
             # which of two coinciding paths jumped is unknown, so every path without a
             # solution of its own is retracked, same homotopy, conservatively
-            own = {s_.path for s_ in sols} - set(f.duplicate_paths)
+            own = {s_.path for s_ in sols} - set(f.duplicate_paths())
             lost = np.setdiff1d(np.arange(start.degree), sorted(own))
             r2 = start.track_to(corr, gamma, deadline=deadline, threads=threads,
                                 options=CONSERVATIVE, paths=lost)
@@ -507,7 +507,8 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
                        stats=stats, **base)
 
 
-def _solution_keys(sols):
+def solution_keys(sols):
+    """(n, 24) R2, R3, t2, t3 of each solution: what distinctness and comparisons use."""
     return np.array([np.concatenate([s.R2.ravel(), s.R3.ravel(), s.t2, s.t3]) for s in sols])
 
 
@@ -517,8 +518,8 @@ def _merge_solutions(a, b):
         return a
     ps = PointSet(24, DISTINCT_TOL)
     if a:
-        ps.add(_solution_keys(a))
-    new = ps.add_mask(_solution_keys(b))
+        ps.add(solution_keys(a))
+    new = ps.add_mask(solution_keys(b))
     return a + [s for s, k in zip(b, new) if k]
 
 
@@ -528,7 +529,7 @@ def _duplicate_paths(sols, tol=DISTINCT_TOL):
         return []
     from scipy.spatial import cKDTree
 
-    keys = _solution_keys(sols)
+    keys = solution_keys(sols)
     scale = np.maximum(1.0, np.abs(keys).max(axis=1))
     tree = cKDTree(np.hstack([keys.real, keys.imag]))
     dup = set()
@@ -546,7 +547,12 @@ class Filtered:
     stages: dict  # how many endpoints passed each filter
     timed_out: int  # paths stopped by the deadline
     failed: int  # paths that did not reach s = 1
-    duplicate_paths: list  # paths whose solution another path also reached (one jumped)
+    candidates: list  # the certified solutions before the distinct filter
+
+    def duplicate_paths(self):
+        """Paths whose solution another path also reached (one of them jumped); only
+        the optimal method's retrack needs them, so they are found on demand."""
+        return _duplicate_paths(self.candidates)
 
 
 def isotropy(q):
@@ -612,13 +618,13 @@ def _solutions_from_endpoints(system, rows, corr, r, stats):
     stages["tight"] = len(sols)
 
     # 4. distinct (modulo the translation sign, fixed in normal_form)
-    duplicates = _duplicate_paths(sols)
+    candidates = sols
     if sols:
-        keys = _solution_keys(sols)
+        keys = solution_keys(sols)
         keep = PointSet(keys.shape[1], DISTINCT_TOL).add_mask(keys)
         sols = [s for s, k in zip(sols, keep) if k]
     stages["distinct"] = len(sols)
-    return Filtered(sols, stages, timed_out, failed, duplicates)
+    return Filtered(sols, stages, timed_out, failed, candidates)
 
 
 def _finish_solutions(sols, corr):

@@ -10,7 +10,14 @@ from solver_core.geometry import constraint_rows, synthetic_scene
 from solver_core.monodromy import complex_normal
 from solver_core.payload import InputError
 from solver_core.problems import REGISTRY
-from solver_core.solve import TIGHT_TOL, isotropy, physical_mask, solve, solve_canonical
+from solver_core.solve import (
+    TIGHT_TOL,
+    isotropy,
+    physical_mask,
+    solution_keys,
+    solve,
+    solve_canonical,
+)
 from solver_core.start_systems import (
     data_rows_polynomial,
     load_start_system,
@@ -20,13 +27,8 @@ from solver_core.start_systems import (
 SMALL = ["1PPP+4PPL", "3PPP+1LLL", "2PPP+2LLL+1PLL", "1PPP+2PPL+1PLP+1LLL"]
 
 
-def _keys(res):
-    return np.array([np.concatenate([s.R2.ravel(), s.R3.ravel(), s.t2, s.t3])
-                     for s in res.solutions])
-
-
 def _same_set(a, b):
-    A, B = _keys(a), _keys(b)
+    A, B = solution_keys(a.solutions), solution_keys(b.solutions)
     # relative: complex solutions far from real ones have entries of size 1e2 and more
     scale = np.maximum(1.0, np.abs(A).max(axis=1))
     d = np.abs(A[:, None, :] - B[None, :, :]).max(axis=2) / scale[:, None]
