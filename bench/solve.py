@@ -27,7 +27,9 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from solver_core.geometry import synthetic_scene  # noqa: E402
 from solver_core.problems import PROBLEMS, REGISTRY  # noqa: E402
-from solver_core.solve import DISTINCT_TOL, solution_keys, solve_canonical  # noqa: E402
+from solver_core.result import solution_keys  # noqa: E402
+from solver_core.solve import solve_canonical  # noqa: E402
+from solver_core.tolerances import DISTINCT_TOL  # noqa: E402
 
 NOISE_PX = 0.5
 FOCAL_PX = 1000.0

@@ -70,9 +70,9 @@ def homotopy_bench(seed, preset, repeats):
 
 def data_homotopy_bench(seed, preset, repeats, name="1PPP+4PPL"):
     """The optimal solver's tracking alone: deg(w) paths p0 → a real scene, 1 thread."""
-    from solver_core.geometry import synthetic_scene
+    from solver_core.filters import filter_endpoints
+    from solver_core.geometry import canonical_order, stacked_rows, synthetic_scene
     from solver_core.problems import REGISTRY
-    from solver_core.solve import _solutions_from_endpoints, canonical_order, stacked_rows
     from solver_core.start_systems import load_start_system
 
     p = REGISTRY[name]
@@ -88,7 +88,7 @@ def data_homotopy_bench(seed, preset, repeats, name="1PPP+4PPL"):
         r = ss.track_to(corr, gamma, threads=1, options=opts)
         times.append(r.seconds)
     attempts = int((r.steps + r.rejected).sum())
-    found = _solutions_from_endpoints(ss.system, stacked_rows(corr), corr, r, {})
+    found = filter_endpoints(ss.system, stacked_rows(corr), corr, r)
     t = float(np.median(times))
     return {"problem": name, "paths": int(ss.degree), "wall_s_1_thread": round(t, 3),
             "us_per_path_1_thread": round(1e6 * t / ss.degree, 1),

@@ -2,8 +2,12 @@
 
 import argparse
 import json
+import os
 import sys
 import time
+
+# `trifocal serve` runs this module in place of the CLI (by name: no import).
+SERVE_MODULE = "service.serve"
 
 
 def _witness_build(args):
@@ -96,11 +100,13 @@ def _starts_build(args):
     from tqdm import tqdm
 
     from .degrees import select
-    from .start_systems import DEFAULT_DIR, _file, build_start_system
+    from .problems import start_system_path
+    from .start_build import build_start_system
+    from .start_systems import DEFAULT_DIR
 
     directory = args.dir or DEFAULT_DIR
     todo = [p for p in select(args.problem)
-            if args.force or not _file(p.name, directory).exists()]
+            if args.force or not start_system_path(p.name, directory).exists()]
     summary = []
     bar = tqdm(todo, desc="start systems", file=sys.stderr, disable=args.quiet)
     for p in bar:  # resumable: finished problems are skipped unless --force
@@ -113,7 +119,8 @@ def _starts_build(args):
 
 
 def _starts_verify(args):
-    from .start_systems import DEFAULT_DIR, available, load_start_system, verify_start_system
+    from .start_build import verify_start_system
+    from .start_systems import DEFAULT_DIR, available, load_start_system
 
     directory = args.dir or DEFAULT_DIR
     names = args.problem or available(directory)
@@ -182,12 +189,18 @@ def build_parser():
     return p
 
 
+def _exec_serve(args):
+    """Become `python -m service.serve ARGS` (same process id, so signals reach it): the
+    service has its own parser, and the solver core imports nothing of it."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execv(sys.executable, [sys.executable, "-m", SERVE_MODULE, *args])
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["serve"]:  # the service has its own parser (service/serve.py)
-        from service.serve import main as serve_main
-
-        return serve_main(argv[1:])
+    if argv[:1] == ["serve"]:
+        _exec_serve(argv[1:])
     args = build_parser().parse_args(argv)
     if args.command == "witness" and getattr(args, "seed", 0) is None:
         from .witness_set import DEFAULT_SEED

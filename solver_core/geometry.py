@@ -18,6 +18,7 @@ __all__ = [
     "ROWS_PER_KIND",
     "Scene",
     "camera_centre",
+    "canonical_order",
     "centres_independent",
     "constraint_rows",
     "cross_matrix",
@@ -28,6 +29,7 @@ __all__ = [
     "random_rotation",
     "rotation_about_axis",
     "rotation_to_quaternion",
+    "stacked_rows",
     "synthetic_scene",
     "theorem8_matrices",
     "tight_residual",
@@ -36,14 +38,10 @@ __all__ = [
     "trifocal_tensor_from_cameras",
 ]
 
-# The five kinds that give linear constraints on T (Prop. 13), in weight-vector order.
-KINDS = ("PPP", "PPL", "PLP", "LLL", "PLL")
+from .kinds import CODIM, KINDS5, ROWS_PER_KIND
 
-# Rows that constraint_rows returns per kind (DESIGN §3 table, "rows" column).
-ROWS_PER_KIND = {"PPP": 9, "PPL": 3, "PLP": 3, "LLL": 3, "PLL": 1}
-
-# Codimension of each kind's multi-view variety (DESIGN §1); minimal sets sum to 11.
-CODIM = {"PPP": 3, "PPL": 2, "PLP": 2, "LPP": 2, "LLL": 2, "PLL": 1, "LPL": 1, "LLP": 1}
+# the canonical kinds under geometry's older name (kinds.KINDS5 is the definition)
+KINDS = KINDS5
 
 
 def _hnorm(a) -> float:
@@ -467,3 +465,15 @@ def make_correspondence(kind, cams, rng, sampler=None):
     views = tuple(project_point(P, X) if f == "P" else project_line(P, X, sample(rng))
                   for f, P in zip(kind, cams))
     return kind, views
+
+
+def canonical_order(correspondences):
+    """Correspondences (kind, views) sorted by canonical kind (KINDS5), the user's order
+    within a kind: the row order a problem's randomiser expects."""
+    rank = {k: i for i, k in enumerate(KINDS5)}
+    return sorted(correspondences, key=lambda kv: rank[kv[0]])
+
+
+def stacked_rows(correspondences):
+    """All Prop. 13 rows (k × 27) of (kind, views) correspondences, in their order."""
+    return np.vstack([constraint_rows(k, v) for k, v in correspondences])

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .tolerances import DEGENERATE_PHI_TOL, DISTINCT_CHART_TOL, TRACE_TOL
 from .tracker import DEFAULT, Code, track
 
 
@@ -28,7 +29,7 @@ def random_forms_through(rng, d, phi):
     return R - np.outer(R @ phi, u) / (u @ phi)
 
 
-def is_degenerate(system, x, tol=1e-8):
+def is_degenerate(system, x, tol=DEGENERATE_PHI_TOL):
     """True where Φ(x) ≈ 0 relative to the size of x (e.g. the T ≡ 0 family).
 
     Such points solve L·Φ = 0 for every L; they are never valid slice points.
@@ -43,7 +44,7 @@ def is_degenerate(system, x, tol=1e-8):
 class PointSet:
     """Numerically distinct points (relative tolerance on the ∞-norm)."""
 
-    def __init__(self, n, tol=1e-7):
+    def __init__(self, n, tol=DISTINCT_CHART_TOL):
         self.tol = tol
         self.points = np.zeros((0, n), np.complex128)
         self._tree = None
@@ -87,7 +88,7 @@ class PointSet:
         return keep
 
 
-def distinct(X, tol=1e-7):
+def distinct(X, tol=DISTINCT_CHART_TOL):
     """True when the rows of X are pairwise distinct at relative tolerance tol."""
     s = PointSet(X.shape[1], tol)
     return len(s.add(X)) == len(X)
@@ -137,7 +138,7 @@ def trace_test(system, L0, X, rng, options=DEFAULT, threads=1, ell=None):
     return float(np.max(np.abs(cents[1] - 2 * c0 + cents[0])) / size), failed
 
 
-def monodromy_solve(system, rng, *, n_loops=3, max_loops=12, trace_tol=1e-8,
+def monodromy_solve(system, rng, *, n_loops=3, max_loops=12, trace_tol=TRACE_TOL,
                     options=DEFAULT, threads=1, progress=None, max_paths=None):
     """All solutions of a random slice L0·Φ = 0, certified by the trace test.
 

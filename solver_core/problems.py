@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from solver_core.geometry import CODIM
+from solver_core.kinds import ALL_KINDS, CODIM, DOF, KINDS5, ROWS_PER_KIND
 
 __all__ = [
     "ALL_KINDS",
@@ -35,17 +35,6 @@ __all__ = [
     "relabel",
 ]
 
-# The kinds with linear constraints on T (Prop. 13), in weight-vector order.
-KINDS5 = ("PPP", "PPL", "PLP", "LLL", "PLL")
-
-# All eight kinds, in the order used to name a user's (not yet relabelled) input.
-ALL_KINDS = ("PPP", "PPL", "PLP", "LPP", "LLL", "PLL", "LPL", "LLP")
-
-# Prop. 13 rows per correspondence of each canonical kind (geometry.constraint_rows).
-_ROWS = (9, 3, 3, 3, 1)
-
-# A minimal set fixes the 11 degrees of freedom of a configuration (Theorem 20).
-_DOF = 11
 
 
 class ProblemError(ValueError):
@@ -79,7 +68,7 @@ class Problem:
     @property
     def n_rows(self) -> int:
         """Number of stacked Prop. 13 rows (9 per PPP, 3 per PPL/PLP/LLL, 1 per PLL)."""
-        return sum(r * c for r, c in zip(_ROWS, self.weights, strict=True))
+        return sum(ROWS_PER_KIND[k] * c for k, c in zip(KINDS5, self.weights, strict=True))
 
     @property
     def kinds(self) -> tuple[str, ...]:
@@ -96,8 +85,8 @@ class Problem:
 def _randomizer(name: str, n_rows: int) -> np.ndarray:
     """(N(0,1) + i N(0,1)) / sqrt(2) entries from a generator seeded by the name."""
     rng = np.random.default_rng(zlib.crc32(("trifocal-randomizer:" + name).encode()))
-    re_part = rng.standard_normal((_DOF, n_rows))
-    im_part = rng.standard_normal((_DOF, n_rows))
+    re_part = rng.standard_normal((DOF, n_rows))
+    im_part = rng.standard_normal((DOF, n_rows))
     m = (re_part + 1j * im_part) / np.sqrt(2.0)
     # Cached and shared: nobody may change it in place.
     m.setflags(write=False)
@@ -235,9 +224,9 @@ def parse_problem_name(name: str) -> Problem:
         counts[kind] = count
     weights = tuple(counts.get(k, 0) for k in KINDS5)
     total = _codim_sum(counts)
-    if total != _DOF:
+    if total != DOF:
         raise ProblemError(
-            f"{name.strip()!r} is not minimal: the codimensions add up to {total}, not {_DOF} "
+            f"{name.strip()!r} is not minimal: the codimensions add up to {total}, not {DOF} "
             f"({_count_text(counts)})"
         )
     if weights[1] < weights[2]:
@@ -293,9 +282,9 @@ def relabel(kinds) -> Relabelling:
     kinds = _check_kinds(kinds)
     counts = Counter(kinds)
     total = _codim_sum(counts)
-    if total != _DOF:
+    if total != DOF:
         raise ProblemError(
-            f"not minimal: the codimensions add up to {total}, not {_DOF} ({_count_text(counts)})"
+            f"not minimal: the codimensions add up to {total}, not {DOF} ({_count_text(counts)})"
         )
     # LLL constrains T from any reference view; every other kind needs a point there.
     others = [k for k in kinds if k != "LLL"]

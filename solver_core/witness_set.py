@@ -17,14 +17,12 @@ import numpy as np
 from . import __version__
 from .monodromy import PointSet, complex_normal, is_degenerate, monodromy_solve, trace_test
 from .system import trifocal_system
+from .tolerances import DISTINCT_CHART_TOL, PATCH_TOL, TRACE_TOL, WITNESS_RESIDUAL_TOL
 from .tracker import DEFAULT, default_threads
 
 FORMAT_VERSION = 1
 DEFAULT_PATH = Path(__file__).parent / "data" / "witness_set.npz"
 DEFAULT_SEED = 20261212
-TRACE_TOL = 1e-8
-RESIDUAL_TOL = 1e-10
-DISTINCT_TOL = 1e-7
 
 
 @dataclass
@@ -128,7 +126,7 @@ def verify_witness_set(ws, threads=None, seed=None, options=DEFAULT):
     system = ws.system
     threads = threads or default_threads()
     res = relative_residuals(system, ws.L, ws.points)
-    n_distinct = len(PointSet(system.n, DISTINCT_TOL).add(ws.points))
+    n_distinct = len(PointSet(system.n, DISTINCT_CHART_TOL).add(ws.points))
     degenerate = int(np.sum(is_degenerate(system, ws.points)))
     patch = system.chart.residual(ws.points)
     rng = np.random.default_rng(ws.seed + 1 if seed is None else seed)
@@ -145,7 +143,7 @@ def verify_witness_set(ws, threads=None, seed=None, options=DEFAULT):
         "seconds": round(time.perf_counter() - t0, 2),
         "witness_set": ws.version,
     }
-    out["ok"] = bool(out["distinct"] and out["max_residual"] < RESIDUAL_TOL
+    out["ok"] = bool(out["distinct"] and out["max_residual"] < WITNESS_RESIDUAL_TOL
                      and trace_res < TRACE_TOL and trace_failed == 0 and degenerate == 0
-                     and patch < 1e-12)
+                     and patch < PATCH_TOL)
     return out

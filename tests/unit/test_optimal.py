@@ -6,25 +6,25 @@ import numpy as np
 import pytest
 
 import solver_core.start_systems as start_systems
+from solver_core.filters import isotropy, physical_mask
 from solver_core.geometry import constraint_rows, synthetic_scene
 from solver_core.monodromy import complex_normal
 from solver_core.payload import InputError
-from solver_core.problems import REGISTRY
-from solver_core.solve import (
-    TIGHT_TOL,
-    isotropy,
-    physical_mask,
-    solution_keys,
-    solve,
-    solve_canonical,
-)
-from solver_core.start_systems import (
-    data_rows_polynomial,
-    load_start_system,
-    verify_start_system,
-)
+from solver_core.problems import PROBLEMS, REGISTRY
+from solver_core.result import solution_keys
+from solver_core.solve import solve, solve_canonical
+from solver_core.start_build import verify_start_system
+from solver_core.start_systems import data_rows_polynomial, load_start_system
+from solver_core.tolerances import TIGHT_TOL
+from solver_core.tracker import Code
 
 SMALL = ["1PPP+4PPL", "3PPP+1LLL", "2PPP+2LLL+1PLL", "1PPP+2PPL+1PLP+1LLL"]
+
+
+def tiered(names, default=2):
+    """pytest params: the first `default` names in the default tier, the rest slow."""
+    return [n if i < default else pytest.param(n, marks=pytest.mark.slow)
+            for i, n in enumerate(names)]
 
 
 def _same_set(a, b):
@@ -49,7 +49,8 @@ def test_data_homotopy_coefficients_are_exact(rng):
         assert np.allclose(L, p.randomizer() @ rows, atol=1e-12 * np.abs(L).max())
 
 
-@pytest.mark.parametrize("name", SMALL[:2])
+@pytest.mark.parametrize("name", tiered(SMALL[:2] + [p.name for p in PROBLEMS
+                                                     if p.name not in SMALL[:2]]))
 def test_stored_start_system_verifies(name):
     ss = load_start_system(name)
     assert ss is not None, f"start system {name} not built"
@@ -59,7 +60,7 @@ def test_stored_start_system_verifies(name):
     assert out["new_solutions"] == 0
 
 
-@pytest.mark.parametrize("name", SMALL)
+@pytest.mark.parametrize("name", tiered(SMALL))
 def test_optimal_matches_witness_and_finds_the_truth(rng, name):
     p = REGISTRY[name]
     scene = synthetic_scene(rng)
@@ -120,6 +121,47 @@ def test_lost_start_solution_falls_back_to_the_witness_method(rng, monkeypatch):
     assert res.status == "complete" and res.n_solutions == p.degree
 
 
+def test_retrack_keeps_a_solution_whose_coinciding_paths_both_fail(rng, monkeypatch):
+    """Path 1 jumps onto path 0's solution S in the first run, and the retrack of both
+    (which of the two jumped is unknown) fails: S must stay found. The retrack merges its
+    solutions with the run's; it never overwrites the run's endpoints."""
+    import solver_core.solve as solve_module
+
+    p = REGISTRY["3PPP+1LLL"]
+    scene = synthetic_scene(rng)
+    corr = [scene.correspondence(k, rng) for k in p.kinds]
+    clean = solve_canonical(p, corr, seed=1, method="optimal")
+    assert clean.status == "complete" and clean.stats["steps"][0]["solutions"] == p.degree
+    track_to = start_systems.StartSystem.track_to
+
+    def jump_then_fail(self, corr1, gamma, paths=None, **kw):
+        r = track_to(self, corr1, gamma, paths=paths, **kw)
+        if paths is None:  # the first run: path 1 ends where path 0 does
+            for a in (r.x, r.codes, r.condition, r.residual):
+                a[1] = a[0]
+        else:  # the retrack: every path is lost
+            r.codes[:] = Code.STEP_SIZE_TOO_SMALL
+        return r
+
+    monkeypatch.setattr(start_systems.StartSystem, "track_to", jump_then_fail)
+    monkeypatch.setattr(solve_module, "ladder", lambda: [solve_module.optimal,
+                                                         solve_module.retrack])
+    res = solve_canonical(p, corr, seed=1, method="optimal")
+    assert [s["strategy"] for s in res.stats["steps"]] == ["optimal", "retrack"]
+    assert res.stats["steps"][1]["paths"] >= 2  # both paths of the pair were retracked
+    # only path 1's own solution is lost; S, which the pair reached, is kept
+    assert res.n_solutions == p.degree - 1 and res.status == "incomplete"
+    assert any(s.path == 0 for s in res.solutions)
+    assert any(s.path == 0 for s in clean.solutions) and _subset(res, clean)
+
+
+def _subset(a, b):
+    A, B = solution_keys(a.solutions), solution_keys(b.solutions)
+    scale = np.maximum(1.0, np.abs(A).max(axis=1))
+    d = np.abs(A[:, None, :] - B[None, :, :]).max(axis=2) / scale[:, None]
+    return bool(np.all(d.min(axis=1) < 1e-7))
+
+
 def test_optimal_is_refused_without_a_start_system(monkeypatch):
     monkeypatch.setattr(start_systems, "load_start_system", lambda name, *a: None)
     x = [0.1, 0.2, 1.0]
@@ -135,7 +177,7 @@ def test_optimal_is_refused_without_a_start_system(monkeypatch):
 
 def test_every_stored_start_system_loads_with_the_paper_degree():
     names = start_systems.available()
-    assert len(names) >= 4
+    assert sorted(names) == sorted(p.name for p in PROBLEMS)  # all 66 are committed
     for name in names:
         ss = load_start_system(name)
         assert ss.degree == REGISTRY[name].degree, name

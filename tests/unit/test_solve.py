@@ -2,11 +2,11 @@
 
 import json
 import zlib
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from solver_core.cameras import cheirality, normal_forms, tight_residuals
 from solver_core.degrees import random_complex_instance
 from solver_core.geometry import (
     make_correspondence,
@@ -15,21 +15,20 @@ from solver_core.geometry import (
     tight_residual,
 )
 from solver_core.payload import InputError
-from solver_core.problems import REGISTRY
-from solver_core.solve import (
-    TIGHT_TOL,
-    cheirality,
-    normal_forms,
-    solve,
-    solve_canonical,
-    tight_residuals,
-)
+from solver_core.problems import PROBLEMS, REGISTRY
+from solver_core.solve import solve, solve_canonical
+from solver_core.tolerances import TIGHT_TOL
 
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
-
-# all five kinds, small and large degrees (CI sample of Theorem 6)
-SAMPLE = ["1PPP+4PPL", "3PPP+1LLL", "2PPL+2PLP+1LLL+1PLL", "3PPP+2PLL", "5LLL+1PLL",
+# all five kinds, small and large degrees (sample of Theorem 6); the default tier keeps
+# the first two (every kind between them), the slow tier runs all, and every problem
+SAMPLE = ["1PPP+4PPL", "2PPL+2PLP+1LLL+1PLL", "3PPP+1LLL", "3PPP+2PLL", "5LLL+1PLL",
           "11PLL"]
+
+
+def tiered(names, default=2):
+    """pytest params: the first `default` names in the default tier, the rest slow."""
+    return [n if i < default else pytest.param(n, marks=pytest.mark.slow)
+            for i, n in enumerate(names)]
 
 
 def _payload(corr, **options):
@@ -73,8 +72,20 @@ def _closest_to_truth(result_json, truth):
     return best, best_s
 
 
-@pytest.mark.parametrize("name", SAMPLE)
+@pytest.mark.parametrize("name", tiered(SAMPLE))
 def test_random_complex_instance_has_the_paper_degree(name):
+    _assert_paper_degree(name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [p.name for p in PROBLEMS if p.name not in SAMPLE])
+def test_theorem6_every_problem_has_the_paper_degree(name):
+    """The sweep of Theorem 6: one random complex instance of each of the 66 problems
+    (the sample above covers six; `trifocal degrees` writes the table)."""
+    _assert_paper_degree(name)
+
+
+def _assert_paper_degree(name):
     p = REGISTRY[name]
     rng = np.random.default_rng(zlib.crc32(name.encode()))  # hash() differs per process
     res = solve_canonical(p, random_complex_instance(p, rng), seed=7)
@@ -84,8 +95,8 @@ def test_random_complex_instance_has_the_paper_degree(name):
     assert res.stats["failed_paths"] == 0
 
 
-@pytest.mark.parametrize("name", ["1PPP+4PPL", "3PPP+1LLL", "2PPL+2PLP+1LLL+1PLL",
-                                  "1PPP+2PPL+4PLL", "4PPL+1LLL+1PLL"])
+@pytest.mark.parametrize("name", tiered(["1PPP+4PPL", "3PPP+1LLL", "2PPL+2PLP+1LLL+1PLL",
+                                         "1PPP+2PPL+4PLL", "4PPL+1LLL+1PLL"]))
 def test_synthetic_scene_truth_is_among_the_real_solutions(rng, name):
     p = REGISTRY[name]
     scene = synthetic_scene(rng)
@@ -174,8 +185,8 @@ def test_relabelled_inputs_return_cameras_in_the_user_order(rng, perm, user_name
     assert _distance_to_truth(out, truth) < 1e-8
 
 
-def test_example5_gives_160_and_18_real():
-    out = solve((EXAMPLES / "example5.json").read_text()).to_json()
+def test_example5_gives_160_and_18_real(example5_result):
+    out = example5_result.to_json()
     assert out["problem"] == "1PPP+4PPL" and out["status"] == "complete"
     assert out["n_solutions"] == 160
     assert out["n_real"] == 18  # the paper's count for its full-precision data
@@ -202,28 +213,35 @@ def test_example5_gives_160_and_18_real():
     assert hits == 1
 
 
-def test_same_payload_same_answer_and_seed_is_recorded():
-    text = (EXAMPLES / "example5.json").read_text()
-    a, b = solve(text).to_json(), solve(text).to_json()
-    for d in (a, b):
-        d["stats"].pop("seconds")
+def _without_timings(out):
+    out = json.loads(json.dumps(out))
+    out["stats"].pop("seconds")
+    for step in out["stats"]["steps"]:
+        step.pop("seconds")
+    return out
+
+
+def test_same_payload_same_answer_and_seed_is_recorded(example5_text, example5_result,
+                                                       example5_real_only):
+    a, b = (_without_timings(r.to_json()) for r in (example5_result, solve(example5_text)))
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
     assert a["stats"]["seed_derived"] and isinstance(a["stats"]["seed"], int)
-    c = solve(text, seed=a["stats"]["seed"]).to_json()
+    # the recorded seed, given explicitly, reproduces the answer
+    c = _without_timings(example5_real_only.to_json())
     assert c["n_solutions"] == 160 and not c["stats"]["seed_derived"]
+    assert c["stats"]["seed"] == a["stats"]["seed"]
+    assert c["solutions"] == [s for s in a["solutions"] if s["real"]]
 
 
-def test_real_only_omits_complex_solutions_but_keeps_counts():
-    payload = json.loads((EXAMPLES / "example5.json").read_text())
-    payload["options"]["real_only"] = True
-    out = solve(payload).to_json()
+def test_real_only_omits_complex_solutions_but_keeps_counts(example5_real_only):
+    out = example5_real_only.to_json()
     assert out["n_solutions"] == 160 and out["n_real"] == 18
     assert len(out["solutions"]) == 18 and all(s["real"] for s in out["solutions"])
     assert all(s["cameras_imag"] is None for s in out["solutions"])
 
 
-def test_output_is_in_the_normal_form():
-    out = solve((EXAMPLES / "example5.json").read_text()).to_json()
+def test_output_is_in_the_normal_form(example5_result):
+    out = example5_result.to_json()
     for s in out["solutions"]:
         cams = [np.array(c) + 1j * np.array(ci) if ci else np.array(c, complex)
                 for c, ci in zip(s["cameras"], s["cameras_imag"] or [None] * 3)]

@@ -81,6 +81,7 @@ def test_cli_verify_fails_on_an_incomplete_set(ws, tmp_path):
     assert json.loads(p.stdout)["degree"] == 4911
 
 
+@pytest.mark.slow
 def test_build_from_the_seed_reproduces_the_stored_set(ws):
     """The stored file is the project's own output: same seed, same bytes (any threads)."""
     from solver_core.witness_set import build_witness_set

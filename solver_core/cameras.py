@@ -1,0 +1,199 @@
+"""Configurations of three calibrated cameras, many at once (DESIGN §6, §8): normal
+forms of endpoints, tight Theorem 8 residuals, triangulation and cheirality, and the
+checks that only warn (epipoles, collinear centres).
+
+The single-configuration definitions are in geometry.py; these are the same
+definitions vectorised over N candidate configurations A = [I | 0], B = [R2 | t2],
+C = [R3 | t3], as the filters need them for thousands of endpoints.
+"""
+
+import numpy as np
+
+from .geometry import quaternion_to_rotation
+from .tolerances import AT_INFINITY_W_TOL, EPIPOLE_TOL, ISOTROPIC_T_TOL, REAL_TOL
+
+
+def reference_camera(N=None, dtype=complex):
+    """A = [I | 0], or N copies of it (N, 3, 4)."""
+    A = np.hstack([np.eye(3), np.zeros((3, 1))]).astype(dtype)
+    return A if N is None else np.broadcast_to(A, (N, 3, 4))
+
+
+def normal_forms(X):
+    """(R2, R3, t) of endpoints X = (q2, q3, t2, t3) per row, DESIGN §8: arrays
+    R2 (N,3,3), R3 (N,3,3), t (N,6).
+
+    R = R(q)/(q·q) ∈ SO(3, C) whatever the patch, t/(q·q) the matching translation,
+    then the 6-vector (t2, t3) scaled to t·t = 1 (bilinear) and its sign fixed so that
+    the entry of largest modulus has positive real part.
+    """
+    q2, q3 = X[:, 0:4], X[:, 4:8]
+    n2 = np.einsum("ij,ij->i", q2, q2)
+    n3 = np.einsum("ij,ij->i", q3, q3)
+    R2 = quaternion_to_rotation(q2) / n2[:, None, None]
+    R3 = quaternion_to_rotation(q3) / n3[:, None, None]
+    t = np.concatenate([X[:, 8:11] / n2[:, None], X[:, 11:14] / n3[:, None]], axis=1)
+    tt = np.einsum("ij,ij->i", t, t)
+    herm = np.einsum("ij,ij->i", t, t.conj()).real
+    ok = np.abs(tt) > ISOTROPIC_T_TOL * herm  # else only the Hermitian norm is available
+    scale = np.where(ok, np.sqrt(np.where(ok, tt, 1.0)), np.sqrt(herm))
+    t = t / scale[:, None]
+    big = t[np.arange(len(t)), np.argmax(np.abs(t), axis=1)]
+    t = np.where((big.real < 0)[:, None], -t, t)
+    return R2, R3, t
+
+
+def is_real(R2, R3, t):
+    """Whether a normal form is real: every entry's imaginary part ≤ REAL_TOL."""
+    return max(np.abs(R2.imag).max(), np.abs(R3.imag).max(), np.abs(t.imag).max()) <= REAL_TOL
+
+
+def _unit(v):
+    v = np.asarray(v)
+    return v / np.linalg.norm(v)
+
+
+def tight_residuals(corr, R2, R3, t):
+    """geometry.tight_residual_max for N configurations at once (same definition: unit
+    data and cameras, σ_{r+1}/σ_1 of the Theorem 8 matrices; PLL: the trilinear form)."""
+    N = len(R2)
+    A = reference_camera(N)
+    B = np.concatenate([R2, t[:, :3, None]], axis=2)
+    C = np.concatenate([R3, t[:, 3:, None]], axis=2)
+    cams = [P / np.linalg.norm(P, axis=(1, 2), keepdims=True) for P in (A, B, C)]
+    worst = np.zeros(N)
+
+    def ratio(M, r):
+        sv = np.linalg.svd(M, compute_uv=False)
+        return sv[:, r] / sv[:, 0]
+
+    def two_view(P, x, Q, y):
+        M = np.zeros((N, 6, 6), complex)
+        M[:, :3, :4], M[:, :3, 4] = P, x
+        M[:, 3:, :4], M[:, 3:, 5] = Q, y
+        return M
+
+    for kind, views in corr:
+        u, v, w = (_unit(a) for a in views)
+        if kind == "PPP":
+            M = np.zeros((N, 9, 7), complex)
+            for b, (P, x) in enumerate(zip(cams, (u, v, w))):
+                M[:, 3 * b:3 * b + 3, :4], M[:, 3 * b:3 * b + 3, 4 + b] = P, x
+            r = np.maximum.reduce([ratio(M, 6), ratio(two_view(cams[0], u, cams[1], v), 5),
+                                   ratio(two_view(cams[0], u, cams[2], w), 5),
+                                   ratio(two_view(cams[1], v, cams[2], w), 5)])
+        elif kind in ("PPL", "PLP"):
+            P2, x2, P3, l3 = ((cams[1], v, cams[2], w) if kind == "PPL"
+                              else (cams[2], w, cams[1], v))
+            M = np.zeros((N, 7, 6), complex)
+            M[:, 0:3, :4], M[:, 0:3, 4] = cams[0], u
+            M[:, 3:6, :4], M[:, 3:6, 5] = P2, x2
+            M[:, 6, :4] = np.einsum("i,nij->nj", l3, P3)
+            r = ratio(M, 5)
+        elif kind == "LLL":
+            M = np.stack([np.einsum("nij,i->nj", P, l) for P, l in zip(cams, (u, v, w))],
+                         axis=2)
+            r = ratio(M, 2)
+        elif kind == "PLL":
+            # closed-form T (= Definition 12 for A = [I|0]); the ratio is scale-free
+            T = (np.einsum("nji,nk->nijk", R2, t[:, 3:])
+                 - np.einsum("nj,nki->nijk", t[:, :3], R3))
+            val = np.einsum("nijk,i,j,k->n", T, u, v, w)
+            nT = np.linalg.norm(T.reshape(N, 27), axis=1)
+            r = np.where(nT > 0, np.abs(val) / np.where(nT > 0, nT, 1.0), np.inf)
+        else:
+            raise ValueError(f"unknown canonical kind {kind!r}")
+        worst = np.maximum(worst, r)
+    return worst
+
+
+def triangulate(cams, views, kind):
+    """DLT point from the views where the correspondence has a point (None if < 2)."""
+    rows = []
+    for P, v, f in zip(cams, views, kind):
+        if f == "P":
+            x = np.asarray(v, float)
+            rows.append(x[0] * P[2] - x[2] * P[0])
+            rows.append(x[1] * P[2] - x[2] * P[1])
+            rows.append(x[0] * P[1] - x[1] * P[0])
+    if len(rows) < 6:
+        return None
+    return np.linalg.svd(np.array(rows))[2][-1]
+
+
+def depths(cams, X):
+    """Depth of X in each calibrated camera ([R | t], R ∈ SO(3)): z of R X + t w."""
+    w = X[3]
+    if abs(w) < AT_INFINITY_W_TOL * np.abs(X).max():
+        return None  # point at infinity: no depth
+    return [float((P[2] @ X) / w) for P in cams]
+
+
+def cheirality(cams, correspondences):
+    """(n_in_front, n_behind, n_points): triangulated points of correspondences with
+    ≥ 2 point views, in front of / behind all three cameras; n_points = 0: not applicable.
+
+    n_behind is n_in_front of the configuration with t negated: it has the same images,
+    the same triangulated points with w negated, and every depth negated.
+    """
+    front = back = total = 0
+    for kind, views in correspondences:
+        X = triangulate(cams, views, kind)
+        if X is None:
+            continue
+        d = depths(cams, X)
+        if d is None:
+            continue
+        total += 1
+        front += all(z > 0 for z in d)
+        back += all(z < 0 for z in d)
+    return front, back, total
+
+
+def centres(R2, R3, t):
+    """(N, 3, 4) homogeneous centres (0,0,0,1), (−R2ᵀt2, 1), (−R3ᵀt3, 1)."""
+    N = len(R2)
+    Z = np.zeros((N, 3, 4), complex)
+    Z[:, 0, 3] = 1.0
+    Z[:, 1, :3] = -np.einsum("nji,nj->ni", R2, t[:, :3])
+    Z[:, 2, :3] = -np.einsum("nji,nj->ni", R3, t[:, 3:])
+    Z[:, 1:, 3] = 1.0
+    return Z
+
+
+def centre_ratios(R2, R3, t):
+    """σ3/σ1 of the three unit centres: near 0 when they are nearly collinear."""
+    Z = centres(R2, R3, t)
+    Z /= np.linalg.norm(Z, axis=2, keepdims=True)
+    sv = np.linalg.svd(Z, compute_uv=False)
+    return sv[:, 2] / sv[:, 0]
+
+
+def epipole_warnings(R2, R3, t, correspondences):
+    """Lemma 10's avoidance of epipoles, for N configurations at once: per solution, a
+    list of warnings for points at an epipole and lines through one."""
+    N = len(R2)
+    cams = [reference_camera(N),
+            np.concatenate([R2, t[:, :3, None]], axis=2),
+            np.concatenate([R3, t[:, 3:, None]], axis=2)]
+    Z = centres(R2, R3, t)
+    out = [[] for _ in range(N)]
+    for ci, (kind, views) in enumerate(correspondences):
+        for v in range(3):
+            feat = _unit(views[v])
+            for w in range(3):
+                if w == v:
+                    continue
+                e = np.einsum("nij,nj->ni", cams[v], Z[:, w])
+                ne = np.linalg.norm(e, axis=1)
+                ne = np.where(ne > 0, ne, np.inf)
+                if kind[v] == "L":
+                    close = np.abs(e @ feat) / ne < EPIPOLE_TOL
+                    what = "a line through"
+                else:
+                    close = np.linalg.norm(np.cross(e, feat), axis=1) / ne < EPIPOLE_TOL
+                    what = "a point at"
+                for n in np.flatnonzero(close):
+                    out[n].append(f"correspondence {ci} ({kind}): {what} the epipole of "
+                                  f"view {w} in view {v} (Lemma 10's converse may not apply)")
+    return out
