@@ -27,6 +27,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from solver_core.geometry import synthetic_scene  # noqa: E402
 from solver_core.problems import PROBLEMS, REGISTRY  # noqa: E402
+from solver_core.provenance import provenance  # noqa: E402
 from solver_core.result import solution_keys  # noqa: E402
 from solver_core.solve import solve_canonical  # noqa: E402
 from solver_core.tolerances import DISTINCT_TOL  # noqa: E402
@@ -150,7 +151,7 @@ def bench_problem(name, scenes, witness_scenes, threads, noise, noise_scenes=Non
         "mean_real": float(np.mean([r["n_real"] for r in rows])),
         "real_histogram": dict(sorted(Counter(r["n_real"] for r in rows).items())),
         "rows": rows,
-        "commit": _commit(),
+        **{k: v for k, v in provenance().items() if k in ("commit", "command", "date")},
     }
     if t_wit:
         out["speedup"] = out["witness_median_s"] / out["optimal_median_s"]
@@ -164,17 +165,6 @@ def bench_problem(name, scenes, witness_scenes, threads, noise, noise_scenes=Non
         out["noise_median_trans_deg"] = med("noise_trans_deg")
         out["noise_no_real_solution"] = len(noisy_rows) - len(nz)
     return out
-
-
-def _commit():
-    import subprocess
-
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True,
-                              cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
 
 
 def markdown(results):
@@ -196,7 +186,9 @@ def markdown(results):
     by_name = {r["problem"]: r for r in results}
     lines = ["# Optimal vs witness method (bench/solve.py)", "",
              f"Machine: {platform.machine()}, {len(os.sched_getaffinity(0))} cores, one thread "
-             "per solve. Times include filtering and output objects.", "",
+             "per solve. Times include filtering and output objects. Made by `python "
+             "bench/solve.py --markdown results/solve.md --out results/solve.jsonl` from "
+             "the rows below.", "",
              f"- Problems: {len(results)}; noiseless instances: {n}.",
              f"- Optimal method alone complete: {alone}/{n} ({alone / max(n, 1):.1%}); "
              f"complete with the fallbacks: {complete}/{n} ({complete / max(n, 1):.1%}).",
@@ -221,9 +213,10 @@ def markdown(results):
                      + ", ".join(f"{k}: {v}" for k, v in sorted(noisy_status.items()))
                      + f"; without a real solution: "
                      f"{sum(r.get('noise_no_real_solution', 0) for r in results)}.")
-    commits = sorted({r["commit"] for r in results if r.get("commit")})
-    if commits:
-        lines.append(f"- Code: commit {', '.join(commits)}.")
+    commits = sorted({str(r.get("commit")) for r in results})
+    commands = sorted({r["command"] for r in results if r.get("command")})
+    lines.append(f"- Code: commit {', '.join(commits)}; commands: "
+                 + "; ".join(f"`{c}`" for c in commands) + ".")
     lines.append("")
     if bad:
         lines += ["Instances not complete (problem, seed, status, found, method):", ""]

@@ -79,15 +79,16 @@ def _degrees(args):
     problems = select(args.problems)
     t0 = time.perf_counter()
     rows = []
-    bar = tqdm(problems, desc="problems", file=sys.stderr, disable=args.quiet)
-    for p in bar:
+    print(f"{'problem':<22}{'paper':>7}  found per instance   match", flush=True)
+    bar = tqdm(problems, desc="problems", file=sys.stderr, disable=args.quiet, leave=False)
+    for p in bar:  # each line as its problem finishes
         bar.set_postfix(problem=p.name)
-        rows.append(count_solutions(p, args.instances, args.seed, threads=args.threads))
-    seconds = time.perf_counter() - t0
-    print(f"{'problem':<22}{'paper':>7}  found per instance   match")
-    for r in rows:
+        r = count_solutions(p, args.instances, args.seed, threads=args.threads)
+        rows.append(r)
         found = ", ".join(str(x["found"]) for x in r["runs"])
-        print(f"{r['problem']:<22}{r['degree']:>7}  {found:<20} {'yes' if r['match'] else 'NO'}")
+        bar.write(f"{r['problem']:<22}{r['degree']:>7}  {found:<20} "
+                  f"{'yes' if r['match'] else 'NO'}", file=sys.stdout)
+    seconds = time.perf_counter() - t0
     if args.out:
         md = theorem6_markdown(rows, args.seed, load_witness_set().version, seconds)
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -182,7 +183,8 @@ def build_parser():
     d.add_argument("--instances", type=int, default=2)
     d.add_argument("--problems", nargs="*", default=None, help="names, e.g. 1PPP+4PPL")
     d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--out", default="results/theorem6.md", help="markdown report ('' = none)")
+    d.add_argument("--out", default=None,
+                   help="also write the markdown report here (e.g. results/theorem6.md)")
     d.add_argument("--threads", type=int, default=None)
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=_degrees)

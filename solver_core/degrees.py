@@ -4,14 +4,12 @@ Random complex data is generic with probability 1, so the number of solutions fo
 must equal the algebraic degree in the paper's table on every instance.
 """
 
-import os
-import platform
-import time
 import zlib
 
 import numpy as np
 
 from .problems import PROBLEMS, REGISTRY
+from .provenance import provenance
 from .solve import solve_canonical
 
 
@@ -50,7 +48,9 @@ def select(names=None):
 
 
 def theorem6_markdown(rows, seed, witness_version, seconds):
-    """results/theorem6.md: the table with seeds, machine and timing."""
+    """results/theorem6.md: the table with seeds, machine, timing, commit and command."""
+    prov = provenance()
+    m = prov["machine"]
     ok = sum(r["match"] for r in rows)
     n_inst = sum(len(r["runs"]) for r in rows)
     lines = [
@@ -68,10 +68,9 @@ def theorem6_markdown(rows, seed, witness_version, seconds):
         "1e-16..1e-15). Data: complex Gaussian points and lines; "
         f"instance seed = crc32(\"{seed}:<problem>:<i>\"), also the homotopy's seed.",
         "",
-        f"Machine: {platform.machine()}, {len(os.sched_getaffinity(0))} cores, "
-        f"Python {platform.python_version()}; total {seconds:.0f} s wall "
-        f"({time.strftime('%Y-%m-%d')}). Command: `trifocal degrees --instances "
-        f"{len(rows[0]['runs']) if rows else 0}`.",
+        f"Machine: {m['arch']}, {m['cpus']} cores, Python {m['python']}; total "
+        f"{seconds:.0f} s wall ({prov['date']}). Commit: `{prov['commit']}`. "
+        f"Command: `{prov['command']}`.",
         "",
         "| problem | paper degree | found per instance | match | failed paths | "
         "in_L_special / physical / tight | max residual | singular near-solutions "
