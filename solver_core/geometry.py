@@ -13,9 +13,6 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
-    "CODIM",
-    "KINDS",
-    "ROWS_PER_KIND",
     "Scene",
     "camera_centre",
     "canonical_order",
@@ -38,10 +35,7 @@ __all__ = [
     "trifocal_tensor_from_cameras",
 ]
 
-from .kinds import CODIM, KINDS5, ROWS_PER_KIND
-
-# the canonical kinds under geometry's older name (kinds.KINDS5 is the definition)
-KINDS = KINDS5
+from .kinds import KINDS5
 
 
 def _hnorm(a) -> float:

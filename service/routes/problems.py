@@ -1,6 +1,6 @@
 from fastapi import APIRouter
 
-from solver_core.geometry import KINDS
+from solver_core.kinds import KINDS5
 from solver_core.problems import PROBLEMS, auto_method, has_start_system
 
 from ..schemas import ProblemPublic
@@ -9,7 +9,7 @@ router = APIRouter(prefix="/v1/problems", tags=["problems"])
 
 
 def _public(p) -> dict:
-    counts = {k: int(c) for k, c in zip(KINDS, p.weights) if c}
+    counts = {k: int(c) for k, c in zip(KINDS5, p.weights) if c}
     return {"name": p.name, "counts": counts, "degree": p.degree,
             "optimal": has_start_system(p.name), "auto_method": auto_method(p)}
 

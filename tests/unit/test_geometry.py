@@ -6,9 +6,6 @@ import numpy as np
 import pytest
 
 from solver_core.geometry import (
-    CODIM,
-    KINDS,
-    ROWS_PER_KIND,
     camera_centre,
     centres_independent,
     constraint_rows,
@@ -27,8 +24,8 @@ from solver_core.geometry import (
     trifocal_tensor,
     trifocal_tensor_from_cameras,
 )
+from solver_core.kinds import ALL_KINDS, CODIM, KINDS5, ROWS_PER_KIND
 
-ALL_KINDS = ("PPP", "PPL", "PLP", "LPP", "LLL", "PLL", "LPL", "LLP")
 I34 = np.hstack([np.eye(3), np.zeros((3, 1))])
 
 
@@ -210,16 +207,16 @@ def test_tensor_vanishes_iff_same_centre(rng):
 
 
 def test_constants():
-    assert set(ROWS_PER_KIND) == set(KINDS)
+    assert set(ROWS_PER_KIND) == set(KINDS5)
     assert set(CODIM) == set(ALL_KINDS)
-    for kind in KINDS:
+    for kind in KINDS5:
         rows = constraint_rows(kind, tuple(np.ones((3, 3))))
         assert rows.shape == (ROWS_PER_KIND[kind], 27)
     with pytest.raises(ValueError):
         constraint_rows("LPP", tuple(np.ones((3, 3))))
 
 
-@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kind", KINDS5)
 def test_rows_vanish_on_true_tensor(rng, kind):
     sc = synthetic_scene(rng)
     vecT = sc.tensor().reshape(27)
@@ -270,11 +267,11 @@ WEIGHTS = [(1, 4, 0, 0, 0), (3, 1, 0, 0, 0), (0, 0, 0, 0, 11), (2, 1, 1, 0, 1),
 
 @pytest.mark.parametrize("w", WEIGHTS)
 def test_stacked_rank_is_11_plus_w1(rng, w):
-    assert sum(CODIM[k] * n for k, n in zip(KINDS, w)) == 11
+    assert sum(CODIM[k] * n for k, n in zip(KINDS5, w)) == 11
     sc = synthetic_scene(rng)
     vecT = sc.tensor().reshape(27)
     generic, consistent = [], []
-    for kind, n in zip(KINDS, w):
+    for kind, n in zip(KINDS5, w):
         for _ in range(n):
             generic.append(constraint_rows(kind, tuple(cnormal(rng, 3, 3))))
             consistent.append(constraint_rows(kind, sc.correspondence(kind, rng)[1]))
@@ -348,7 +345,7 @@ def test_tight_residual_perturbed_cameras(rng, kind):
 @pytest.mark.parametrize("w", WEIGHTS)
 def test_tight_residual_max_detects_perturbation_of_minimal_set(rng, w):
     sc = synthetic_scene(rng)
-    corrs = [sc.correspondence(k, rng) for k, n in zip(KINDS, w) for _ in range(n)]
+    corrs = [sc.correspondence(k, rng) for k, n in zip(KINDS5, w) for _ in range(n)]
     assert tight_residual_max(corrs, *sc.cams) <= 1e-12
     for cams in perturbed(sc, rng):
         # A minimal set pins the configuration: every 1e-3 perturbation shows.

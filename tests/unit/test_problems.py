@@ -7,7 +7,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from solver_core.geometry import CODIM, KINDS
+from solver_core.kinds import CODIM
 from solver_core.problems import (
     ALL_KINDS,
     KINDS5,
@@ -40,7 +40,7 @@ def _minimal_weights():
 
 
 def test_kind_orders_agree_with_geometry():
-    assert KINDS5 == KINDS
+    assert KINDS5 == ("PPP", "PPL", "PLP", "LLL", "PLL")  # the weight-vector order
     assert set(ALL_KINDS) == set(CODIM) and len(ALL_KINDS) == 8
     assert tuple(CODIM[k] for k in KINDS5) == CODIM5
 
