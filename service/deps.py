@@ -1,4 +1,7 @@
-"""FastAPI dependencies: the store, the caller's scope (API-key authentication)."""
+"""FastAPI dependencies: the store, the caller's scope (API-key authentication).
+
+All async: they do no I/O, and an async dependency runs on the event loop (a plain
+function would take a trip through the thread pool on every request)."""
 
 from __future__ import annotations
 
@@ -15,16 +18,17 @@ from .store import Store, scope_of
 _bearer = HTTPBearer(auto_error=False, description="API key (when authentication is on)")
 
 
-def get_store(request: Request) -> Store:
+async def get_store(request: Request) -> Store:
     return request.app.state.store
 
 
-def get_settings_dep(request: Request) -> Settings:
+async def get_settings_dep(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_scope(request: Request,
-              cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> str:
+async def get_scope(request: Request,
+                    cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+                    ) -> str:
     """The caller's job namespace; 401 when keys are configured and none valid is given."""
     keys = request.app.state.settings.keys()
     if not keys:

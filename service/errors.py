@@ -32,6 +32,15 @@ class ApiError(Exception):
         self.status, self.detail, self.headers, self.errors = status, detail, headers, errors
 
 
+class BodyTooLarge(Exception):
+    """A request body above the limit (middleware.BodyLimit counts it as it arrives)."""
+
+    def __init__(self, limit: int):
+        self.limit = limit
+        self.detail = f"request body above {limit} bytes"
+        super().__init__(self.detail)
+
+
 def problem(status: int, detail: str | None, request: Request | None = None,
             errors: list | None = None, headers: dict | None = None) -> JSONResponse:
     body = {"type": "about:blank", "title": _TITLES.get(status, "Error"), "status": status,
@@ -85,17 +94,14 @@ def _body_read_error(cause: BaseException, request: Request):
     JSONDecodeError as a validation error; 400 is in no operation's OpenAPI responses
     and names no element). None: keep the 400.
 
-    - the BodyLimit middleware's _TooLarge, raised while a chunked body (no
+    - BodyTooLarge, raised by the BodyLimit middleware while a chunked body (no
       Content-Length) is read: 413, as for a declared length;
     - RecursionError (arrays nested thousands deep), UnicodeDecodeError (not UTF-8),
       ValueError (an integer of more than 4300 digits): 422 at loc "body", as
       solver_core.payload.parse_payload_json reports them.
     """
-    from .app import _TooLarge  # not at import: app imports this module
-
-    if isinstance(cause, _TooLarge):
-        limit = request.app.state.settings.max_body_bytes
-        return problem(413, f"request body above {limit} bytes", request)
+    if isinstance(cause, BodyTooLarge):
+        return problem(413, cause.detail, request)
     if isinstance(cause, RecursionError):
         msg = "invalid JSON: nested too deeply"
     elif isinstance(cause, UnicodeDecodeError):

@@ -10,20 +10,18 @@ from rq.registry import (
     StartedJobRegistry,
 )
 
-# Upper bounds (s) of the solve-time histogram buckets; worker/tasks.py fills them.
+# Upper bounds (s) of the solve-time histogram buckets; worker/tasks.py fills them
+# (keys: store.Keys.outcomes and store.Keys.solve_seconds).
 SOLVE_BUCKETS = (0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0)
 
 
-def solve_seconds_key(prefix: str) -> str:
-    return f"{prefix}:metrics:solve_seconds"
-
-
-def outcomes_key(prefix: str) -> str:
-    return f"{prefix}:metrics:outcomes"
+def bucket(seconds: float) -> str:
+    """The histogram field a solve time is counted in."""
+    return next((f"{b:g}" for b in SOLVE_BUCKETS if seconds <= b), "inf")
 
 
 def render(store) -> str:
-    r, q, p = store.redis, store.queue, store.prefix
+    r, q, keys = store.redis, store.queue, store.keys
     kw = {"queue": q}
     by_status = {
         "queued": q.count,
@@ -40,12 +38,12 @@ def render(store) -> str:
               "# HELP trifocal_workers Live workers on the queue.",
               "# TYPE trifocal_workers gauge",
               f"trifocal_workers {Worker.count(connection=r, queue=q)}"]
-    out = {k.decode(): int(v) for k, v in r.hgetall(outcomes_key(p)).items()}
+    out = {k.decode(): int(v) for k, v in r.hgetall(keys.outcomes).items()}
     lines += ["# HELP trifocal_jobs_completed_total Jobs a worker ended, by outcome.",
               "# TYPE trifocal_jobs_completed_total counter"]
     lines += [f'trifocal_jobs_completed_total{{outcome="{k}"}} {v}'
               for k, v in sorted(out.items())]
-    h = {k.decode(): v.decode() for k, v in r.hgetall(solve_seconds_key(p)).items()}
+    h = {k.decode(): v.decode() for k, v in r.hgetall(keys.solve_seconds).items()}
     lines += ["# HELP trifocal_solve_seconds Solver wall time per job.",
               "# TYPE trifocal_solve_seconds histogram"]
     cum = 0

@@ -11,8 +11,9 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from solver_core.payload import MAX_CORRESPONDENCES, MAX_TIME_LIMIT_S, METHODS
+from solver_core.payload import MAX_CORRESPONDENCES, METHODS, InputError, parse_payload
 from solver_core.problems import ALL_KINDS, AUTO_OPTIMAL_MAX_DEGREE
+from solver_core.settings import Settings
 
 Kind = Literal[ALL_KINDS]  # type: ignore[valid-type]
 Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
@@ -24,6 +25,12 @@ Matrix3 = Annotated[list[Annotated[list[Number], Field(min_length=3, max_length=
 JobStatus = Literal["queued", "running", "finished", "failed", "cancelled"]
 
 _STRICT = ConfigDict(extra="forbid", strict=True)
+
+
+def _default(field: str):
+    """A setting's default (not the environment's value: the document is the same on
+    every server)."""
+    return Settings.model_fields[field].default
 
 
 class Correspondence(BaseModel):
@@ -42,8 +49,13 @@ class SolveOptions(BaseModel):
     seed: Annotated[int, Field(ge=0, lt=2**63)] | None = Field(
         default=None, description="default: derived from the data (deterministic)")
     real_only: bool | None = Field(default=None, description="omit complex solutions")
-    time_limit_s: Annotated[float, Field(gt=0, le=MAX_TIME_LIMIT_S, allow_inf_nan=False)] \
-        | None = Field(default=None, description="solver time limit (default 60 s)")
+    # No maximum in the schema: the server's (a setting) is checked by the validator,
+    # with the same message as the CLI's.
+    time_limit_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = Field(
+        default=None,
+        description=f"solver time limit in seconds; default "
+                    f"{_default('time_limit_s'):g} (TRIFOCAL_TIME_LIMIT_S), at most "
+                    f"{_default('max_time_limit_s'):g} (TRIFOCAL_MAX_TIME_LIMIT_S)")
 
 
 class SolveRequest(BaseModel):
@@ -74,6 +86,17 @@ class SolveRequest(BaseModel):
     intrinsics: Annotated[list[Matrix3], Field(min_length=3, max_length=3)] | None = Field(
         default=None, description="[K_A, K_B, K_C]; null: normalised image coordinates")
     options: SolveOptions | None = None
+
+    def to_instance(self, settings: Settings, loc: str = ""):
+        """(the payload dict a worker receives, its solver_core.payload.Instance);
+        InputError naming each invalid element, its loc prefixed by `loc` (in a batch:
+        "items[3].")."""
+        payload = self.model_dump(exclude_none=True)
+        try:
+            return payload, parse_payload(payload, settings)
+        except InputError as e:
+            raise InputError([{"loc": loc + x["loc"], "msg": x["msg"]}
+                              for x in e.errors]) from None
 
 
 class BatchCreate(BaseModel):

@@ -1,17 +1,22 @@
 """Jobs and batches on Redis: rq jobs (JSON-serialised) plus the service's own keys.
 
 rq's job hash is the record of a job (status, timestamps, retries, meta, result); the
-service adds, under its key prefix:
+service adds, under its key prefix (Keys names every one of them):
   {p}:dedup:{scope}:{key} → job id    identical submissions share one job
   {p}:batch:{id}          → hash       created_at, size, scope
   {p}:batch:{id}:jobs     → list       job ids in input order
   {p}:attempts:{id}       → int        times a worker started the job (worker/tasks.py;
                                        not in rq's meta, which a retry overwrites)
-  {p}:metrics:*                        counters and the solve-time histogram (worker/)
+  {p}:metrics:outcomes    → hash       jobs ended per outcome (worker/tasks.py)
+  {p}:metrics:solve_seconds → hash     the solve-time histogram (worker/tasks.py)
+
+Waits (Store.wait, Store.appears) run on redis.asyncio, so a waiting request holds no
+thread; everything else is rq's, on the synchronous client.
 """
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import re
 import secrets
@@ -19,11 +24,13 @@ import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
 
+import redis.asyncio as aioredis
 from redis import Redis
 from rq import Queue, Retry
 from rq.command import send_stop_job_command
 from rq.exceptions import InvalidJobOperation, NoSuchJobError
 from rq.job import Job, JobStatus
+from rq.results import Result
 from rq.serializers import JSONSerializer
 
 from .config import SOLVE_TASK, Settings
@@ -35,6 +42,45 @@ JOB_TIMEOUT_MARGIN_S = 120
 _ID = re.compile(r"^[0-9a-f]{32}$")
 
 _CANCELLED = {JobStatus.STOPPED, JobStatus.CANCELED}
+ENDED = ("finished", "failed", "cancelled")
+
+_CLIENT = {"socket_timeout": 10, "socket_connect_timeout": 5, "health_check_interval": 30}
+
+
+def redis_from_url(url: str) -> Redis:
+    return Redis.from_url(url, **_CLIENT)
+
+
+def async_redis_from_url(url: str) -> aioredis.Redis:
+    """The client of the waits; it connects on first use, in the event loop it runs in."""
+    return aioredis.Redis.from_url(url, **_CLIENT)
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Every Redis key of the service (rq's own keys are rq's): the layout above."""
+
+    prefix: str
+
+    def dedup(self, scope: str, key: str) -> str:
+        return f"{self.prefix}:dedup:{scope}:{key}"
+
+    def batch(self, batch_id: str) -> str:
+        return f"{self.prefix}:batch:{batch_id}"
+
+    def batch_jobs(self, batch_id: str) -> str:
+        return f"{self.prefix}:batch:{batch_id}:jobs"
+
+    def attempts(self, job_id: str) -> str:
+        return f"{self.prefix}:attempts:{job_id}"
+
+    @property
+    def outcomes(self) -> str:
+        return f"{self.prefix}:metrics:outcomes"
+
+    @property
+    def solve_seconds(self) -> str:
+        return f"{self.prefix}:metrics:solve_seconds"
 
 
 def new_id() -> str:
@@ -111,10 +157,6 @@ class JobView:
         }
 
 
-def attempts_key(prefix: str, job_id: str) -> str:
-    return f"{prefix}:attempts:{job_id}"
-
-
 def _failure_reason(job: Job, attempts: int) -> str:
     """Why rq failed a job, without tracebacks or paths (they stay in the worker log)."""
     exc = job.exc_info or ""
@@ -140,6 +182,19 @@ def _api_status(s: JobStatus | None, meta: dict) -> str:
     return "queued"  # created, queued, deferred, scheduled, or no status written yet
 
 
+def _row_status(status: bytes | None, meta: bytes | None, scope: str) -> str | None:
+    """The API status from a job hash's raw status and meta fields (no payload or result
+    read); None when there is no such job in this scope."""
+    meta = JSONSerializer.loads(meta) if meta else {}
+    if status is None or meta.get("scope") != scope:
+        return None
+    try:
+        s = JobStatus(status.decode())
+    except ValueError:
+        s = None
+    return _api_status(s, meta)
+
+
 def public_status(job: Job, attempts: int = 0) -> tuple[str, str | None]:
     """(API status, failure reason) of an rq job."""
     try:
@@ -155,19 +210,17 @@ def public_status(job: Job, attempts: int = 0) -> tuple[str, str | None]:
 
 
 class Store:
-    def __init__(self, redis: Redis, settings: Settings):
+    def __init__(self, redis: Redis, settings: Settings, aredis: aioredis.Redis | None = None):
         self.redis = redis
+        if aredis is None:
+            if not settings.redis_url:
+                raise RuntimeError("REDIS_URL is not set: pass both Redis clients")
+            aredis = async_redis_from_url(settings.redis_url)
+        self.aredis = aredis
         self.settings = settings
-        self.prefix = settings.key_prefix
+        self.keys = Keys(settings.key_prefix)
         self.queue = Queue(settings.queue, connection=redis, serializer=JSONSerializer)
         self._claim = redis.register_script(_CLAIM)
-
-    # -- keys
-    def _dedup(self, scope, key):
-        return f"{self.prefix}:dedup:{scope}:{key}"
-
-    def _batch(self, bid):
-        return f"{self.prefix}:batch:{bid}"
 
     # -- jobs
     def fetch(self, job_id: str, scope: str) -> JobView | None:
@@ -178,7 +231,7 @@ class Store:
             job = Job.fetch(job_id, connection=self.redis, serializer=JSONSerializer)
         except NoSuchJobError:
             return None
-        return self._view(job, scope, self.redis.get(attempts_key(self.prefix, job_id)))
+        return self._view(job, scope, self.redis.get(self.keys.attempts(job_id)))
 
     def _view(self, job: Job | None, scope: str, attempts) -> JobView | None:
         if job is None or job.meta.get("scope") != scope:
@@ -193,7 +246,7 @@ class Store:
         if not ids:
             return []
         jobs = Job.fetch_many(ids, connection=self.redis, serializer=JSONSerializer)
-        att = self.redis.mget([attempts_key(self.prefix, i) for i in ids])
+        att = self.redis.mget([self.keys.attempts(i) for i in ids])
         return [self._view(j, scope, a) for j, a in zip(jobs, att)]
 
     def result(self, view: JobView) -> dict | None:
@@ -250,7 +303,7 @@ class Store:
         """
         keys = [dedup_key(inst) for _, inst in items]
         unique = list(dict.fromkeys(keys))
-        existing = self.redis.mget([self._dedup(scope, k) for k in unique])
+        existing = self.redis.mget([self.keys.dedup(scope, k) for k in unique])
         existing = [e.decode() if isinstance(e, bytes) else e for e in existing]
         reusable = self._reusable(existing, scope)
         job_of: dict[str, tuple[str, bool]] = {}
@@ -271,7 +324,7 @@ class Store:
         with self.redis.pipeline(transaction=False) as pipe:
             for k in to_create:
                 jid = new_id()
-                self._claim(keys=[self._dedup(scope, k)], args=[old_of[k] or "", jid, ttl],
+                self._claim(keys=[self.keys.dedup(scope, k)], args=[old_of[k] or "", jid, ttl],
                             client=pipe)
                 claims.append((k, jid))
             winners = pipe.execute() if claims else []
@@ -308,26 +361,41 @@ class Store:
                 pass
         return view.status
 
-    def wait(self, job_id: str, scope: str, timeout_s: float) -> JobView | None:
-        """Until the job is terminal or timeout_s has passed. Blocks on the job's rq
-        result stream (XREAD), so a finished job is seen at once; re-reads the status
-        every 250 ms for endings that write no result (cancellation)."""
-        from rq.results import Result
+    # -- waits (redis.asyncio: a waiting request holds no thread)
+    async def status(self, job_id: str, scope: str) -> str | None:
+        """The job's API status (None: no such job in this scope), from two hash fields."""
+        status, meta = await self.aredis.hmget(Job.key_for(job_id), "status", "meta")
+        return _row_status(status, meta, scope)
 
+    async def wait(self, job_id: str, scope: str, timeout_s: float) -> None:
+        """Until the job has ended or is gone, or timeout_s has passed. Blocks on the
+        job's rq result stream (XREAD), so a finished job is seen at once; re-reads the
+        status every 250 ms for endings that write no result (cancellation)."""
+        if timeout_s <= 0:
+            return
         end = time.monotonic() + timeout_s
         stream = Result.get_key(job_id)
         last = "0-0"  # results already read (a retried attempt leaves one) wake no one
         while True:
-            v = self.fetch(job_id, scope)
-            if v is None or v.status in ("finished", "failed", "cancelled"):
-                return v
+            if await self.status(job_id, scope) in (None, *ENDED):
+                return
             left = end - time.monotonic()
             if left <= 0:
-                return v
-            got = self.redis.xread({stream: last}, count=1,
-                                   block=max(1, int(min(left, 0.25) * 1000)))
+                return
+            got = await self.aredis.xread({stream: last}, count=1,
+                                          block=max(1, int(min(left, 0.25) * 1000)))
             if got:
                 last = got[0][1][-1][0]
+
+    async def appears(self, job_id: str, scope: str, timeout_s: float) -> bool:
+        """Whether the job exists within timeout_s: a concurrent identical submission
+        may have claimed its id a moment before enqueueing it."""
+        end = time.monotonic() + timeout_s
+        while await self.status(job_id, scope) is None:
+            if time.monotonic() > end:
+                return False
+            await asyncio.sleep(0.005)
+        return True
 
     # -- batches
     def create_batch(self, items, scope) -> tuple[str, list[tuple[str, bool]]]:
@@ -335,25 +403,26 @@ class Store:
         jobs = self.submit_many(items, scope, batch_id=bid)
         ttl = self.settings.result_ttl_s
         with self.redis.pipeline() as pipe:
-            pipe.hset(self._batch(bid), mapping={"created_at": _iso(datetime.now(timezone.utc)),
-                                                 "size": len(jobs), "scope": scope})
-            pipe.rpush(self._batch(bid) + ":jobs", *[j for j, _ in jobs])
-            pipe.expire(self._batch(bid), ttl)
-            pipe.expire(self._batch(bid) + ":jobs", ttl)
+            pipe.hset(self.keys.batch(bid), mapping={
+                "created_at": _iso(datetime.now(timezone.utc)), "size": len(jobs),
+                "scope": scope})
+            pipe.rpush(self.keys.batch_jobs(bid), *[j for j, _ in jobs])
+            pipe.expire(self.keys.batch(bid), ttl)
+            pipe.expire(self.keys.batch_jobs(bid), ttl)
             pipe.execute()
         return bid, jobs
 
     def batch(self, bid: str, scope: str) -> dict | None:
         if not valid_id(bid):
             return None
-        meta = self.redis.hgetall(self._batch(bid))
+        meta = self.redis.hgetall(self.keys.batch(bid))
         if not meta or meta.get(b"scope", b"").decode() != scope:
             return None
         return {"id": bid, "created_at": meta[b"created_at"].decode(),
                 "size": int(meta[b"size"])}
 
     def batch_job_ids(self, bid: str, start: int = 0, stop: int = -1) -> list[str]:
-        return [j.decode() for j in self.redis.lrange(self._batch(bid) + ":jobs", start, stop)]
+        return [j.decode() for j in self.redis.lrange(self.keys.batch_jobs(bid), start, stop)]
 
     def batch_counts(self, bid: str, scope: str) -> dict[str, int]:
         counts = dict.fromkeys(("queued", "running", "finished", "failed", "cancelled"), 0)
@@ -366,13 +435,5 @@ class Store:
                     pipe.hmget(Job.key_for(j), "status", "meta")
                 rows = pipe.execute()
             for status, meta in rows:
-                meta = JSONSerializer.loads(meta) if meta else {}
-                if status is None or meta.get("scope") != scope:
-                    counts["expired"] += 1
-                    continue
-                try:
-                    s = JobStatus(status.decode())
-                except ValueError:
-                    s = None
-                counts[_api_status(s, meta)] += 1
+                counts[_row_status(status, meta, scope) or "expired"] += 1
         return counts

@@ -6,6 +6,9 @@ Input: {"correspondences": [{"type": "PPL", "views": [[x, y, w], [x, y], [a, b, 
 Views are in the user's order; relabelling onto one of the 66 problems is recorded in the
 Instance, never applied to the stored views. Every malformed input gives InputError,
 with one {"loc", "msg"} per problem found, never any other exception.
+
+The default and the largest time limit are settings (TRIFOCAL_TIME_LIMIT_S,
+TRIFOCAL_MAX_TIME_LIMIT_S), read when a payload is validated.
 """
 
 from __future__ import annotations
@@ -13,26 +16,22 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 from dataclasses import dataclass
 
 import numpy as np
 
 from solver_core.problems import ALL_KINDS, ProblemError, Relabelling, relabel
+from solver_core.settings import Settings, get_settings
 
 __all__ = [
-    "DEFAULT_TIME_LIMIT_S",
     "METHODS",
     "MAX_CORRESPONDENCES",
-    "MAX_TIME_LIMIT_S",
     "InputError",
     "Instance",
     "parse_payload",
     "parse_payload_json",
 ]
 
-DEFAULT_TIME_LIMIT_S = float(os.environ.get("TRIFOCAL_TIME_LIMIT_S", "60"))
-MAX_TIME_LIMIT_S = 3600.0
 METHODS = ("auto", "optimal", "witness")
 
 # Each correspondence has codimension >= 1 and a minimal set sums to 11.
@@ -358,9 +357,10 @@ def _intrinsics(obj, errs: list):
     return tuple(k[0] for k in ks), tuple(k[1] for k in ks)
 
 
-def _options(obj, errs: list) -> dict:
+def _options(obj, errs: list, settings: Settings) -> dict:
     """Validated options (None where a given value was invalid); absent or null -> default."""
-    out = {"method": "auto", "seed": None, "real_only": False, "time_limit_s": DEFAULT_TIME_LIMIT_S}
+    out = {"method": "auto", "seed": None, "real_only": False,
+           "time_limit_s": settings.time_limit_s}
     if obj is None:
         return out
     if not isinstance(obj, dict):
@@ -399,12 +399,11 @@ def _options(obj, errs: list) -> dict:
     if t is not None:
         tl = _number(t, "time_limit_s", "options.time_limit_s", errs)
         if tl is not None:
-            if not 0 < tl <= MAX_TIME_LIMIT_S:
+            top = settings.max_time_limit_s
+            if not 0 < tl <= top:
                 errs.append(
-                    {
-                        "loc": "options.time_limit_s",
-                        "msg": f"out of range: need 0 < time_limit_s <= {MAX_TIME_LIMIT_S:g}",
-                    }
+                    {"loc": "options.time_limit_s",
+                     "msg": f"out of range: need 0 < time_limit_s <= {top:g}"}
                 )
             else:
                 out["time_limit_s"] = tl
@@ -416,11 +415,14 @@ def _options(obj, errs: list) -> dict:
 # ----------------------------------------------------------------------------------
 
 
-def parse_payload(obj) -> Instance:
+def parse_payload(obj, settings: Settings | None = None) -> Instance:
     """The Instance a decoded JSON payload describes, or InputError listing every problem
-    found (all correspondence errors at once). Raises nothing else for any input."""
+    found (all correspondence errors at once). Raises nothing else for any input.
+
+    settings: the default and largest time limit (default: get_settings())."""
+    settings = settings or get_settings()  # a bad environment is no input error
     try:
-        return _parse(obj)
+        return _parse(obj, settings)
     except InputError:
         raise
     except Exception as e:  # pragma: no cover - a validator bug must still read as an input error
@@ -428,7 +430,7 @@ def parse_payload(obj) -> Instance:
         raise InputError([{"loc": "body", "msg": msg}]) from e
 
 
-def _parse(obj) -> Instance:
+def _parse(obj, settings: Settings) -> Instance:
     if not isinstance(obj, dict):
         raise InputError([{"loc": "body", "msg": f"expected a JSON object, got {_what(obj)}"}])
     errs: list = []
@@ -444,7 +446,7 @@ def _parse(obj) -> Instance:
         if len(errs) > n_before:
             corr = None
     intr = _intrinsics(obj.get("intrinsics"), errs)
-    opts = _options(obj.get("options"), errs)
+    opts = _options(obj.get("options"), errs, settings)
 
     relab = None
     views = None
@@ -487,7 +489,7 @@ def _parse(obj) -> Instance:
     )
 
 
-def parse_payload_json(text) -> Instance:
+def parse_payload_json(text, settings: Settings | None = None) -> Instance:
     """parse_payload(json.loads(text)); undecodable text is InputError at loc "body"."""
     if not isinstance(text, (str, bytes, bytearray)):
         raise InputError(
@@ -499,4 +501,4 @@ def parse_payload_json(text) -> Instance:
         raise InputError([{"loc": "body", "msg": "invalid JSON: nested too deeply"}]) from None
     except ValueError as e:  # JSONDecodeError, UnicodeDecodeError, too many int digits
         raise InputError([{"loc": "body", "msg": f"invalid JSON: {e}"}]) from None
-    return parse_payload(obj)
+    return parse_payload(obj, settings)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import time
 
 log = logging.getLogger("trifocal.worker")
@@ -28,7 +27,7 @@ def warm() -> dict:
     t1 = time.perf_counter()
     # the job's own path once (validation, settings, optimal solve, output): every forked
     # horse starts from this process, so nothing it does first is paid again per job
-    from service.config import get_settings
+    from solver_core.settings import get_settings
     from solver_core.solve import solve
 
     p = REGISTRY["1PPP+4PPL"]
@@ -92,12 +91,12 @@ def main(argv=None) -> int:
     ap.add_argument("--max-jobs", type=int, default=None)
     ap.add_argument("--no-warm", action="store_true", help="skip loading and compiling")
     args = ap.parse_args(argv)
-    logging.basicConfig(level=os.environ.get("TRIFOCAL_LOG_LEVEL", "INFO"),
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    from service.app import redis_from_url
-    from service.config import get_settings
+    from service.store import redis_from_url
+    from solver_core.settings import get_settings
 
     settings = get_settings()
+    logging.basicConfig(level=settings.log_level,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if not settings.redis_url:
         ap.error("REDIS_URL is not set")
     if not args.no_warm:

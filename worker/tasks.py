@@ -7,10 +7,10 @@ import time
 
 from rq import get_current_job
 
-from service.config import get_settings
-from service.metrics import SOLVE_BUCKETS, outcomes_key, solve_seconds_key
-from service.store import attempts_key
+from service.metrics import bucket
+from service.store import Keys
 from solver_core.payload import InputError, parse_payload
+from solver_core.settings import get_settings
 from solver_core.solve import solve
 
 log = logging.getLogger("trifocal.worker")
@@ -27,19 +27,18 @@ def _record(job, outcome: str, seconds: float | None):
     if job is None:
         return
     s = get_settings()
-    r = job.connection
-    with r.pipeline() as pipe:
-        pipe.hincrby(outcomes_key(s.key_prefix), outcome, 1)
+    keys = Keys(s.key_prefix)
+    with job.connection.pipeline() as pipe:
+        pipe.hincrby(keys.outcomes, outcome, 1)
         if seconds is not None:
-            bucket = next((f"{b:g}" for b in SOLVE_BUCKETS if seconds <= b), "inf")
-            pipe.hincrby(solve_seconds_key(s.key_prefix), bucket, 1)
-            pipe.hincrbyfloat(solve_seconds_key(s.key_prefix), "sum", seconds)
+            pipe.hincrby(keys.solve_seconds, bucket(seconds), 1)
+            pipe.hincrbyfloat(keys.solve_seconds, "sum", seconds)
         ttl = s.result_ttl_s
         if job.meta.get("batch"):
-            pipe.expire(f"{s.key_prefix}:batch:{job.meta['batch']}", ttl)
-            pipe.expire(f"{s.key_prefix}:batch:{job.meta['batch']}:jobs", ttl)
+            pipe.expire(keys.batch(job.meta["batch"]), ttl)
+            pipe.expire(keys.batch_jobs(job.meta["batch"]), ttl)
         if job.meta.get("dedup"):
-            pipe.expire(f"{s.key_prefix}:dedup:{job.meta['scope']}:{job.meta['dedup']}", ttl)
+            pipe.expire(keys.dedup(job.meta["scope"], job.meta["dedup"]), ttl)
         pipe.execute()
 
 
@@ -53,7 +52,7 @@ def solve_job(payload: dict) -> dict:
     job = get_current_job()
     if job is not None:
         s = get_settings()
-        key = attempts_key(s.key_prefix, job.id)
+        key = Keys(s.key_prefix).attempts(job.id)
         with job.connection.pipeline() as pipe:
             pipe.incr(key)
             pipe.expire(key, s.result_ttl_s)

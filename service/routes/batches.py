@@ -4,8 +4,8 @@ from fastapi import APIRouter, Query, Response
 
 from ..deps import ScopeDep, SettingsDep, StoreDep
 from ..errors import ApiError
+from ..responses import error_responses, only_real, raw_json
 from ..schemas import BatchCreate, BatchPublic, BatchResults
-from .jobs import _errors, filtered, raw_json, validate
 
 router = APIRouter(prefix="/v1/batches", tags=["batches"])
 
@@ -18,7 +18,7 @@ def _get(store, bid, scope):
 
 
 @router.post("", operation_id="create_batch", status_code=202, response_model=BatchPublic,
-             responses=_errors(401, 413, 422, 429, 503))
+             responses=error_responses(401, 413, 422, 429, 503))
 def create_batch(body: BatchCreate, store: StoreDep, settings: SettingsDep, scope: ScopeDep,
                  response: Response):
     """Queue many instances; job ids come back in input order. Identical items share
@@ -27,7 +27,7 @@ def create_batch(body: BatchCreate, store: StoreDep, settings: SettingsDep, scop
         raise ApiError(422, f"items: {len(body.items)} instances; this server accepts at "
                             f"most {settings.max_batch_items} per batch",
                        errors=[{"loc": "items", "msg": f"at most {settings.max_batch_items}"}])
-    items = [validate(it, settings, f"items[{i}].") for i, it in enumerate(body.items)]
+    items = [it.to_instance(settings, f"items[{i}].") for i, it in enumerate(body.items)]
     bid, jobs = store.create_batch(items, scope)
     response.headers["Location"] = f"/v1/batches/{bid}"
     b = store.batch(bid, scope)
@@ -36,7 +36,7 @@ def create_batch(body: BatchCreate, store: StoreDep, settings: SettingsDep, scop
 
 
 @router.get("/{batch_id}", operation_id="get_batch", response_model=BatchPublic,
-            responses=_errors(401, 404, 422, 503))
+            responses=error_responses(401, 404, 422, 503))
 def get_batch(batch_id: str, store: StoreDep, scope: ScopeDep,
               job_ids: Annotated[bool, Query(description="list the job ids")] = False):
     """Counts of the batch's jobs per status."""
@@ -48,7 +48,7 @@ def get_batch(batch_id: str, store: StoreDep, scope: ScopeDep,
 
 
 @router.get("/{batch_id}/results", operation_id="get_batch_results",
-            response_model=BatchResults, responses=_errors(401, 404, 422, 503))
+            response_model=BatchResults, responses=error_responses(401, 404, 422, 503))
 def get_batch_results(batch_id: str, store: StoreDep, scope: ScopeDep,
                       cursor: Annotated[int, Query(ge=0)] = 0,
                       limit: Annotated[int, Query(ge=1, le=200)] = 20,
@@ -63,14 +63,14 @@ def get_batch_results(batch_id: str, store: StoreDep, scope: ScopeDep,
                           "error": "expired: the result is no longer stored"})
             continue
         items.append({"index": cursor + k, "job_id": jid, "status": v.status,
-                      "error": v.error, "result": filtered(store.result(v), real_only)})
+                      "error": v.error, "result": only_real(store.result(v), real_only)})
     nxt = cursor + limit if cursor + limit < b["size"] else None
     return raw_json({"batch_id": batch_id, "items": items,
                      "next_cursor": None if nxt is None else str(nxt)})
 
 
 @router.delete("/{batch_id}", operation_id="cancel_batch", response_model=BatchPublic,
-               responses=_errors(401, 404, 422, 503))
+               responses=error_responses(401, 404, 422, 503))
 def cancel_batch(batch_id: str, store: StoreDep, scope: ScopeDep):
     """Cancel the batch's jobs that have not run yet (running ones finish)."""
     b = _get(store, batch_id, scope)

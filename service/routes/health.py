@@ -8,7 +8,7 @@ from rq import Worker
 from ..deps import StoreDep
 from ..errors import problem
 from ..metrics import render
-from .jobs import _errors
+from ..responses import error_responses
 
 router = APIRouter(tags=["health"])
 
@@ -30,7 +30,7 @@ def healthz():
 
 
 @router.get("/readyz", operation_id="readyz", response_model=Ready,
-            responses={503: {**_errors(503)[503],
+            responses={503: {**error_responses(503)[503],
                              "description": "Redis unreachable or no live worker"}})
 def readyz(store: StoreDep):
     """Ready to solve: Redis answers and at least one worker is alive."""
@@ -42,7 +42,7 @@ def readyz(store: StoreDep):
 
 
 @router.get("/metrics", operation_id="metrics", response_class=PlainTextResponse,
-            responses=_errors(503))
+            responses=error_responses(503))
 def metrics(store: StoreDep):
     """Prometheus text format."""
     return PlainTextResponse(render(store), media_type="text/plain; version=0.0.4")

@@ -1,4 +1,5 @@
-"""openapi/openapi.json and openapi/API.md: generated from the app, committed, no drift.
+"""openapi/openapi.json and openapi/API.md: generated from the app, openapi/GUIDE.md
+and the committed examples, no drift; the examples are what the app answers.
 
 No Redis needed: the app is built on a Redis URL it never connects to.
 """
@@ -6,12 +7,16 @@ No Redis needed: the app is built on a Redis URL it never connects to.
 import json
 import re
 import shutil
+import subprocess
+import sys
+import warnings
 
 import pytest
 from fastapi.routing import APIRoute
 
 from service import openapi_export as ex
 from service.schemas import JobPublic
+from worker import example as worked
 
 ROOT = ex.ROOT
 PROBLEM_JSON = "application/problem+json"
@@ -20,7 +25,7 @@ PROBLEM_REF = "#/components/schemas/ProblemDetails"
 
 @pytest.fixture(scope="module")
 def generated():
-    """Both files as the app generates them now (runs the Example 5 solve once)."""
+    """Both files as the app generates them now (no solve: the example is committed)."""
     return ex.generate(ROOT)
 
 
@@ -82,7 +87,7 @@ def test_no_drift(generated):
 
 
 def _copy_tree(tmp_path):
-    for rel in (ex.SPEC_FILE, ex.DOC_FILE, ex.EXAMPLE_FILE):
+    for rel in (ex.SPEC_FILE, ex.DOC_FILE, *ex.INPUTS):
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(ROOT / rel, tmp_path / rel)
     return tmp_path
@@ -104,17 +109,88 @@ def test_check_names_the_file_that_drifted(generated, tmp_path):
     assert "missing" in ex.check(root, generated)[1]
 
 
-def test_check_tolerates_only_tracker_noise(generated, tmp_path):
-    """Path-tracking statistics may differ between CPUs; certified counts may not."""
+def test_check_is_exact(generated, tmp_path):
+    """No solve runs in the export, so nothing in API.md may differ, tracker statistics
+    of the worked example included (they come from the committed result)."""
     root = _copy_tree(tmp_path)
     doc = (root / ex.DOC_FILE).read_text()
     noisy = re.sub(r'"in_L_special": \d+', '"in_L_special": 1', doc)
-    noisy = re.sub(r'"success": \d+', '"success": 1', noisy)
     assert noisy != doc
     (root / ex.DOC_FILE).write_text(noisy)
-    assert ex.check(root, generated) == []
-    (root / ex.DOC_FILE).write_text(doc.replace('"tight": 160', '"tight": 159'))
     assert len(ex.check(root, generated)) == 1
+
+
+def test_doc_follows_the_guide_and_the_examples(tmp_path):
+    """API.md is GUIDE.md with its references filled in, the examples included."""
+    root = _copy_tree(tmp_path)
+    guide = (root / ex.GUIDE_FILE).read_text()
+    (root / ex.GUIDE_FILE).write_text(guide.replace("Optional bearer API keys.",
+                                                    "Optional bearer API keys (edited)."))
+    result = json.loads((root / ex.RESULT_FILE).read_text())
+    result["n_real"] = 17
+    (root / ex.RESULT_FILE).write_text(json.dumps(result))
+    doc = ex.generate(root)[ex.DOC_FILE]
+    assert "Optional bearer API keys (edited)." in doc and '"n_real": 17' in doc
+    assert "<!-- reference:" not in doc
+    (root / ex.GUIDE_FILE).write_text(guide + "\n<!-- reference: nothing -->\n")
+    with pytest.raises(ValueError, match="unknown reference 'nothing'"):
+        ex.generate(root)
+
+
+def test_worked_example_comparison_tolerates_only_tracker_noise():
+    """The committed worked example against a fresh solve (tests/svc/test_worker.py and
+    `python -m worker.example --check`): path-tracking statistics may differ between
+    CPUs; certified counts may not."""
+    committed = json.loads((ROOT / ex.RESULT_FILE).read_text())
+    noisy = json.loads(json.dumps(committed))
+    noisy["stages"]["in_L_special"] = 1
+    noisy["stats"]["path_status"]["success"] = 1
+    noisy["stats"]["seconds"] = 9.5
+    noisy["solutions"][0]["residual"] = 1e-14
+    assert noisy != committed
+    assert worked.comparable(noisy) == worked.comparable(committed)
+    noisy["stages"]["tight"] = 159
+    assert worked.comparable(noisy) != worked.comparable(committed)
+
+
+def test_error_examples_are_what_the_app_answers():
+    """Each committed error body of API.md is the app's answer to its request."""
+    from fastapi.testclient import TestClient
+
+    cases = json.loads((ROOT / ex.ERRORS_FILE).read_text())
+    assert [c["status"] for c in cases] == [422, 422, 401]
+    for c in cases:
+        req = dict(c["request"])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            client = TestClient(ex.build_app(**c["settings"]))
+        r = client.request(req.pop("method"), req.pop("path"),
+                           headers={"content-type": "application/json"}, **req)
+        got = {"status": r.status_code,
+               "headers": {k: r.headers[k] for k in c["headers"]}, "body": r.json()}
+        want = {k: c[k] for k in ("status", "headers", "body")}
+        assert got == want, (f"{ex.ERRORS_FILE}: {c['what']}: the app now answers "
+                             f"{json.dumps(got)}")
+
+
+def test_the_export_imports_no_solver():
+    """The service knows nothing of numba: importing every module of it and generating
+    both files loads no solver module."""
+    code = """if True:
+        import importlib, pkgutil, sys
+        import service
+        from service import openapi_export
+        for m in pkgutil.walk_packages(service.__path__, "service."):
+            importlib.import_module(m.name)
+        openapi_export.generate()
+        solver = ("numba", "solver_core.solve", "solver_core.tracker",
+                  "solver_core.witness_set", "solver_core.start_systems")
+        print(sorted(m for m in sys.modules if m.startswith(solver)))
+    """
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", out.stdout
 
 
 def test_cli_check_exit_status(monkeypatch, capsys, generated, tmp_path):

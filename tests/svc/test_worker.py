@@ -1,6 +1,7 @@
 """Real worker processes (`python -m worker`) against a real Redis: the end-to-end path,
 and jobs that survive the death of their work horse or of the whole worker."""
 
+import json
 import os
 import signal
 import subprocess
@@ -8,7 +9,9 @@ import time
 
 import pytest
 
-from tests.svc.conftest import worker_process
+from service.openapi_export import RESULT_FILE
+from tests.svc.conftest import ROOT, worker_process
+from worker import example as worked
 
 pytestmark = pytest.mark.integration
 
@@ -52,13 +55,17 @@ def live_worker(settings):
 
 
 def test_end_to_end_example5(client, live_worker, example5):
-    """POST Example 5, poll, 160 solutions (18 real) from a live worker process."""
+    """POST Example 5, poll, 160 solutions (18 real) from a live worker process: the
+    worked example of openapi/API.md (its committed result, tracker noise aside)."""
     w = live_worker()
     job = client.post("/v1/jobs", json=example5).json()
     done = _wait(client, job["id"], lambda j: j["status"] in ("finished", "failed"), 120)
     assert done["status"] == "finished", done
     res = client.get(f"/v1/jobs/{job['id']}").json()["result"]
     assert res["n_solutions"] == 160 and res["n_real"] == 18 and res["status"] == "complete"
+    committed = json.loads((ROOT / RESULT_FILE).read_text())
+    assert worked.comparable(worked.shown_result(res)) == worked.comparable(committed), \
+        f"{RESULT_FILE} is not what the worker returns: run `python -m worker.example`"
     assert client.get("/readyz").status_code == 200
     assert w.poll() is None
 

@@ -8,9 +8,7 @@ import numpy as np
 import pytest
 
 from solver_core.payload import (
-    DEFAULT_TIME_LIMIT_S,
     MAX_CORRESPONDENCES,
-    MAX_TIME_LIMIT_S,
     METHODS,
     InputError,
     Instance,
@@ -18,6 +16,11 @@ from solver_core.payload import (
     parse_payload_json,
 )
 from solver_core.problems import ALL_KINDS
+from solver_core.settings import Settings, get_settings
+
+# The time limits are settings, read at validation: the environment's (defaults 60, 600).
+DEFAULT_TIME_LIMIT_S = get_settings().time_limit_s
+MAX_TIME_LIMIT_S = get_settings().max_time_limit_s
 
 # Example 5 of the paper (1PPP + 4PPL), 4-digit data.
 EXAMPLE5 = [
@@ -94,7 +97,35 @@ def test_options_are_read():
     assert parse_payload(example5(options=None)).method == "auto"
     assert parse_payload(example5(options={})).method == "auto"
     assert parse_payload(example5(options={"seed": 2**63 - 1})).seed == 2**63 - 1
-    assert parse_payload(example5(options={"time_limit_s": MAX_TIME_LIMIT_S})).time_limit_s == 3600
+    top = parse_payload(example5(options={"time_limit_s": MAX_TIME_LIMIT_S})).time_limit_s
+    assert top == MAX_TIME_LIMIT_S
+
+
+def test_time_limits_are_settings():
+    """One default and one largest time limit for the API, the CLI and this validator."""
+    assert Settings.model_fields["time_limit_s"].default == 60
+    assert Settings.model_fields["max_time_limit_s"].default == 600
+    inst = parse_payload(example5(), Settings(time_limit_s=5, max_time_limit_s=30))
+    assert inst.time_limit_s == 5.0
+    with pytest.raises(InputError) as e:
+        parse_payload(example5(options={"time_limit_s": 31}), Settings(max_time_limit_s=30))
+    assert e.value.errors == [{"loc": "options.time_limit_s",
+                               "msg": "out of range: need 0 < time_limit_s <= 30"}]
+
+
+def test_time_limits_are_read_when_validating(monkeypatch):
+    """Not at import: a changed environment applies once the settings are read again."""
+    monkeypatch.setenv("TRIFOCAL_TIME_LIMIT_S", "7")
+    monkeypatch.setenv("TRIFOCAL_MAX_TIME_LIMIT_S", "20")
+    get_settings.cache_clear()
+    try:
+        assert parse_payload(example5()).time_limit_s == 7.0
+        assert parse_payload_json(json.dumps(example5(options={"time_limit_s": 20}))) \
+            .time_limit_s == 20.0
+        assert _locs(example5(options={"time_limit_s": 21})) == ["options.time_limit_s"]
+    finally:
+        monkeypatch.undo()
+        get_settings.cache_clear()
 
 
 # ----------------------------------------------------------------------------------
