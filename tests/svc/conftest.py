@@ -5,6 +5,7 @@ a unix socket. Each test gets its own queue and key prefix (and the session its 
 prefix), and only those keys are deleted afterwards: nothing else is ever flushed.
 """
 
+import functools
 import os
 import subprocess
 import sys
@@ -77,10 +78,26 @@ def client(settings, redis):
             yield c
 
 
+@functools.cache
+def _warm():
+    """Load the witness set and compile the kernels in this process once, so that the
+    work horses burst() forks inherit them, as a worker's do (`python -m worker` warms
+    alike, with every start system): a job then pays only for its own solve."""
+    import numpy as np
+
+    from solver_core.solve import solve
+    from solver_core.witness_set import load_witness_set
+    from tests.svc.stack import instance
+
+    load_witness_set()
+    solve(instance(np.random.default_rng(0))[0], threads=1)
+
+
 def burst(settings, redis):
     """Run every queued job to its end in this process (rq's forking worker)."""
     from worker.main import build_worker
 
+    _warm()
     build_worker(redis, settings).work(burst=True, logging_level="WARNING")
 
 

@@ -3,10 +3,13 @@ this process by rq's burst worker."""
 
 import copy
 import json
+import time
 
 import pytest
 
 from tests.svc.conftest import burst
+
+pytestmark = pytest.mark.redis
 
 PROBLEM_JSON = "application/problem+json"
 
@@ -68,6 +71,8 @@ def test_unknown_job_and_bad_id_are_404(client):
 
 
 def test_job_lifecycle_with_dedup_and_solutions_pages(client, settings, redis, example5):
+    # the optimal method: the same 160 solutions as example5.json's witness, 10x faster
+    example5 = dict(example5, options={"method": "optimal"})
     r = client.post("/v1/jobs", json=example5)
     assert r.status_code == 202
     job = r.json()
@@ -232,10 +237,10 @@ def test_api_keys_scope_jobs(client, settings, example5):
                       headers={"Authorization": "Bearer alpha"}).status_code == 200
 
 
-def test_health_ready_metrics(client, settings, redis, example5):
+def test_health_ready_metrics(client, settings, redis, rng):
     assert client.get("/healthz").json() == {"status": "ok"}
     _is_problem(client.get("/readyz"), 503)  # no worker on this test's queue
-    client.post("/v1/jobs", json=example5)
+    client.post("/v1/jobs", json=_instance(rng)[0])
     burst(settings, redis)
     text = client.get("/metrics").text
     assert 'trifocal_jobs{status="finished"} 1' in text
@@ -272,6 +277,8 @@ def test_time_limit_above_server_maximum(client, settings, example5):
     bad["options"]["time_limit_s"] = 31
     body = _is_problem(client.post("/v1/jobs", json=bad), 422)
     assert body["errors"][0]["loc"] == "options.time_limit_s"
+    # the validator's message, as `trifocal solve` prints it
+    assert body["errors"][0]["msg"] == "out of range: need 0 < time_limit_s <= 30"
 
 
 @pytest.mark.parametrize("path", ["/v1/jobs", "/v1/solve"])
@@ -309,3 +316,26 @@ def test_simple_worker_mode_solves_without_forking(client, settings, redis, rng,
     assert calls == [1]  # ran in this very process
     j = client.get(f"/v1/jobs/{job['id']}").json()
     assert j["status"] == "finished" and j["result"]["n_solutions"] == 160
+
+
+def test_waiting_clients_hold_no_thread(client, rng):
+    """POST /v1/solve waits on redis.asyncio: with a thread pool of 2, six clients that
+    each wait 1 s for a queued job are all answered after about 1 s (waits that held a
+    thread would take 3 s, two at a time)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import anyio.to_thread
+
+    def two_threads():
+        anyio.to_thread.current_default_thread_limiter().total_tokens = 2
+
+    client.portal.call(two_threads)  # in the app's event loop, whose limiter it is
+    items = [_instance(rng)[0] for _ in range(6)]
+    t0 = time.monotonic()
+    with ThreadPoolExecutor(6) as pool:
+        rs = list(pool.map(lambda p: client.post("/v1/solve", json=p, params={"wait_s": 1}),
+                           items))
+    elapsed = time.monotonic() - t0
+    assert [r.status_code for r in rs] == [202] * 6, [r.text for r in rs]
+    assert len({r.json()["id"] for r in rs}) == 6
+    assert elapsed < 2.5, f"{elapsed:.2f} s: the waits held threads"

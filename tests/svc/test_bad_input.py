@@ -15,6 +15,8 @@ import pytest
 
 from tests.svc.conftest import ROOT, burst
 
+pytestmark = pytest.mark.redis
+
 PROBLEM_JSON = "application/problem+json"
 JSON = {"content-type": "application/json"}
 EXAMPLE5 = json.loads((ROOT / "examples" / "example5.json").read_text())
@@ -376,23 +378,24 @@ def _degenerate_payloads():
                                                    line])]
     return {name: {"correspondences": [{"type": k, "views": [[float(t) for t in v] for v in vs]}
                                        for k, vs in corr],
-                   # bounded: a solve that needs the witness fallback stops at 3 s
-                   "options": {"time_limit_s": 3}}
+                   # bounded: a solve that needs the witness fallback stops at 1 s
+                   "options": {"time_limit_s": 1}}
             for name, corr in out.items()}
 
 
 def test_degenerate_geometry_is_refused_or_ends_with_a_reason(client, settings, redis):
-    """What each did when written (2-core machine, two benchmarks running):
+    """What each did when written (2-core machine, other jobs running):
     - identical-points: finished, result status "degenerate": "the 21 constraint rows
-      have rank 6 < 12 = 11 + #PPP" (nothing is tracked, 0.06 s), 0 solutions;
+      have rank 6 < 12 = 11 + #PPP" (nothing is tracked, 0.003 s), 0 solutions;
     - duplicated-correspondences: finished, "degenerate" (rank 6 < 12) likewise;
-    - collinear-points: accepted; failed at the 3 s limit, result "time_limit", error
-      "time limit: the solve stopped after its time limit of 3 s (0 of 160 solutions
-      found)" (unlimited, outside the API: "incomplete", 0 of 160 after the witness
-      fallback, ~30 s);
-    - line-through-epipole: accepted; failed at the 3 s limit in the witness fallback
-      (stats.method "optimal+witness"), 4 of 160 found (unlimited: "incomplete", 159 of
-      160, ~30 s; the true configuration is the one lost, so no epipole warning shows).
+    - collinear-points: accepted; failed at the 1 s limit, result "time_limit", error
+      "time limit: the solve stopped after its time limit of 1 s (0 of 160 solutions
+      found)", 141 of 160 paths unfinished (unlimited, outside the API: "incomplete",
+      0 of 160 after the witness fallback, ~30 s);
+    - line-through-epipole: accepted; failed at the 1 s limit in the optimal method's
+      second gamma, 159 of 160 found (with 3 s it reached the witness fallback, 4 of
+      160; unlimited: "incomplete", 159 of 160, ~30 s; the true configuration is the
+      one lost, so no epipole warning shows).
     Which of finished/failed the last two give depends on the machine's speed; none is
     ever a 500, and the worker survives every one."""
     payloads = _degenerate_payloads()
