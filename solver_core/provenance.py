@@ -40,6 +40,19 @@ def machine():
             "python": platform.python_version()}
 
 
+def content_version(format_version, arrays):
+    """"<format>-<12 hex>": a content hash of stored arrays, which identifies exactly
+    which data produced an answer (witness set, start systems)."""
+    import hashlib
+
+    import numpy as np
+
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).tobytes())
+    return f"{format_version}-{h.hexdigest()[:12]}"
+
+
 def provenance(argv=None):
     """{commit, command, machine, date}: what every result file records."""
     return {"commit": commit(), "command": command(argv), "machine": machine(),

@@ -10,7 +10,6 @@ This module stores and loads start systems and builds their data homotopies; bui
 and certifying them is solver_core.start_build.
 """
 
-import hashlib
 import itertools
 import json
 from dataclasses import dataclass
@@ -21,9 +20,10 @@ import numpy as np
 
 from .geometry import constraint_rows, stacked_rows
 from .problems import PROBLEMS, REGISTRY, START_SYSTEM_DIR, start_system_path
-from .system import trifocal_system
+from .provenance import content_version
 from .tolerances import START_LOAD_RESIDUAL
 from .tracker import DATA, refine, track_polynomial
+from .witness_set import PatchedPoints
 
 FORMAT_VERSION = 1
 DEFAULT_DIR = START_SYSTEM_DIR
@@ -52,7 +52,7 @@ def data_rows_polynomial(randomizer, corr0, corr1, gamma):
 
 
 @dataclass
-class StartSystem:
+class StartSystem(PatchedPoints):
     """A solved generic complex instance of one problem, on fixed patches."""
 
     name: str
@@ -70,27 +70,15 @@ class StartSystem:
     def problem(self):
         return REGISTRY[self.name]
 
-    @property
-    def degree(self):
-        return len(self.points)
-
-    @property
-    def system(self):
-        return trifocal_system(self.alpha, self.beta, self.gamma)
-
     def correspondences(self):
         return [(k, tuple(v)) for k, v in zip(self.problem.kinds, self.data)]
 
     @property
     def version(self):
         """Content hash of what is stored (points as complex64, as in the file)."""
-        if self.stored_version:
-            return self.stored_version
-        h = hashlib.sha256()
-        for a in (self.data, self.points.astype(np.complex64), self.alpha, self.beta,
-                  self.gamma):
-            h.update(np.ascontiguousarray(a).tobytes())
-        return f"{FORMAT_VERSION}-{h.hexdigest()[:12]}"
+        return self.stored_version or content_version(
+            FORMAT_VERSION, (self.data, self.points.astype(np.complex64), self.alpha,
+                             self.beta, self.gamma))
 
     def homotopy_to(self, corr1, gamma):
         """C (4, 11, 27) of the data homotopy p0 → corr1 (canonical order)."""

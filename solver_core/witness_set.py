@@ -6,7 +6,6 @@ patches, the seed, the code version and the trace-test certificate; everything e
 (problem solvers, start systems, the service) loads it through load_witness_set().
 """
 
-import hashlib
 import json
 import time
 from dataclasses import dataclass
@@ -16,6 +15,7 @@ import numpy as np
 
 from . import __version__
 from .monodromy import PointSet, complex_normal, is_degenerate, monodromy_solve, trace_test
+from .provenance import content_version
 from .system import trifocal_system
 from .tolerances import DISTINCT_CHART_TOL, PATCH_TOL, TRACE_TOL, WITNESS_RESIDUAL_TOL
 from .tracker import DEFAULT, default_threads
@@ -25,8 +25,22 @@ DEFAULT_PATH = Path(__file__).parent / "data" / "witness_set.npz"
 DEFAULT_SEED = 20261212
 
 
+class PatchedPoints:
+    """Solutions of the trifocal system on fixed patches α·q2 = 1, β·q3 = 1,
+    γ·(t2, t3) = 1 (fields points, alpha, beta, gamma): the witness set and the start
+    systems."""
+
+    @property
+    def degree(self):
+        return len(self.points)
+
+    @property
+    def system(self):
+        return trifocal_system(self.alpha, self.beta, self.gamma)
+
+
 @dataclass
-class WitnessSet:
+class WitnessSet(PatchedPoints):
     """Slice points of T_cal ∩ V(L) pulled back to (q2, q3, t2, t3) on the patches."""
 
     points: np.ndarray  # (degree, 14)
@@ -41,20 +55,10 @@ class WitnessSet:
     seconds: float
 
     @property
-    def degree(self):
-        return len(self.points)
-
-    @property
-    def system(self):
-        return trifocal_system(self.alpha, self.beta, self.gamma)
-
-    @property
     def version(self):
         """Content hash: identifies exactly which points and slice produced an answer."""
-        h = hashlib.sha256()
-        for a in (self.points, self.L, self.alpha, self.beta, self.gamma):
-            h.update(np.ascontiguousarray(a).tobytes())
-        return f"{FORMAT_VERSION}-{h.hexdigest()[:12]}"
+        return content_version(FORMAT_VERSION,
+                               (self.points, self.L, self.alpha, self.beta, self.gamma))
 
     def save(self, path=DEFAULT_PATH):
         path = Path(path)
