@@ -33,9 +33,9 @@ from .filters import (
 from .geometry import canonical_order, stacked_rows
 from .problems import auto_method
 from .result import SolveResult
+from .settings import solver_threads
 from .tolerances import RANK_TOL
 from .tracker import CONSERVATIVE, DEFAULT, gamma_homotopy, random_gamma, track
-from .tracker import default_threads as solver_threads  # moves to solver_core.settings
 
 # full optimal runs with a new γ before the witness fallback, when solutions are missing
 OPTIMAL_EXTRA_GAMMAS = 1

@@ -16,9 +16,10 @@ import numpy as np
 from . import __version__
 from .monodromy import PointSet, complex_normal, is_degenerate, monodromy_solve, trace_test
 from .provenance import content_version
+from .settings import solver_threads
 from .system import trifocal_system
 from .tolerances import DISTINCT_CHART_TOL, PATCH_TOL, TRACE_TOL, WITNESS_RESIDUAL_TOL
-from .tracker import DEFAULT, default_threads
+from .tracker import DEFAULT
 
 FORMAT_VERSION = 1
 DEFAULT_PATH = Path(__file__).parent / "data" / "witness_set.npz"
@@ -103,7 +104,7 @@ def build_witness_set(seed=DEFAULT_SEED, threads=None, progress=None, options=DE
     rng = np.random.default_rng(seed)
     alpha, beta, gamma = complex_normal(rng, 4), complex_normal(rng, 4), complex_normal(rng, 6)
     system = trifocal_system(alpha, beta, gamma)
-    threads = threads or default_threads()
+    threads = threads or solver_threads()
     t0 = time.perf_counter()
     res = monodromy_solve(system, rng, options=options, threads=threads, progress=progress,
                           trace_tol=TRACE_TOL)
@@ -128,7 +129,7 @@ def relative_residuals(system, L, X):
 def verify_witness_set(ws, threads=None, seed=None, options=DEFAULT):
     """Recompute every certificate of a stored set. Returns a dict with 'ok'."""
     system = ws.system
-    threads = threads or default_threads()
+    threads = threads or solver_threads()
     res = relative_residuals(system, ws.L, ws.points)
     n_distinct = len(PointSet(system.n, DISTINCT_CHART_TOL).add(ws.points))
     degenerate = int(np.sum(is_degenerate(system, ws.points)))
