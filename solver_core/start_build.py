@@ -118,10 +118,7 @@ def build_start_system(name, witness_set=None, threads=None):
     alpha, beta, gamma = (c for _, _, c in ws.system.chart.blocks)
     ss = StartSystem(name, np.array([v for _, v in corr]), np.array([s.x for s in res.solutions]),
                      alpha, beta, gamma, seed, __version__, {})
-    cert = monodromy_check(ss, rng, threads=threads or 1)
-    if cert["new_solutions"] or cert["loops"] < MONODROMY_LOOPS:
-        # a path that jumped looks like a new solution: check again conservatively
-        cert = monodromy_check(ss, rng, threads=threads or 1, options=CONSERVATIVE)
+    cert = certify_by_monodromy(ss, rng, MONODROMY_LOOPS, threads)
     cert.update(degree=ss.degree, witness_seconds=res.stats["seconds"],
                 seconds=round(time.perf_counter() - t0, 2), witness_set=ws.version)
     if cert["new_solutions"] or cert["loops"] < MONODROMY_LOOPS:
@@ -130,12 +127,26 @@ def build_start_system(name, witness_set=None, threads=None):
     return ss
 
 
+def certify_by_monodromy(ss, rng, loops, threads=None):
+    """monodromy_check with the data-homotopy options, and again conservatively when it
+    did not get `loops` clean loops or saw a new solution: a path that jumped or was lost
+    proves nothing either way, and the conservative options rarely lose one. The
+    result's "options" says which run it is."""
+    cert = monodromy_check(ss, rng, loops=loops, threads=threads or 1)
+    cert["options"] = "data"
+    if cert["new_solutions"] or cert["loops"] < loops:
+        cert = monodromy_check(ss, rng, loops=loops, threads=threads or 1,
+                               options=CONSERVATIVE)
+        cert["options"] = "conservative"
+    return cert
+
+
 def verify_start_system(ss, threads=None, seed=None):
     """Recompute the certificate of a stored start system. Returns a dict with 'ok'."""
     _, res = refine(ss.system, stacked_rows(ss.correspondences()), ss.points, iters=0)
     distinct = len(PointSet(ss.system.n, START_DISTINCT_TOL).add(ss.points)) == ss.degree
     rng = np.random.default_rng(ss.seed + 1 if seed is None else seed)
-    mono = monodromy_check(ss, rng, loops=1, threads=threads or 1)
+    mono = certify_by_monodromy(ss, rng, 1, threads)
     out = {"problem": ss.name, "degree": ss.degree, "paper_degree": ss.problem.degree,
            "distinct": distinct, "max_residual": float(res.max()), **mono,
            "start_system": ss.version}
