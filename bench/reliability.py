@@ -6,7 +6,6 @@ was lost or any fault was not survived.
   python bench/reliability.py --repeat 5 --out results/reliability.json
 """
 
-import argparse
 import json
 import os
 import signal
@@ -19,6 +18,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from common import emit, parser  # noqa: E402
 
 from tests.svc.stack import Stack, children, instance, rss_kib, wait_terminal  # noqa: E402
 from tests.svc.test_faults import api_restart, redis_restart, time_limit  # noqa: E402
@@ -104,14 +105,8 @@ def load(stack, submissions, distinct, clients, seed):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--submissions", type=int, default=2000)
-    ap.add_argument("--distinct", type=int, default=400)
-    ap.add_argument("--clients", type=int, default=16)
+    ap = parser(__doc__, repeat=5, submissions=2000, distinct=400, clients=16)
     ap.add_argument("--skip", nargs="*", default=[], help="fault names to skip")
-    ap.add_argument("--out", default=None)
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="trifocal-reliability-"))
     out = {"repeat": args.repeat}
@@ -146,10 +141,7 @@ def main():
             out["load"] = load(stack, args.submissions, args.distinct, args.clients, seed=7)
         ok &= out["load"]["lost"] == 0
     out["all_survived"] = bool(ok)
-    text = json.dumps(out, indent=2)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
+    emit(out, args.out)
     sys.exit(0 if ok else 1)
 
 

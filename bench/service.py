@@ -14,10 +14,8 @@ Prints one JSON object (and writes it to --out).
   python bench/service.py --jobs 1000 --out results/service.json
 """
 
-import argparse
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -27,6 +25,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from common import emit, parser  # noqa: E402
 
 from tests.svc.stack import Stack, instance, rss_kib, wait_terminal  # noqa: E402
 
@@ -134,24 +134,14 @@ def submit_latency(stack, payloads, clients):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--overhead-jobs", type=int, default=30)
-    ap.add_argument("--jobs", type=int, default=1000)
-    ap.add_argument("--raw-jobs", type=int, default=300)
-    ap.add_argument("--batch-size", type=int, default=100)
-    ap.add_argument("--submit-jobs", type=int, default=300)
-    ap.add_argument("--clients", type=int, default=8)
-    ap.add_argument("--seed", type=int, default=20261212)
+    ap = parser(__doc__, overhead_jobs=30, jobs=1000, raw_jobs=300, batch_size=100,
+                submit_jobs=300, clients=8, seed=20261212)
     ap.add_argument("--overhead-modes", nargs="*", default=["fork", "simple"],
                     help="worker modes whose per-job overhead is measured")
     ap.add_argument("--throughput-mode", default="fork")
-    ap.add_argument("--out", default=None)
     args = ap.parse_args()
 
-    out = {"machine": {"arch": platform.machine(), "cpus": os.cpu_count(),
-                       "python": platform.python_version()},
-           "problem": PROBLEM, "seed": args.seed}
+    out = {"problem": PROBLEM, "seed": args.seed}
     work = Path(tempfile.mkdtemp(prefix="trifocal-bench-"))
     pay = instances(args.overhead_jobs + args.jobs + args.submit_jobs, args.seed)
     a, b = args.overhead_jobs, args.overhead_jobs + args.jobs
@@ -170,10 +160,7 @@ def main():
     out["raw"] = raw(pay[a:a + min(args.raw_jobs, args.jobs)])
     out["throughput_ratio"] = round(out["throughput"]["jobs_per_s"] / out["raw"]["jobs_per_s"],
                                     3)
-    text = json.dumps(out, indent=2)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
+    emit(out, args.out)
 
 
 if __name__ == "__main__":

@@ -163,13 +163,19 @@ def write(root: Path = ROOT) -> list[Path]:
     return written
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m service.openapi_export",
-                                 description=__doc__.split("\n\n")[0])
-    ap.add_argument("--check", action="store_true",
-                    help="write nothing; exit 1 if a committed file differs (drift)")
+def generator_parser(module, doc, check_help):
+    """The command line of a generator of committed files (this module, worker.example):
+    `python -m MODULE [--check] [--root DIR]`."""
+    ap = argparse.ArgumentParser(prog=f"python -m {module}", description=doc.split("\n\n")[0])
+    ap.add_argument("--check", action="store_true", help=check_help)
     ap.add_argument("--root", type=Path, default=ROOT, help="repository root")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = generator_parser("service.openapi_export", __doc__,
+                            "write nothing; exit 1 if a committed file differs (drift)"
+                            ).parse_args(argv)
     if args.check:
         problems = check(args.root)
         for p in problems:

@@ -12,7 +12,6 @@ tracker statistics, timings and residuals may differ between CPUs and are left o
 
 from __future__ import annotations
 
-import argparse
 import copy
 import json
 import math
@@ -20,7 +19,7 @@ import sys
 from pathlib import Path
 
 from service.api_reference import dumps
-from service.openapi_export import EXAMPLE_FILE, RESULT_FILE, ROOT
+from service.openapi_export import EXAMPLE_FILE, RESULT_FILE, ROOT, generator_parser
 
 CAMERA_DIGITS = 6
 # How the solve went, not what it found: differs between CPUs (BLAS kernels, which paths
@@ -109,12 +108,9 @@ def solve_example(root: Path = ROOT) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m worker.example",
-                                 description=__doc__.split("\n\n")[0])
-    ap.add_argument("--check", action="store_true",
-                    help="write nothing; exit 1 if the committed result differs")
-    ap.add_argument("--root", type=Path, default=ROOT, help="repository root")
-    args = ap.parse_args(argv)
+    args = generator_parser("worker.example", __doc__,
+                            "write nothing; exit 1 if the committed result differs"
+                            ).parse_args(argv)
     shown = shown_result(solve_example(args.root))
     path = args.root / RESULT_FILE
     if args.check:
