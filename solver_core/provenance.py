@@ -30,8 +30,10 @@ def command(argv=None):
     """The command line that is running, as a user would type it."""
     argv = sys.argv if argv is None else argv
     prog = Path(argv[0])
-    head = [prog.name] if prog.name == "trifocal" else ["python", os.path.relpath(prog, _ROOT)
-                                                      if prog.is_absolute() else str(prog)]
+    if prog.name == "trifocal" or prog.resolve() == _ROOT / "solver_core" / "cli.py":
+        head = ["trifocal"]
+    else:
+        head = ["python", os.path.relpath(prog, _ROOT) if prog.is_absolute() else str(prog)]
     return shlex.join(head + list(argv[1:]))
 
 
