@@ -25,6 +25,7 @@ import numpy as np
 from . import __version__, start_systems
 from .filters import (
     REACHED,
+    Filtered,
     empty_stages,
     filter_endpoints,
     finish_solutions,
@@ -51,7 +52,7 @@ class Step:
 
     strategy: str
     method: str  # OPTIMAL or WITNESS: the homotopy family it tracked
-    filtered: object  # filters.Filtered of its endpoints
+    filtered: Filtered  # what the filters kept of its endpoints
     paths: int  # paths of a full run (a retrack's paths count as retried)
     retried: int  # paths tracked again (the tracker's own retries, the retrack)
     failed: int  # paths of this homotopy still short of s = 1 after this step
@@ -61,7 +62,7 @@ class Step:
 
 
 @dataclass
-class _Problem:
+class SolveContext:
     """One instance being solved: what every strategy reads."""
 
     problem: object
@@ -267,7 +268,7 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
     start = start_systems.load_start_system(problem.name) if use_start else None
     if start is not None:
         versions["start_system"] = start.version
-    ctx = _Problem(problem, corr, rows, ws, start, rng, gamma, deadline, threads, options)
+    ctx = SolveContext(problem, corr, rows, ws, start, rng, gamma, deadline, threads, options)
     steps, found = run_ladder(ctx, ladder())
     stats, stages = _stats_of(steps, found, seed_stats)
     sols = found[steps[-1].method]
