@@ -128,6 +128,25 @@ class System:
             features(self.kind, self.exponents, flat[r], out[r])
         return out.reshape(x.shape[:-1] + (self.n_features,))
 
+    def alternative_charts(self):
+        """The same projective system on other charts, in the order to retry lost paths
+        in (paths that ran off to this chart's infinity); () where there is none.
+
+        Points move between the charts with convert_points.
+        """
+        if self.kind != KIND_TRIFOCAL:
+            return ()
+        return tuple(alternative_trifocal_system(self, k) for k in (1, 2))
+
+    def convert_points(self, X, dst):
+        """Points X (rows) of this system in the chart of dst, one of its
+        alternative_charts() or the system they came from."""
+        if dst is self:
+            return np.array(np.atleast_2d(X), np.complex128)
+        if self.kind != KIND_TRIFOCAL or dst.kind != KIND_TRIFOCAL:
+            raise ValueError("no other chart for this kind of system")
+        return convert_chart(X, dst)
+
 
 def trifocal_system(alpha, beta, gamma):
     """The calibrated trifocal system on patches α·q2 = 1, β·q3 = 1, γ·(t2,t3) = 1."""

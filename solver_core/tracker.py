@@ -1,13 +1,20 @@
 """Path tracker for parameter homotopies H(x, s) = L(s)·Φ(x), s: 0 → 1, with
 L(s) = P + s·Q (slices) or a polynomial Σ_i s^i C_i of degree ≤ 3 (data homotopies).
 
-Predictor: third-order Taylor series of the path, computed from Taylor arithmetic on Φ
-with one LU per step (every order reuses it). Step control: a trust region from the
-ratios of Taylor coefficients (an estimate of the distance to the nearest branch point,
-where paths meet) and an error target on the first Newton correction. Corrector: two
-Newton updates on one LU; a step is accepted only if the first update is small and the
-second contracts strongly, which rejects predictions that landed near another path.
-Endpoint: Newton polish to a relative residual ≤ polish_tol, and a condition number.
+The kernel is a loop `while is_tracking(code)` over step attempts, built from stages
+that each take arrays (a workspace carved once per thread) and return values or status
+codes:
+- path_series: third-order Taylor series of the path, from Taylor arithmetic on Φ with
+  one LU per step (every order reuses it), and trust_radius: an estimate of the distance
+  to the nearest branch point (where paths meet) from the ratios of the coefficients;
+- predict: the Taylor polynomial at the trial step;
+- correct: Newton updates on one LU; a step is accepted only if the first update is
+  small and the next ones contract strongly, which rejects predictions that landed
+  near another path;
+- step_control: the next step size, from an error target on the first Newton update;
+- termination: the one place that decides when and why a path stops;
+- polish_endpoint / classify_endpoint: Newton polish at s = 1 to a relative residual
+  ≤ polish_tol, a condition number and the final Code.
 
 Budgets (steps, wall-clock deadline) are enforced inside the kernel because a signal
 cannot interrupt numba. Paths are independent, so results do not depend on how they
@@ -21,8 +28,11 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from enum import IntEnum
 
+import numba
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.core import cgutils
+from numba.core.extending import intrinsic
 
 from .clock import deadline_after, monotonic
 from .system import (
@@ -60,16 +70,42 @@ _ACCURACY_LIMIT = 5
 _TIME_LIMIT = 6
 _NOT_STARTED = 7
 _SINGULAR_START = 8
+# states of the tracking loop (never returned)
+_TRACKING = -1  # still on the way to s = 1
+_AT_END = -2  # reached s = 1: polish and classify
+
+# corrector status codes (only CORRECTED accepts the step; the others say why not)
+CORRECTED = 0
+SINGULAR_JACOBIAN = 1  # the Jacobian at the prediction is (numerically) singular
+LARGE_FIRST_UPDATE = 2  # the prediction is too far from the path (possible jump)
+NO_CONTRACTION = 3  # a chord update did not contract: not in the quadratic basin
+NOT_CONVERGED = 4  # chord_iters updates did not reach newton_tol
+FEATURE_COLLAPSE = 5  # Φ dropped below phi_drop × its previous size
+
+PREDICTOR_ORDER = 3  # Taylor order of the predictor (orders 4–6 and Padé saved no steps)
+
+# numerical thresholds (rounding levels and test margins, not tuning knobs)
+START_PIVOT_MIN = 1e-14  # LU pivot ratio below this at s = 0: the start is singular
+CORRECTOR_PIVOT_MIN = 1e-15  # LU pivot ratio at or below this at a prediction: reject
+END_SNAP = 1e-14  # a step ending within this of s = 1 ends at s = 1 exactly
+TAYLOR_NOISE = 1e-12  # Taylor coefficients below this × max(1, |x|) are rounding noise
+CONTRACTION_FLOOR = 1e-14  # chord updates below this × max(1, |x|) count as contracting
+MIN_POLISH_ITERS = 2  # a small residual alone is no accurate root (double roots)
+POLISH_MARGIN = 1e-2  # the polish stops early at a residual ≤ polish_tol × this
+LINEAR_FLOOR = 1e-10  # polish updates above this × max(1, |x|) and above LINEAR_RATIO
+LINEAR_RATIO = 0.2  # × the previous one converge linearly (≈ 1/2): a singular endpoint
+UPDATE_FLOOR = 1e-16  # polish update at rounding level × max(1, |x|): converged
 
 # option vector layout (kernels take arrays, not objects)
 _FIELDS = (
     "h_init", "h_min", "h_max", "trust_fraction", "predictor_tol", "max_first_update",
     "max_contraction", "newton_tol", "max_steps", "x_max", "cond_max", "polish_tol",
-    "polish_iters", "end_zone", "order", "pade",
+    "polish_iters", "end_zone", "chord_iters", "phi_drop", "step_safety",
+    "min_step_factor", "max_step_factor", "reject_factor",
 )
 (H_INIT, H_MIN, H_MAX, TRUST, PRED_TOL, MAX_UPD1, MAX_CONTR, NEWTON_TOL, MAX_STEPS,
- X_MAX, COND_MAX, POLISH_TOL, POLISH_ITERS, END_ZONE, ORDER, PADE) = range(len(_FIELDS))
-MAX_ORDER = 7
+ X_MAX, COND_MAX, POLISH_TOL, POLISH_ITERS, END_ZONE, CHORD_ITERS, PHI_DROP, STEP_SAFETY,
+ MIN_STEP_FACTOR, MAX_STEP_FACTOR, REJECT_FACTOR) = range(len(_FIELDS))
 _DEADLINE = len(_FIELDS)  # appended by track()
 
 
@@ -91,12 +127,23 @@ class TrackerOptions:
     polish_tol: float = 1e-12
     polish_iters: int = 6
     end_zone: float = 1e-3  # stalls with 1 − s below this count as singular endpoints
-    order: int = 3  # Taylor predictor order (2..7); every order reuses the step's LU
-    pade: bool = False  # predict with the Padé [order−1/1] approximant instead
+    chord_iters: int = 3  # chord updates after the first Newton update (same LU)
+    # a jump onto a family where Φ ≡ 0 (for the trifocal system: T ≡ 0, both quaternions
+    # isotropic) solves every L; Φ cannot collapse in one step: reject if |Φ| falls
+    # below this fraction of its value at the previous point
+    phi_drop: float = 0.5
+    step_safety: float = 0.9  # next h = safety × (predictor_tol / |Δ1|)^(1/4) × h ...
+    min_step_factor: float = 0.5  # ... clamped to [min, max] × h
+    max_step_factor: float = 2.0
+    reject_factor: float = 0.5  # a rejected step retries with h × this
 
     def __post_init__(self):
-        if not 2 <= self.order <= MAX_ORDER:
-            raise ValueError(f"order must be in 2..{MAX_ORDER}")
+        if self.chord_iters < 1:
+            raise ValueError("chord_iters must be at least 1")
+        if not 0.0 < self.reject_factor < 1.0:
+            raise ValueError("reject_factor must be in (0, 1)")
+        if not 0.0 < self.min_step_factor <= self.max_step_factor:
+            raise ValueError("need 0 < min_step_factor <= max_step_factor")
 
     def to_array(self, deadline=math.inf):
         a = np.empty(len(_FIELDS) + 1, np.float64)
@@ -107,7 +154,6 @@ class TrackerOptions:
 
     def to_dict(self):
         return asdict(self)
-
 
 DEFAULT = TrackerOptions()
 FAST = replace(DEFAULT, predictor_tol=3e-2, trust_fraction=1.0, newton_tol=1e-4,
@@ -224,12 +270,13 @@ def _relative_residual(L, phi, F):
 
 
 @njit(cache=True, nogil=True)
-def _condition(Ju, L, phi, xnorm, LU, piv, col, tmp):
+def solution_condition(Ju, L, phi, xnorm, LU, piv, col, tmp):
     """Condition of the solution: ‖(D⁻¹J)⁻¹‖_∞ / max(1, |x|), D_a = Σ_e |L_ae Φ_e|.
 
     The relative change of x per relative perturbation of the equations: O(1)..O(1e6)
     at regular solutions, infinite at singular ones (even when d = 1, unlike the plain
-    matrix condition number).
+    matrix condition number). Ju: the (d, d) Jacobian on the chart (left unchanged),
+    L: the (d, nf) linear forms, phi = Φ(x); LU, piv, col, tmp: (d, d), (d,) scratch.
     """
     d = Ju.shape[0]
     for a in range(d):
@@ -290,8 +337,266 @@ def _binom(i, j):
     return r
 
 
+@intrinsic
+def borrowed(typingctx, arr):
+    """arr as a borrowed reference (null meminfo: views and copies of it are not
+    reference counted). Only for arrays that outlive the kernel call using it.
+
+    numba increfs and decrefs (atomically) an array at every copy, view and argument
+    of an inlined function: for the workspace and inputs of the tracking loop, dozens
+    of atomic operations per step attempt (measured: ~9% of the tracking time with the
+    inlined stages) and, on arrays that threads share, cache-line traffic between them.
+    """
+    if not isinstance(arr, types.Array):
+        return None
+
+    def codegen(context, builder, sig, args):
+        ary = context.make_array(sig.args[0])(context, builder, value=args[0])
+        ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
+        ary.parent = cgutils.get_null_value(ary.parent.type)
+        return ary._getvalue()
+
+    return arr(arr), codegen
+
+
+if numba.config.DISABLE_JIT:  # intrinsics do not run as Python (debugging the kernels)
+    def borrowed(arr):  # noqa: F811
+        return arr
+
+
 # ----------------------------------------------------------------------------------
-# the kernel
+# the kernel: stages, inlined into _track_one; they work in its workspace arrays
+
+
+@njit(cache=True, nogil=True, inline="always")
+def is_tracking(code):
+    """Whether a path with this loop state goes on (see termination)."""
+    return code == _TRACKING
+
+
+@njit(cache=True, nogil=True, inline="always")
+def termination(s, hh, xnorm, steps, rejected, opts):
+    """Why the path stops in this state, or _TRACKING: the only place that decides it.
+
+    s, xnorm: the current point; hh: the next step size before clipping at s = 1
+    (min(h, trust radius, h_max)); steps, rejected: attempts so far. Called at the start
+    and after every step attempt.
+    """
+    if xnorm > opts[X_MAX]:
+        return _AT_INFINITY
+    if s >= 1.0:
+        return _AT_END
+    if steps + rejected >= int(opts[MAX_STEPS]):
+        return _MAX_STEPS
+    if monotonic() > opts[_DEADLINE]:
+        return _TIME_LIMIT
+    if hh < opts[H_MIN]:
+        # a stall next to s = 1 is a singular endpoint, not a lost path
+        return _SINGULAR_ENDPOINT if 1.0 - s < opts[END_ZONE] else _STEP_SIZE_TOO_SMALL
+    return _TRACKING
+
+
+@njit(cache=True, nogil=True, inline="always")
+def path_series(kind, E, red, pivot_of, fold_coef, C, Ls, s, x, phi, LU, piv, xs, ser,
+                serwork, CS, rhs, tmp, du):
+    """xs[k] ← the Taylor coefficients of the path x(s + h) = Σ_k xs[k] h^k, k ≤ ORDER.
+
+    At the point (x, s) with phi = Φ(x), Ls = L(s) and LU/piv the factored Jacobian
+    there (one LU serves every order). CS[l, i] = C_i · ser[l]: every Λ_j · ser[l] of
+    the recursion is a scalar combination of these (11 matrix-vector products at order
+    3, cubic L); ser, serwork, rhs, tmp, du are scratch.
+    """
+    n = x.shape[0]
+    m = C.shape[1]
+    D = C.shape[0] - 1  # degree of L(s) = Σ_i s^i C_i
+    for i in range(1, D + 1):
+        _matvec(C[i], phi, CS[0, i])
+    _lam_combine(CS[0], D, s, 1, tmp)
+    for a in range(m):
+        rhs[a] = -tmp[a]
+    lu_solve(LU, piv, rhs, du)
+    for i in range(n):
+        xs[0, i] = x[i]
+    unfold_step(du, red, pivot_of, fold_coef, xs[1])
+    for k in range(2, PREDICTOR_ORDER + 1):
+        for i in range(n):
+            xs[k, i] = 0j
+        # orders k − 1 (now with x_{k−1}) and k (with x_k = 0 so far)
+        features_series(kind, E, xs, k - 1 if k > 2 else 0, k, ser, serwork)
+        for i in range(1, D + 1):  # ser[k − 1] is final now
+            _matvec(C[i], ser[k - 1], CS[k - 1, i])
+        # order k of Σ_j Λ_j h^j · Φ(x(h)) = 0 with x_k unknown (term J x_k)
+        _matvec(Ls, ser[k], rhs)
+        for j in range(1, min(k, D) + 1):
+            _lam_combine(CS[k - j], D, s, j, tmp)
+            for a in range(m):
+                rhs[a] += tmp[a]
+        for a in range(m):
+            rhs[a] = -rhs[a]
+        lu_solve(LU, piv, rhs, du)
+        unfold_step(du, red, pivot_of, fold_coef, xs[k])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def trust_radius(xs, scale, trust):
+    """trust × the distance to the nearest singularity of the path (where paths meet),
+    from the decay of the Taylor coefficients xs; coefficients at rounding level carry
+    no information (a stationary path has only noise there). scale = max(1, |x|)."""
+    n1 = _norm(xs[1])
+    noise = TAYLOR_NOISE * scale
+    rho = np.inf
+    for k in range(PREDICTOR_ORDER, 1, -1):
+        nk = _norm(xs[k])
+        if nk > noise:
+            rho = (n1 / nk) ** (1.0 / (k - 1))
+            break
+    return trust * rho
+
+
+@njit(cache=True, nogil=True, inline="always")
+def clip_to_end(s, hh):
+    """(s1, hh) of a trial step of size hh from s, ending at s = 1 exactly near the end."""
+    s1 = s + hh
+    if s1 > 1.0 - END_SNAP:
+        s1 = 1.0
+        hh = 1.0 - s
+    return s1, hh
+
+
+@njit(cache=True, nogil=True, inline="always")
+def predict(xs, hh, xp):
+    """xp ← Σ_k xs[k] hh^k (Horner)."""
+    K = xs.shape[0] - 1
+    for i in range(xp.shape[0]):
+        v = xs[K, i]
+        for k in range(K - 1, -1, -1):
+            v = xs[k, i] + hh * v
+        xp[i] = v
+
+
+@njit(cache=True, nogil=True, inline="always")
+def correct(kind, E, red, pivot_of, fold_coef, L1, xp, scale, phi_norm, opts, phi, F, Jx,
+            LU, piv, rhs, du, dx, xt, scratch):
+    """Newton from the prediction xp on L1·Φ(x) = 0 (L1 = L(s1)). Returns (status, |Δ1|).
+
+    One Newton update on a fresh LU (LU/piv: the factored Jacobian at xp afterwards),
+    then chord updates on the same LU until accurate enough; each must contract strongly
+    (quadratic basin), else the prediction may sit near another path. The path only has
+    to be followed closely; s = 1 gets a polish. CORRECTED: xt is the corrected point.
+    """
+    m = F.shape[0]
+    n = xp.shape[0]
+    residual_and_jacobian(kind, E, L1, xp, phi, F, Jx, scratch)
+    fold_jacobian(Jx, red, pivot_of, fold_coef, LU)
+    if not lu_factor(LU, piv) > CORRECTOR_PIVOT_MIN:
+        return SINGULAR_JACOBIAN, np.inf
+    for a in range(m):
+        rhs[a] = -F[a]
+    lu_solve(LU, piv, rhs, du)
+    unfold_step(du, red, pivot_of, fold_coef, dx)
+    upd1 = _norm(dx)
+    if not upd1 <= opts[MAX_UPD1] * scale:
+        return LARGE_FIRST_UPDATE, upd1
+    max_contr = opts[MAX_CONTR]
+    newton_tol = opts[NEWTON_TOL]
+    for i in range(n):
+        xt[i] = xp[i] + dx[i]
+    prev = upd1
+    upd = np.inf
+    for _ in range(int(opts[CHORD_ITERS])):
+        features(kind, E, xt, phi)
+        _matvec(L1, phi, F)
+        for a in range(m):
+            rhs[a] = -F[a]
+        lu_solve(LU, piv, rhs, du)
+        unfold_step(du, red, pivot_of, fold_coef, dx)
+        upd = _norm(dx)
+        if not (upd <= max_contr * prev or upd <= CONTRACTION_FLOOR * scale):
+            return NO_CONTRACTION, upd1
+        if upd <= newton_tol * scale:
+            break
+        for i in range(n):
+            xt[i] += dx[i]
+        prev = upd
+    if not upd <= newton_tol * scale:
+        return NOT_CONVERGED, upd1
+    if not _norm(phi) >= opts[PHI_DROP] * phi_norm:
+        return FEATURE_COLLAPSE, upd1
+    for i in range(n):
+        xt[i] = xt[i] + dx[i]
+    return CORRECTED, upd1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def step_control(status, hh, upd1, scale, opts):
+    """The next step size after an attempt of size hh: shrink on rejection; after an
+    accepted step aim the first Newton update at predictor_tol (it scales as
+    h^(ORDER + 1)), within [min_step_factor, max_step_factor] × hh."""
+    if status != CORRECTED:
+        return hh * opts[REJECT_FACTOR]
+    if upd1 > 0.0:
+        fac = opts[STEP_SAFETY] * (opts[PRED_TOL] * scale / upd1) ** (
+            1.0 / (PREDICTOR_ORDER + 1))
+        fac = min(opts[MAX_STEP_FACTOR], max(opts[MIN_STEP_FACTOR], fac))
+    else:
+        fac = opts[MAX_STEP_FACTOR]
+    return hh * fac
+
+
+@njit(cache=True, nogil=True, inline="always")
+def polish_endpoint(kind, E, red, pivot_of, fold_coef, pivots, offset, L1, x, opts, phi,
+                    F, Jx, LU, piv, rhs, du, dx, scratch):
+    """Newton polish of x on L1·Φ(x) = 0 (L1 = L(1)) with fresh Jacobians, in place.
+
+    Returns (relative residual, linear): at least MIN_POLISH_ITERS updates, since a
+    small residual alone does not mean an accurate root (at a double root the residual
+    is the square of the error); linear convergence of the updates (ratio ≈ 1/2) marks
+    a singular endpoint. Leaves phi = Φ(x) and Jx = the Jacobian at the final x.
+    """
+    m = F.shape[0]
+    n = x.shape[0]
+    res = np.inf
+    prev = np.inf
+    linear = False
+    polish_iters = max(MIN_POLISH_ITERS, int(opts[POLISH_ITERS]))
+    for it in range(polish_iters + 1):
+        residual_and_jacobian(kind, E, L1, x, phi, F, Jx, scratch)
+        res = _relative_residual(L1, phi, F)
+        if ((it >= MIN_POLISH_ITERS and res <= opts[POLISH_TOL] * POLISH_MARGIN)
+                or it == polish_iters):
+            break
+        fold_jacobian(Jx, red, pivot_of, fold_coef, LU)
+        if lu_factor(LU, piv) == 0.0:
+            linear = True
+            break
+        for a in range(m):
+            rhs[a] = -F[a]
+        lu_solve(LU, piv, rhs, du)
+        unfold_step(du, red, pivot_of, fold_coef, dx)
+        upd = _norm(dx)
+        xsc = max(1.0, _norm(x))
+        linear = it >= 1 and upd > LINEAR_FLOOR * xsc and upd > LINEAR_RATIO * prev
+        prev = upd
+        for i in range(n):
+            x[i] += dx[i]
+        snap_to_chart(x, red, pivot_of, fold_coef, pivots, offset)
+        if upd <= UPDATE_FLOOR * xsc:
+            residual_and_jacobian(kind, E, L1, x, phi, F, Jx, scratch)
+            res = _relative_residual(L1, phi, F)
+            break
+    return res, linear
+
+
+@njit(cache=True, nogil=True, inline="always")
+def classify_endpoint(stalled, res, cond, linear, xnorm, opts):
+    """The Code of a polished endpoint (stalled: the path stopped next to s = 1)."""
+    if stalled or cond > opts[COND_MAX] or linear:
+        return _SINGULAR_ENDPOINT
+    if res > opts[POLISH_TOL]:
+        return _ACCURACY_LIMIT
+    if xnorm > opts[X_MAX]:
+        return _AT_INFINITY
+    return _SUCCESS
 
 
 @njit(cache=True, nogil=True)
@@ -304,11 +609,8 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, C, x0, opts, x
     """
     n = x0.shape[0]
     d = red.shape[0]
-    D = C.shape[0] - 1  # degree of L(s) = Σ_i s^i C_i
     m, nf = C.shape[1], C.shape[2]
-    K = int(opts[ORDER])
-    pade = opts[PADE] != 0.0
-    KM = MAX_ORDER
+    K = PREDICTOR_ORDER
     # carve the workspace
     o = 0
     phi = ws[o : o + nf]; o += nf
@@ -319,32 +621,22 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, C, x0, opts, x
     dx = ws[o : o + n]; o += n
     xp = ws[o : o + n]; o += n
     xt = ws[o : o + n]; o += n
-    xs = ws[o : o + (KM + 1) * n].reshape((KM + 1, n)); o += (KM + 1) * n
-    ser = ws[o : o + (KM + 1) * nf].reshape((KM + 1, nf)); o += (KM + 1) * nf
+    xs = ws[o : o + (K + 1) * n].reshape((K + 1, n)); o += (K + 1) * n
+    ser = ws[o : o + (K + 1) * nf].reshape((K + 1, nf)); o += (K + 1) * nf
     serwork = ws[o : o + SERIES_WORK]; o += SERIES_WORK
     Jx = ws[o : o + m * n].reshape((m, n)); o += m * n
-    LUa = ws[o : o + d * d].reshape((d, d)); o += d * d
-    LUb = ws[o : o + d * d].reshape((d, d)); o += d * d
+    LUa = ws[o : o + d * d].reshape((d, d)); o += d * d  # Jacobian at the current point
+    LUb = ws[o : o + d * d].reshape((d, d)); o += d * d  # ... at a trial point
     Ls = ws[o : o + m * nf].reshape((m, nf)); o += m * nf  # L(s)
     Ls1 = ws[o : o + m * nf].reshape((m, nf)); o += m * nf  # L(s + h) of a trial step
-    # CS[l, i] = C_i · ser[l]: every Λ_j · ser[l] of the Taylor recursion is a scalar
-    # combination of these (11 matrix-vector products per step at order 3, cubic L)
-    CS = ws[o : o + (KM + 1) * (MAX_L_DEGREE + 1) * m].reshape((KM + 1, MAX_L_DEGREE + 1, m))
-    o += (KM + 1) * (MAX_L_DEGREE + 1) * m
+    CS = ws[o : o + K * (MAX_L_DEGREE + 1) * m].reshape((K, MAX_L_DEGREE + 1, m))
+    o += K * (MAX_L_DEGREE + 1) * m
     scratch = ws[o:]
     piva = wi[0:d]
     pivb = wi[d : 2 * d]
 
-    h_min = opts[H_MIN]
     h_max = opts[H_MAX]
     trust = opts[TRUST]
-    pred_tol = opts[PRED_TOL]
-    max_upd1 = opts[MAX_UPD1]
-    max_contr = opts[MAX_CONTR]
-    newton_tol = opts[NEWTON_TOL]
-    max_steps = int(opts[MAX_STEPS])
-    x_max = opts[X_MAX]
-    deadline = opts[_DEADLINE]
 
     for i in range(n):
         x[i] = x0[i]
@@ -355,219 +647,74 @@ def _track_one(kind, E, red, pivot_of, fold_coef, pivots, offset, C, x0, opts, x
     _eval_L(C, s, Ls)
     residual_and_jacobian(kind, E, Ls, x, phi, F, Jx, scratch)
     fold_jacobian(Jx, red, pivot_of, fold_coef, LUa)
-    if lu_factor(LUa, piva) < 1e-14:
+    if lu_factor(LUa, piva) < START_PIVOT_MIN:
         info[2] = s
         return _SINGULAR_START
     phi_norm = _norm(phi)
-    phi_drop = 0.5
+    xnorm = _norm(x)
+    scale = max(1.0, xnorm)
     steps = 0
     rejected = 0
-    code = -1
-    while code < 0:
-        if s >= 1.0:
-            break
-        if steps + rejected >= max_steps:
-            code = _MAX_STEPS
-            break
-        if monotonic() > deadline:
-            code = _TIME_LIMIT
-            break
-        # --- Taylor coefficients of the path at (x, s), one LU for all orders
-        for i in range(1, D + 1):
-            _matvec(C[i], phi, CS[0, i])
-        _lam_combine(CS[0], D, s, 1, tmp)
-        for a in range(m):
-            rhs[a] = -tmp[a]
-        lu_solve(LUa, piva, rhs, du)
-        for i in range(n):
-            xs[0, i] = x[i]
-        unfold_step(du, red, pivot_of, fold_coef, xs[1])
-        for k in range(2, K + 1):
+    path_series(kind, E, red, pivot_of, fold_coef, C, Ls, s, x, phi, LUa, piva, xs, ser,
+                serwork, CS, rhs, tmp, du)
+    h_trust = trust_radius(xs, scale, trust)
+    hh = min(h, h_trust, h_max)
+    code = termination(s, hh, xnorm, steps, rejected, opts)
+    while is_tracking(code):
+        s1, hh = clip_to_end(s, hh)
+        predict(xs, hh, xp)
+        _eval_L(C, s1, Ls1)
+        status, upd1 = correct(kind, E, red, pivot_of, fold_coef, Ls1, xp, scale, phi_norm,
+                               opts, phi, F, Jx, LUb, pivb, rhs, du, dx, xt, scratch)
+        h = step_control(status, hh, upd1, scale, opts)
+        if status == CORRECTED:
             for i in range(n):
-                xs[k, i] = 0j
-            # orders k − 1 (now with x_{k−1}) and k (with x_k = 0 so far)
-            features_series(kind, E, xs, k - 1 if k > 2 else 0, k, ser, serwork)
-            for i in range(1, D + 1):  # ser[k − 1] is final now
-                _matvec(C[i], ser[k - 1], CS[k - 1, i])
-            # order k of Σ_j Λ_j h^j · Φ(x(h)) = 0 with x_k unknown (term J x_k)
-            _matvec(Ls, ser[k], rhs)
-            for j in range(1, min(k, D) + 1):
-                _lam_combine(CS[k - j], D, s, j, tmp)
-                for a in range(m):
-                    rhs[a] += tmp[a]
-            for a in range(m):
-                rhs[a] = -rhs[a]
-            lu_solve(LUa, piva, rhs, du)
-            unfold_step(du, red, pivot_of, fold_coef, xs[k])
-        # distance to the nearest singularity of the path (where paths meet), from
-        # the decay of the Taylor coefficients; coefficients at rounding level carry no
-        # information (a stationary path has only noise there)
-        n1 = _norm(xs[1])
-        xnorm = _norm(x)
-        scale = max(1.0, xnorm)
-        noise = 1e-12 * scale
-        rho = np.inf
-        for k in range(K, 1, -1):
-            nk = _norm(xs[k])
-            if nk > noise:
-                rho = (n1 / nk) ** (1.0 / (k - 1))
-                break
-        h_trust = trust * rho
-        # --- predict / correct, shrinking h until the corrector accepts
-        while True:
-            hh = min(h, h_trust, h_max)
-            if hh < h_min:
-                code = _SINGULAR_ENDPOINT if 1.0 - s < opts[END_ZONE] else _STEP_SIZE_TOO_SMALL
-                break
-            s1 = s + hh
-            if s1 > 1.0 - 1e-14:
-                s1 = 1.0
-                hh = 1.0 - s
-            if pade:
-                # Padé [K−1/1] per coordinate: models the nearest pole of the path
-                for i in range(n):
-                    v = xs[K - 1, i]
-                    for k in range(K - 2, -1, -1):
-                        v = xs[k, i] + hh * v
-                    num = xs[K - 1, i]
-                    b = 0j
-                    if _cabs1(num) > noise:
-                        b = xs[K, i] / num
-                    hk = hh ** (K - 1)
-                    den = 1.0 - b * hh
-                    if _cabs1(den) > 0.25:
-                        xp[i] = v + hk * (num / den - num)
-                    else:
-                        xp[i] = v + hk * hh * xs[K, i]
-            else:
-                for i in range(n):
-                    v = xs[K, i]
-                    for k in range(K - 1, -1, -1):
-                        v = xs[k, i] + hh * v
-                    xp[i] = v
-            _eval_L(C, s1, Ls1)
-            residual_and_jacobian(kind, E, Ls1, xp, phi, F, Jx, scratch)
-            fold_jacobian(Jx, red, pivot_of, fold_coef, LUb)
-            ok = lu_factor(LUb, pivb) > 1e-15
-            upd1 = np.inf
-            if ok:
-                for a in range(m):
-                    rhs[a] = -F[a]
-                lu_solve(LUb, pivb, rhs, du)
-                unfold_step(du, red, pivot_of, fold_coef, dx)
-                upd1 = _norm(dx)
-                ok = upd1 <= max_upd1 * scale
-            if ok:
-                # chord updates on the same LU until accurate enough; each must contract
-                # strongly (quadratic basin), else the prediction may sit near another
-                # path. The path only has to be followed closely; s = 1 gets a polish.
-                for i in range(n):
-                    xt[i] = xp[i] + dx[i]
-                prev = upd1
-                for _ in range(3):
-                    features(kind, E, xt, phi)
-                    _matvec(Ls1, phi, F)
-                    for a in range(m):
-                        rhs[a] = -F[a]
-                    lu_solve(LUb, pivb, rhs, du)
-                    unfold_step(du, red, pivot_of, fold_coef, dx)
-                    upd = _norm(dx)
-                    ok = upd <= max_contr * prev or upd <= 1e-14 * scale
-                    if not ok or upd <= newton_tol * scale:
-                        break
-                    for i in range(n):
-                        xt[i] += dx[i]
-                    prev = upd
-                ok = ok and upd <= newton_tol * scale
-                # a jump onto a family where Φ ≡ 0 (for the trifocal system: T ≡ 0, both
-                # quaternions isotropic) solves every L; Φ cannot collapse in one step
-                ok = ok and _norm(phi) >= phi_drop * phi_norm
-            if ok:
-                for i in range(n):
-                    x[i] = xt[i] + dx[i]
-                snap_to_chart(x, red, pivot_of, fold_coef, pivots, offset)
-                features(kind, E, x, phi)
-                phi_norm = _norm(phi)
-                s = s1
-                steps += 1
-                # swap LU buffers: the corrector's LU serves the next predictor
-                LUa, LUb = LUb, LUa
-                piva, pivb = pivb, piva
-                Ls, Ls1 = Ls1, Ls  # L(s1) is L at the new s
-                if upd1 > 0.0:
-                    fac = 0.9 * (pred_tol * scale / upd1) ** (1.0 / (K + 1))
-                    fac = min(2.0, max(0.5, fac))
-                else:
-                    fac = 2.0
-                h = hh * fac
-                if _norm(x) > x_max:
-                    code = _AT_INFINITY
-                break
+                x[i] = xt[i]
+            snap_to_chart(x, red, pivot_of, fold_coef, pivots, offset)
+            features(kind, E, x, phi)
+            phi_norm = _norm(phi)
+            xnorm = _norm(x)
+            scale = max(1.0, xnorm)
+            s = s1
+            steps += 1
+            # swap buffers: the corrector's LU serves the next predictor, L(s1) is L(s)
+            LUa, LUb = LUb, LUa
+            piva, pivb = pivb, piva
+            Ls, Ls1 = Ls1, Ls
+            if s < 1.0:
+                path_series(kind, E, red, pivot_of, fold_coef, C, Ls, s, x, phi, LUa, piva,
+                            xs, ser, serwork, CS, rhs, tmp, du)
+                h_trust = trust_radius(xs, scale, trust)
+        else:
             rejected += 1
-            h = hh * 0.5
-            if steps + rejected >= max_steps:
-                code = _MAX_STEPS
-                break
+        hh = min(h, h_trust, h_max)
+        code = termination(s, hh, xnorm, steps, rejected, opts)
     info[0] = steps
     info[1] = rejected
     info[2] = s
-    info[5] = _norm(x)
-    if code >= 0 and code != _SINGULAR_ENDPOINT:
+    info[5] = xnorm
+    if code != _AT_END and code != _SINGULAR_ENDPOINT:
         return code
-    # --- endpoint: polish with fresh Jacobians at s = 1, then classify
+    # endpoint: polish with fresh Jacobians at s = 1, then classify
     _eval_L(C, 1.0, Ls1)
-    # at least two Newton updates: a small residual alone does not mean an accurate
-    # root (at a double root the residual is the square of the error); linear
-    # convergence of the updates (ratio ≈ 1/2) marks a singular endpoint
-    res = np.inf
-    prev = np.inf
-    linear = False
-    polish_iters = max(2, int(opts[POLISH_ITERS]))
-    for it in range(polish_iters + 1):
-        residual_and_jacobian(kind, E, Ls1, x, phi, F, Jx, scratch)
-        res = _relative_residual(Ls1, phi, F)
-        if (it >= 2 and res <= opts[POLISH_TOL] * 1e-2) or it == polish_iters:
-            break
-        fold_jacobian(Jx, red, pivot_of, fold_coef, LUb)
-        if lu_factor(LUb, pivb) == 0.0:
-            linear = True
-            break
-        for a in range(m):
-            rhs[a] = -F[a]
-        lu_solve(LUb, pivb, rhs, du)
-        unfold_step(du, red, pivot_of, fold_coef, dx)
-        upd = _norm(dx)
-        xsc = max(1.0, _norm(x))
-        linear = it >= 1 and upd > 1e-10 * xsc and upd > 0.2 * prev
-        prev = upd
-        for i in range(n):
-            x[i] += dx[i]
-        snap_to_chart(x, red, pivot_of, fold_coef, pivots, offset)
-        if upd <= 1e-16 * xsc:
-            residual_and_jacobian(kind, E, Ls1, x, phi, F, Jx, scratch)
-            res = _relative_residual(Ls1, phi, F)
-            break
+    res, linear = polish_endpoint(kind, E, red, pivot_of, fold_coef, pivots, offset, Ls1,
+                                  x, opts, phi, F, Jx, LUb, pivb, rhs, du, dx, scratch)
     fold_jacobian(Jx, red, pivot_of, fold_coef, LUa)
-    cond = _condition(LUa, Ls1, phi, _norm(x), LUb, pivb, du, rhs[:d])
+    xnorm = _norm(x)
+    cond = solution_condition(LUa, Ls1, phi, xnorm, LUb, pivb, du, rhs[:d])
     info[3] = res
     info[4] = cond
-    info[5] = _norm(x)
-    if code == _SINGULAR_ENDPOINT or cond > opts[COND_MAX] or linear:
-        return _SINGULAR_ENDPOINT
-    if res > opts[POLISH_TOL]:
-        return _ACCURACY_LIMIT
-    if info[5] > x_max:
-        return _AT_INFINITY
-    return _SUCCESS
+    info[5] = xnorm
+    return classify_endpoint(code == _SINGULAR_ENDPOINT, res, cond, linear, xnorm, opts)
 
 
 N_INFO = 6
 
 
 def _workspace_sizes(n, d, m, nf):
-    K = MAX_ORDER
+    K = PREDICTOR_ORDER
     nc = (nf + 3 * m + d + 3 * n + (K + 1) * n + (K + 1) * nf + SERIES_WORK + m * n
-          + 2 * d * d + 2 * m * nf + (K + 1) * (MAX_L_DEGREE + 1) * m
+          + 2 * d * d + 2 * m * nf + K * (MAX_L_DEGREE + 1) * m
           + max(27 * 14 + 200, nf * n + 8))
     return nc, 2 * d
 
@@ -575,6 +722,11 @@ def _workspace_sizes(n, d, m, nf):
 @njit(cache=True, nogil=True)
 def _track_range(kind, E, red, pivot_of, fold_coef, pivots, offset, C, X0, opts,
                  start, stop, X, codes, info, ws, wi):
+    # every array here outlives this call (the Python caller holds them)
+    (E, red, pivot_of, fold_coef, pivots, offset, C, X0, opts, X, info, ws, wi) = (
+        borrowed(E), borrowed(red), borrowed(pivot_of), borrowed(fold_coef),
+        borrowed(pivots), borrowed(offset), borrowed(C), borrowed(X0), borrowed(opts),
+        borrowed(X), borrowed(info), borrowed(ws), borrowed(wi))
     deadline = opts[_DEADLINE]
     for p in range(start, stop):
         if monotonic() > deadline:
@@ -687,11 +839,10 @@ _RETRYABLE = (Code.STEP_SIZE_TOO_SMALL, Code.MAX_STEPS, Code.AT_INFINITY)
 def _retry_failed(system, C, X0, result, deadline, threads):
     """Re-track lost paths on the same homotopy (same γ: endpoints keep their starts).
 
-    First with CONSERVATIVE options, then (trifocal) in another affine chart of the
-    same projective system, for paths that ran off to the chart's infinity.
+    First with CONSERVATIVE options, then with DEFAULT in each of the system's
+    alternative charts (System.alternative_charts: the trifocal system has two), for
+    paths that ran off to the chart's infinity.
     """
-    from .system import KIND_TRIFOCAL, alternative_trifocal_system, convert_chart
-
     bad = np.flatnonzero(np.isin(result.codes, _RETRYABLE))
     if len(bad) == 0:
         return
@@ -699,16 +850,16 @@ def _retry_failed(system, C, X0, result, deadline, threads):
                          deadline=deadline, retry=False)
     _merge(result, bad, r, r.x)
     result.retried += len(bad)
-    if system.kind != KIND_TRIFOCAL:
+    if not np.any(np.isin(result.codes, _RETRYABLE)):
         return
-    for k in (1, 2):
+    for alt in system.alternative_charts():
         bad = np.flatnonzero(np.isin(result.codes, _RETRYABLE))
         if len(bad) == 0:
             return
-        alt = alternative_trifocal_system(system, k)
-        r = track_polynomial(alt, C, convert_chart(X0[bad], alt), DEFAULT, threads=threads,
-                             deadline=deadline, retry=False)
-        back = np.where(r.codes[:, None] == Code.SUCCESS, convert_chart(r.x, system), r.x)
+        r = track_polynomial(alt, C, system.convert_points(X0[bad], alt), DEFAULT,
+                             threads=threads, deadline=deadline, retry=False)
+        back = np.where(r.codes[:, None] == Code.SUCCESS, alt.convert_points(r.x, system),
+                        r.x)
         _merge(result, bad, r, back)
         result.rechart += int(np.sum(r.codes == Code.SUCCESS))
 

@@ -133,3 +133,27 @@ def test_convert_chart_keeps_the_projective_tensor(rng):
     k = (Ty @ T.conj()) / (T @ T.conj())
     assert np.abs(Ty - k * T).max() < 1e-12 * np.abs(Ty).max()
     assert np.abs(convert_chart(y, sy)[0] - x).max() < 1e-12 * np.abs(x).max()
+
+
+def test_alternative_charts_hook(rng):
+    """The tracker's retry hook: other charts of the same projective system (trifocal
+    only) and a point conversion that keeps solutions solutions."""
+    mono = monomial_system([[2], [1], [0]])
+    assert mono.alternative_charts() == ()
+    X = complex_normal(rng, 3, 1)
+    assert np.array_equal(mono.convert_points(X, mono), X)
+    sy, x = _random_trifocal(rng)
+    alts = sy.alternative_charts()
+    assert len(alts) == 2 and all(a.kind == sy.kind for a in alts)
+    again = sy.alternative_charts()  # deterministic: the same retry charts every time
+    assert all(np.array_equal(a.chart.fold_coef, b.chart.fold_coef) for a, b in zip(alts, again))
+    phi = sy.features(x)
+    row = complex_normal(rng, 27)
+    row -= (row @ phi) / (phi.conj() @ phi) * phi.conj()  # row·Φ(x) = 0
+    for alt in alts:
+        y = sy.convert_points(x, alt)
+        assert alt.chart.residual(y) < 1e-13
+        phi_y = alt.features(y[0])
+        assert abs(row @ phi_y) < 1e-12 * np.abs(row).sum() * np.abs(phi_y).max()
+        back = alt.convert_points(y, sy)
+        assert np.abs(back[0] - x).max() < 1e-12 * np.abs(x).max()

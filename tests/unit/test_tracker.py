@@ -103,8 +103,101 @@ def test_time_limit_inside_a_path(rng):
 
 def test_options_validation():
     with pytest.raises(ValueError):
-        TrackerOptions(order=1)
+        TrackerOptions(chord_iters=0)
+    with pytest.raises(ValueError):
+        TrackerOptions(reject_factor=1.0)
+    with pytest.raises(ValueError):
+        TrackerOptions(min_step_factor=3.0)
     assert FAST.trust_fraction >= DEFAULT.trust_fraction >= CONSERVATIVE.trust_fraction
+    a = DEFAULT.to_array(deadline=5.0)
+    assert a[-1] == 5.0 and len(a) == len(DEFAULT.to_dict()) + 1
+
+
+def test_termination_decides_why_a_path_stops():
+    from solver_core.tracker import is_tracking, termination
+
+    o = DEFAULT.to_array()
+    h = 0.01
+    assert is_tracking(termination(0.5, h, 1.0, 10, 2, o))
+    assert termination(0.5, h, 2e8, 10, 2, o) == Code.AT_INFINITY
+    assert not is_tracking(termination(1.0, h, 1.0, 10, 2, o))  # at s = 1: the endpoint
+    assert termination(0.5, h, 1.0, 1990, 10, o) == Code.MAX_STEPS
+    assert termination(0.5, 1e-13, 1.0, 10, 2, o) == Code.STEP_SIZE_TOO_SMALL
+    assert termination(1 - 1e-4, 1e-13, 1.0, 10, 2, o) == Code.SINGULAR_ENDPOINT
+    assert termination(0.5, h, 1.0, 10, 2, DEFAULT.to_array(-1.0)) == Code.TIME_LIMIT
+
+
+# ----------------------------------------------------------------------------------
+# the kernels' dense linear algebra and the condition estimate
+
+
+@pytest.mark.parametrize("d", [1, 2, 5, 11, 16])
+def test_lu_solve_matches_numpy(rng, d):
+    from solver_core.tracker import lu_factor, lu_solve
+
+    for _ in range(5):
+        A = complex_normal(rng, d, d)
+        b = complex_normal(rng, d)
+        LU, piv = A.copy(), np.zeros(d, np.int64)
+        ratio = lu_factor(LU, piv)
+        assert 0.0 < ratio <= 1.0
+        x = np.zeros(d, complex)
+        b0 = b.copy()
+        lu_solve(LU, piv, b, x)
+        assert np.array_equal(b, b0)  # b is left unchanged
+        ref = np.linalg.solve(A, b)
+        assert np.abs(x - ref).max() <= 1e-12 * np.linalg.cond(A) * np.abs(ref).max()
+
+
+def test_lu_pivoting_and_singular_matrices(rng):
+    from solver_core.tracker import lu_factor, lu_solve
+
+    # a zero (1, 1) entry and a tiny (2, 2) one after elimination: needs row exchanges
+    A = np.array([[0, 2, 1], [1, 1, 1], [3, 0, 1e-3]], complex) + 1j * np.eye(3) * [0, 1, 0]
+    LU, piv = A.copy(), np.zeros(3, np.int64)
+    assert lu_factor(LU, piv) > 0 and not np.array_equal(piv, np.arange(3))
+    b = complex_normal(rng, 3)
+    x = np.zeros(3, complex)
+    lu_solve(LU, piv, b, x)
+    assert np.allclose(x, np.linalg.solve(A, b), rtol=0, atol=1e-13)
+    # permutation matrices: solved exactly
+    P = np.eye(5, dtype=complex)[[3, 0, 4, 1, 2]]
+    LU, piv = P.copy(), np.zeros(5, np.int64)
+    assert lu_factor(LU, piv) == 1.0
+    lu_solve(LU, piv, b := complex_normal(rng, 5), x := np.zeros(5, complex))
+    assert np.array_equal(P @ x, b)
+    # exactly singular: a zero column, and an exactly rank-deficient integer matrix
+    for S in (np.array([[1, 0, 2], [3, 0, 1], [2, 0, 5]], complex),
+              np.array([[1, 2, 3], [2, 4, 6], [1, 0, 1]], complex)):
+        assert lu_factor(S.copy(), np.zeros(3, np.int64)) == 0.0
+
+
+def _numpy_condition(J, L, phi, xnorm):
+    D = np.abs(L * phi[None, :]).sum(axis=1)
+    return np.abs(np.linalg.inv(J / D[:, None])).sum(axis=1).max() / max(1.0, xnorm)
+
+
+@pytest.mark.parametrize("d", [1, 3, 11])
+def test_solution_condition_matches_numpy(rng, d):
+    from solver_core.tracker import solution_condition
+
+    nf = 2 * d + 1
+    LU, piv = np.zeros((d, d), complex), np.zeros(d, np.int64)
+    col, tmp = np.zeros(d, complex), np.zeros(d, complex)
+    for xnorm in (0.5, 30.0):
+        J = complex_normal(rng, d, d)
+        J[:, 0] *= 1e-4  # not a well-scaled matrix
+        L = complex_normal(rng, d, nf)
+        phi = complex_normal(rng, nf)
+        J0 = J.copy()
+        c = solution_condition(J, L, phi, xnorm, LU, piv, col, tmp)
+        assert np.array_equal(J, J0)
+        ref = _numpy_condition(J, L, phi, xnorm)
+        assert abs(c - ref) <= 1e-10 * ref
+    J[:, -1] = 0.0  # singular Jacobian
+    assert solution_condition(J, L, phi, 1.0, LU, piv, col, tmp) == np.inf
+    L[0] = 0.0  # an equation that vanishes identically
+    assert solution_condition(J0, L, phi, 1.0, LU, piv, col, tmp) == np.inf
 
 
 def _trifocal_batch(seed):
@@ -155,3 +248,29 @@ def test_polynomial_parameter_path():
     assert set(r.codes) == {Code.SUCCESS}
     assert np.allclose(r.x.ravel(), [2**1.5, -(2**1.5)], atol=1e-13)
     assert np.max(r.steps) < 40
+
+
+def test_retry_in_an_alternative_chart():
+    """A path through the chart's infinity (α·q2 = 0 at s = 1/2) is lost in the chart
+    with DEFAULT and CONSERVATIVE options and rescued in an alternative chart, which
+    the System provides (the tracker knows no chart)."""
+    from solver_core.witness_set import load_witness_set
+
+    ws = load_witness_set()
+    sy = ws.system
+    al = sy.chart.blocks[0][2]
+    rng = np.random.default_rng(5)
+    xs = complex_normal(rng, 14)
+    j = int(np.argmax(np.abs(al)))
+    xs[j] -= (al @ xs[0:4]) / al[j]  # α·q2 = 0: at the chart's infinity
+    phi = sy.features(xs)
+    Lm = complex_normal(rng, 11, 27)
+    Lm -= np.outer(Lm @ phi, phi.conj()) / (phi.conj() @ phi)  # Lm·Φ(xs) = 0
+    P, Q = ws.L, 2 * (Lm - ws.L)  # L(1/2) = Lm
+    X0 = ws.points[39:40]  # the path through xs (found by tracking all 4912)
+    lost = track(sy, P, Q, X0, retry=False)
+    assert lost.codes[0] in (Code.STEP_SIZE_TOO_SMALL, Code.AT_INFINITY)
+    r = track(sy, P, Q, X0)
+    assert r.codes[0] == Code.SUCCESS and r.retried == 1 and r.rechart == 1
+    assert sy.chart.residual(r.x) < 1e-13
+    assert r.residual[0] <= DEFAULT.polish_tol
