@@ -5,19 +5,18 @@ Prints JSON: paths, failures by status, steps per path (median/p95), µs per pat
 thread and on 2, whether all endpoints are distinct; for the data homotopy (1PPP+4PPL,
 160 paths to a seeded real scene, one thread) µs per path and per step attempt and the
 solutions found; with --build, the wall time of a full witness-set build.
-Run: python bench/tracker.py [--seed N] [--preset NAME] [--build]
+Run: python bench/tracker.py [--seed N] [--preset NAME] [--build] [--out results/tracker.json]
 """
 
-import argparse
-import json
 import os
-import platform
 import sys
 import time
 
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from common import emit, parser  # noqa: E402
 
 from solver_core.monodromy import complex_normal, distinct  # noqa: E402
 from solver_core.tracker import PRESETS, gamma_homotopy, random_gamma, track  # noqa: E402
@@ -26,11 +25,6 @@ from solver_core.witness_set import (  # noqa: E402
     load_witness_set,
     relative_residuals,
 )
-
-
-def machine():
-    return {"cpu": platform.processor() or platform.machine(),
-            "cores": len(os.sched_getaffinity(0)), "python": platform.python_version()}
 
 
 def homotopy_bench(seed, preset, repeats):
@@ -122,14 +116,11 @@ def second_process_start():
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--seed", type=int, default=1)
+    ap = parser(__doc__, seed=1, repeats=3)
     ap.add_argument("--preset", default="default", choices=sorted(PRESETS))
-    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--build", action="store_true", help="also time a full witness build")
     args = ap.parse_args()
-    res = {"benchmark": "tracker", "seed": args.seed, "preset": args.preset,
-           "machine": machine()}
+    res = {"benchmark": "tracker", "seed": args.seed, "preset": args.preset}
     res["homotopy"] = homotopy_bench(args.seed, args.preset, args.repeats)
     res["data_homotopy"] = data_homotopy_bench(args.seed, args.preset, args.repeats)
     res["second_process_start_s"] = second_process_start()
@@ -140,7 +131,7 @@ def main():
                         "failed_paths": ws.build_stats.failed,
                         "wall_s": round(time.perf_counter() - t0, 1),
                         "trace_test_residual": ws.trace_residual}
-    print(json.dumps(res, indent=2))
+    emit(res, args.out)
 
 
 if __name__ == "__main__":

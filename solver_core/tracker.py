@@ -23,7 +23,6 @@ aborts in forked children such as RQ work-horses) run them in parallel.
 """
 
 import math
-import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from enum import IntEnum
@@ -766,14 +765,6 @@ class TrackResult:
         """{code name: number of paths} for the codes that occurred."""
         names, counts = np.unique(self.codes, return_counts=True)
         return {Code(int(c)).name.lower(): int(k) for c, k in zip(names, counts)}
-
-
-def default_threads():
-    """Threads for tracking: TRIFOCAL_THREADS, else the CPUs this process may use."""
-    env = os.environ.get("TRIFOCAL_THREADS")
-    if env:
-        return max(1, int(env))
-    return max(1, len(os.sched_getaffinity(0)))
 
 
 def track(system, P, Q, X0, options=DEFAULT, threads=1, time_limit=None, deadline=None,
