@@ -174,8 +174,9 @@ def run_ladder(ctx, strategies):
 
 
 def _stats_of(steps, found, seed_stats):
-    """stats and stages derived from the steps (README, "Output"): the stages add up
-    the final method's steps; failed_paths is its best homotopy's count."""
+    """stats and stages derived from the steps (README, "Output"): the stages are the
+    final method's first run with the merged count as distinct (each step's own are in
+    stats.steps); failed_paths is the fewest failures of one of its homotopies."""
     final = steps[-1].method
     mine = [s for s in steps if s.method == final]
     full_runs = [s for s in mine if s.paths]
@@ -195,11 +196,9 @@ def _stats_of(steps, found, seed_stats):
         stats["optimal_found"] = len(found[OPTIMAL])
     stats["steps"] = [{"strategy": s.strategy, "paths": s.paths or s.retried,
                        "solutions": len(s.filtered.solutions), "failed": s.failed,
-                       "seconds": round(s.seconds, 4)} for s in steps]
-    stages = empty_stages()
-    for s in mine:
-        for k in stages:
-            stages[k] += s.filtered.stages[k]
+                       "stages": dict(s.filtered.stages), "seconds": round(s.seconds, 4)}
+                      for s in steps]
+    stages = dict(mine[0].filtered.stages)
     stages["distinct"] = len(found[final])
     return stats, stages
 
