@@ -13,12 +13,13 @@ _ROOT = Path(__file__).resolve().parents[1]
 
 
 def commit():
-    """The checkout's commit (short hash), with "-dirty" when tracked files differ from
-    it; None outside a git checkout."""
+    """The checkout's commit (short hash), with "-dirty" when tracked files other than
+    results/ (the outputs themselves) differ from it; None outside a git checkout."""
     try:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=_ROOT,
                               capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no",
+                                "--", ".", ":(exclude)results"],
                                cwd=_ROOT, capture_output=True, text=True,
                                check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
