@@ -11,6 +11,7 @@ import numpy as np
 from .problems import PROBLEMS, REGISTRY
 from .provenance import provenance
 from .solve import solve_canonical
+from .tolerances import SOLUTION_COND_MAX, TIGHT_TOL
 
 
 def random_complex_instance(problem, rng):
@@ -47,6 +48,11 @@ def select(names=None):
     return [REGISTRY[n] for n in names]
 
 
+def _e(x):
+    """1e-10, 1e10: a power of ten as the report writes it."""
+    return f"{x:.0e}".replace("e+", "e")
+
+
 def theorem6_markdown(rows, seed, witness_version, seconds):
     """results/theorem6.md: the table with seeds, machine, timing, commit and command."""
     prov = provenance()
@@ -61,11 +67,11 @@ def theorem6_markdown(rows, seed, witness_version, seconds):
         "",
         "Method: witness method (4912 paths from the stored witness set "
         f"`{witness_version}`, gamma trick), filters in_L_special → Gauss–Newton "
-        "refinement on all stacked rows → physical → tight (residual ≤ 1e-10 at a "
-        "regular endpoint, condition ≤ 1e10) → distinct. 'Singular near-solutions "
-        "rejected': candidates with a tight residual ≤ 1e-10 at a singular endpoint "
-        "(condition > 1e10; they sit at 1e-13..1e-11 where true solutions sit at "
-        "1e-16..1e-15). Data: complex Gaussian points and lines; "
+        f"refinement on all stacked rows → physical → tight (residual ≤ {_e(TIGHT_TOL)} at a "
+        f"regular endpoint, condition ≤ {_e(SOLUTION_COND_MAX)}) → distinct. 'Singular "
+        f"near-solutions rejected': candidates with a tight residual ≤ {_e(TIGHT_TOL)} at a "
+        f"singular endpoint (condition > {_e(SOLUTION_COND_MAX)}; they sit at 1e-13..1e-11 "
+        "where true solutions sit at 1e-16..1e-15). Data: complex Gaussian points and lines; "
         f"instance seed = crc32(\"{seed}:<problem>:<i>\"), also the homotopy's seed.",
         "",
         f"Machine: {m['arch']}, {m['cpus']} cores, Python {m['python']}; total "

@@ -36,6 +36,7 @@ __all__ = [
 ]
 
 from .kinds import KINDS5
+from .tolerances import AT_INFINITY_W_TOL, CENTRES_TOL, RANK_DEFICIENT_CAMERA_TOL
 
 
 def _hnorm(a) -> float:
@@ -321,13 +322,13 @@ def camera_centre(P):
     """
     P = np.asarray(P)
     c = np.array([(-1) ** m * np.linalg.det(np.delete(P, m, axis=1)) for m in range(4)])
-    if _hnorm(c) <= 1e-14 * max(_hnorm(P), 1e-300) ** 3:
+    if _hnorm(c) <= RANK_DEFICIENT_CAMERA_TOL * max(_hnorm(P), 1e-300) ** 3:
         # Rank-deficient camera: any null vector will do; conj because P = U S V^H.
         c = np.linalg.svd(P)[2][-1].conj()
     return _unit(c)
 
 
-def centres_independent(A, B, C, tol=1e-8):
+def centres_independent(A, B, C, tol=CENTRES_TOL):
     """(sigma3/sigma1 > tol, sigma3/sigma1) for the 3x4 matrix of unit centres: the
     three centres span a plane in P^3 (are not collinear, Prop. 11) iff this is large."""
     Z = np.stack([camera_centre(P) for P in (A, B, C)])
@@ -351,7 +352,7 @@ def project_point(P, X):
     scaled to third coordinate 1 (normalised image coordinates) when that is nonzero,
     else to unit norm."""
     x = np.asarray(P) @ _homog(X)
-    return x / x[2] if abs(x[2]) > 1e-12 * _hnorm(x) else _unit(x)
+    return x / x[2] if abs(x[2]) > AT_INFINITY_W_TOL * _hnorm(x) else _unit(x)
 
 
 def project_line(P, X1, X2):

@@ -69,9 +69,12 @@ EPIPOLE_TOL = 1e-8
 CENTRES_TOL = 1e-6
 # t·t below this times |t|²: an isotropic translation, normalised by its Hermitian norm.
 ISOTROPIC_T_TOL = 1e-12
-# A triangulated point whose w is below this times its largest entry is at infinity
-# (no depth, no cheirality vote).
+# A triangulated point (or an image point) whose w is below this times its largest
+# entry is at infinity (no depth, no cheirality vote; projected to unit norm instead).
 AT_INFINITY_W_TOL = 1e-12
+# Cofactors of a 3×4 camera below this times |P|³: the camera has rank < 3 and its
+# centre is taken from an SVD null vector instead.
+RANK_DEFICIENT_CAMERA_TOL = 1e-14
 
 # --- start systems (solver_core.start_build)
 
