@@ -140,9 +140,10 @@ def filter_endpoints(system, rows, corr, r, paths=None):
 
 
 def merge_solutions(a, b):
-    """a plus the solutions of b that are not in a (same DISTINCT_TOL as the filter)."""
-    if not b:
-        return list(a)
+    """a plus the solutions of b that are not in a (same DISTINCT_TOL as the filter);
+    a and b are each distinct already (filter_endpoints' last stage)."""
+    if not b or not a:  # nothing to compare: skip the tree (10 ms at 272 solutions)
+        return list(a) + list(b)
     ps = PointSet(24, DISTINCT_TOL)
     if a:
         ps.add(solution_keys(a))
