@@ -36,19 +36,20 @@ SOLUTION_COND_MAX = 1e10
 DISTINCT_TOL = 1e-6
 
 # Two points of a generic slice are the same when their chart coordinates agree to this
-# (monodromy, the witness set). Generic points are well separated and well conditioned,
-# tracked to ~1e-12: 1e-7 never merged two of the 4912 and never split one.
+# (monodromy, the witness set): generic points are well separated and well conditioned;
+# the stored set of 4912 is distinct at this tolerance (trifocal witness verify).
 DISTINCT_CHART_TOL = 1e-7
 # The same on a start system (random complex data of one problem, not a generic slice):
-# its solutions include ill-conditioned ones (condition 1e8..1e10) whose tracked images
-# agree only to ~1e-7, so the looser 1e-6 of the configurations is used.
+# its solutions include ill-conditioned ones (condition 1e8..1e10, which polish to
+# ~1e-12 only), so the looser tolerance of the configurations is kept; the committed
+# certificates were made with it.
 START_DISTINCT_TOL = 1e-6
 
 # Trace test of a witness set (DESIGN §5): |c(1) − 2c(0) + c(−1)| relative to the size
 # of the centroids (the stored set: 4.0e-14; it must fail when one point is removed).
 TRACE_TOL = 1e-8
 # Backward error of every stored witness point on its slice, and the patch residual of
-# the stored points (both ~1e-16 after the tracker's polish).
+# the stored points (the tracker polishes to a backward error ≤ 1e-12).
 WITNESS_RESIDUAL_TOL = 1e-10
 PATCH_TOL = 1e-12
 # Φ(x) this small relative to |x|³: x is on the T ≡ 0 family, which solves every slice.

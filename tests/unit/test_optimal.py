@@ -17,23 +17,13 @@ from solver_core.start_build import verify_start_system
 from solver_core.start_systems import data_rows_polynomial, load_start_system
 from solver_core.tolerances import TIGHT_TOL
 from solver_core.tracker import Code
+from tests.unit.tiers import tiered
 
 SMALL = ["1PPP+4PPL", "3PPP+1LLL", "2PPP+2LLL+1PLL", "1PPP+2PPL+1PLP+1LLL"]
 
 
-def tiered(names, default=2):
-    """pytest params: the first `default` names in the default tier, the rest slow."""
-    return [n if i < default else pytest.param(n, marks=pytest.mark.slow)
-            for i, n in enumerate(names)]
-
-
 def _same_set(a, b):
-    A, B = solution_keys(a.solutions), solution_keys(b.solutions)
-    # relative: complex solutions far from real ones have entries of size 1e2 and more
-    scale = np.maximum(1.0, np.abs(A).max(axis=1))
-    d = np.abs(A[:, None, :] - B[None, :, :]).max(axis=2) / scale[:, None]
-    # ill-conditioned solutions (κ ~ 1e7) agree to ~1e-9 only; distinct ones differ by ≫ 1e-6
-    return len(A) == len(B) and np.all(d.min(axis=1) < 1e-7) and np.all(d.min(axis=0) < 1e-7)
+    return a.n_solutions == b.n_solutions and _subset(a, b) and _subset(b, a)
 
 
 def test_data_homotopy_coefficients_are_exact(rng):
@@ -156,9 +146,12 @@ def test_retrack_keeps_a_solution_whose_coinciding_paths_both_fail(rng, monkeypa
 
 
 def _subset(a, b):
+    """Every solution of a is one of b's."""
     A, B = solution_keys(a.solutions), solution_keys(b.solutions)
+    # relative: complex solutions far from real ones have entries of size 1e2 and more
     scale = np.maximum(1.0, np.abs(A).max(axis=1))
     d = np.abs(A[:, None, :] - B[None, :, :]).max(axis=2) / scale[:, None]
+    # ill-conditioned solutions (κ ~ 1e7) agree to ~1e-9 only; distinct ones differ by ≫ 1e-6
     return bool(np.all(d.min(axis=1) < 1e-7))
 
 

@@ -18,17 +18,12 @@ from solver_core.payload import InputError
 from solver_core.problems import PROBLEMS, REGISTRY
 from solver_core.solve import solve, solve_canonical
 from solver_core.tolerances import TIGHT_TOL
+from tests.unit.tiers import tiered
 
 # all five kinds, small and large degrees (sample of Theorem 6); the default tier keeps
 # the first two (every kind between them), the slow tier runs all, and every problem
 SAMPLE = ["1PPP+4PPL", "2PPL+2PLP+1LLL+1PLL", "3PPP+1LLL", "3PPP+2PLL", "5LLL+1PLL",
           "11PLL"]
-
-
-def tiered(names, default=2):
-    """pytest params: the first `default` names in the default tier, the rest slow."""
-    return [n if i < default else pytest.param(n, marks=pytest.mark.slow)
-            for i, n in enumerate(names)]
 
 
 def _payload(corr, **options):
