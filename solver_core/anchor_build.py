@@ -1,0 +1,221 @@
+"""Building and verifying anchor sets (solver_core.anchors), after Hruby et al.:
+
+1. candidates: synthetic scenes of the built-for families (solver_core.scenes), each
+   one minimal sample with its true configuration: an anchor costs nothing to make;
+2. connectivity: candidate i covers candidate j when one real path from i reaches j's
+   true configuration. Far pairs almost never connect, so each j is tried from its
+   `neighbours` nearest candidates in feature space, not from all;
+3. selection: a greedy cover picks the candidate covering most uncovered ones until
+   max_anchors or a gain below min_gain;
+4. labels: fresh training scenes are tracked from their nearest anchors; the anchors
+   that reach each are its label, which the selector's neighbours vote with.
+
+Everything is seeded; the stages are saved to a partial file as they finish, so an
+interrupted build resumes where it stopped.
+"""
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import anchors as an
+from .provenance import commit
+from .real_tracker import DEFAULT_REAL, track_pairs
+from .scenes import FAMILIES
+
+
+@dataclass(frozen=True)
+class BuildOptions:
+    seed: int = 2026
+    candidates: int = 1500  # candidate scenes per family
+    neighbours: int = 48  # candidates tried as anchors for each candidate
+    max_anchors: int = 400
+    min_gain: int = 2  # stop the greedy cover when an anchor adds fewer scenes
+    train: int = 4000  # labelled training scenes per family
+    label_anchors: int = 24  # nearest anchors tracked for each training scene
+    tol: float = 1e-6  # "reaches the true configuration": every entry within this
+    threads: int = 2
+
+
+def reach(problem, anchors, targets, pairs, threads=2, options=DEFAULT_REAL, tol=1e-6,
+          progress=None):
+    """Per (anchor, target) pair: whether the anchor's path reaches the target's true
+    configuration. anchors, targets: SceneSamples; pairs: (P, 2) int indices."""
+    x, chart = anchors.start_points()
+    R = an.homotopy_rows(problem)
+    kinds = an.kind_codes(problem)
+    opts = options.vector()
+    out = np.zeros((len(pairs), 14))
+    codes = np.zeros(len(pairs), np.int64)
+    chunks = np.array_split(np.arange(len(pairs)), max(1, len(pairs) // 2000))
+
+    # out[idx] is a copy for fancy indices: track into views of contiguous chunks
+    def run_view(lo_hi):
+        lo, hi = lo_hi
+        track_pairs(R, kinds, targets.data, anchors.data, x, chart,
+                    np.ascontiguousarray(pairs[lo:hi]), opts, out[lo:hi], codes[lo:hi])
+        return hi - lo
+
+    bounds = [(int(c[0]), int(c[-1]) + 1) for c in chunks if len(c)]
+    with ThreadPoolExecutor(max(1, threads)) as pool:
+        for n in pool.map(run_view, bounds):
+            if progress:
+                progress(n)
+    R2, t2, R3, t3 = an.endpoint_cameras(out)
+    truth = tuple(a[pairs[:, 1]] for a in targets.truth_frame)
+    return an.same_configuration(R2, t2, R3, t3, truth, tol) & (codes == 0)
+
+
+def greedy_cover(n_candidates, pairs, hit, max_anchors, min_gain):
+    """Anchors (candidate indices, in order) and the scenes each covers; a candidate
+    always covers itself."""
+    covers = [set([i]) for i in range(n_candidates)]
+    for (i, j), h in zip(pairs, hit):
+        if h:
+            covers[i].add(int(j))
+    covered = np.zeros(n_candidates, bool)
+    chosen, gains = [], []
+    gain = np.array([len(c) for c in covers])
+    while len(chosen) < max_anchors:
+        best = int(np.argmax(gain))
+        if gain[best] < min_gain:
+            break
+        chosen.append(best)
+        gains.append(int(gain[best]))
+        new = [j for j in covers[best] if not covered[j]]
+        covered[new] = True
+        newset = set(new)
+        for i in range(n_candidates):  # lazy: recompute only where the cover overlaps
+            if gain[i] > 0 and covers[i] & newset:
+                gain[i] = sum(1 for j in covers[i] if not covered[j])
+        gain[best] = -1
+    return chosen, gains, covered
+
+
+def _nearest_pairs(tree, features, k, exclude_self):
+    k = min(k + (1 if exclude_self else 0), tree.n)
+    _, idx = tree.query(features, k=k)
+    idx = np.asarray(idx).reshape(len(features), k)
+    rows = []
+    for j in range(len(features)):
+        for i in idx[j]:
+            if exclude_self and i == j:
+                continue
+            rows.append((int(i), j))
+    return np.array(rows, np.int64).reshape(-1, 2)
+
+
+def build_anchor_set(problem, options=BuildOptions(), partial=None, progress=None):
+    """Build the AnchorSet of one problem (module doc). progress(stage, n_done, n_total)
+    is called as paths finish; partial: a path to save/resume the stages."""
+    t0 = time.perf_counter()
+    o = options
+    state = {}
+    if partial is not None and Path(partial).exists():
+        with np.load(partial, allow_pickle=False) as f:
+            state = {k: f[k] for k in f.files}
+        if state.get("options_seed", np.array(-1)).item() != o.seed:
+            state = {}
+
+    def save():
+        if partial is not None:
+            Path(partial).parent.mkdir(parents=True, exist_ok=True)
+            np.savez(partial, options_seed=np.array(o.seed), **state)
+
+    cand = an.scene_samples(problem, FAMILIES, o.candidates, seed=o.seed, start=0)
+    mask = an.feature_mask(cand.data)
+    feats = an.selector_features(cand.data, mask)
+    tree = cKDTree(feats)
+    if "conn_pairs" not in state:
+        pairs = _nearest_pairs(tree, feats, o.neighbours, exclude_self=True)
+        hit = reach(problem, cand, cand, pairs, o.threads, tol=o.tol,
+                    progress=progress and (lambda n: progress("connectivity", n, len(pairs))))
+        state.update(conn_pairs=pairs, conn_hit=hit)
+        save()
+    pairs, hit = state["conn_pairs"], state["conn_hit"]
+    chosen, gains, covered = greedy_cover(len(cand), pairs, hit, o.max_anchors, o.min_gain)
+    anchors = cand.subset(chosen)
+    x, chart = anchors.start_points()
+
+    # labels: fresh training scenes from their nearest anchors
+    train = an.scene_samples(problem, FAMILIES, o.train, seed=o.seed, start=o.candidates)
+    tfeats = an.selector_features(train.data, mask)
+    if "label_pairs" not in state:
+        atree = cKDTree(an.selector_features(anchors.data, mask))
+        lp = _nearest_pairs(atree, tfeats, o.label_anchors, exclude_self=False)
+        lhit = reach(problem, anchors, train, lp, o.threads, tol=o.tol,
+                     progress=progress and (lambda n: progress("labels", n, len(lp))))
+        state.update(label_pairs=lp, label_hit=lhit)
+        save()
+    lp, lhit = state["label_pairs"], state["label_hit"]
+    # the candidates are training scenes too, labelled by the chosen anchors
+    index = {c: a for a, c in enumerate(chosen)}
+    labels_c = [[] for _ in range(len(cand))]
+    for a, c in enumerate(chosen):
+        labels_c[c].append(a)
+    for (i, j), h in zip(pairs, hit):
+        if h and int(i) in index:
+            labels_c[j].append(index[int(i)])
+    labels_t = [[] for _ in range(len(train))]
+    for (a, j), h in zip(lp, lhit):
+        if h:
+            labels_t[j].append(int(a))
+    labels = labels_c + labels_t
+    width = max(1, max(len(lab) for lab in labels))
+    L = -np.ones((len(labels), width), np.int16)
+    for r, lab in enumerate(labels):
+        L[r, :len(lab)] = lab
+    all_feats = np.vstack([feats, tfeats]).astype(np.float32)
+    cover_count = np.bincount(L[L >= 0].astype(np.int64), minlength=len(chosen))
+    meta = {
+        "problem": problem,
+        "build_options": asdict(o),
+        "homotopy_rows": an.HOMOTOPY_ROWS,
+        "tracker_options": asdict(DEFAULT_REAL),
+        "families": list(FAMILIES),
+        "n_anchors": len(chosen),
+        "candidates": len(cand),
+        "connectivity_pairs": int(len(pairs)),
+        "connectivity_rate": float(np.mean(hit)),
+        "candidates_covered": float(np.mean(covered)),
+        "greedy_gains": gains,
+        "train_scenes": int(len(all_feats)),
+        "train_labelled": float(np.mean(L[:, 0] >= 0)),
+        "label_pairs": int(len(lp)),
+        "label_rate": float(np.mean(lhit)),
+        "cover_order": [int(a) for a in np.argsort(-cover_count, kind="stable")],
+        "seconds": round(time.perf_counter() - t0, 1),
+        "code_version": commit(),
+    }
+    aset = an.AnchorSet(problem, anchors.data, x, chart, all_feats, L, mask, meta)
+    return aset
+
+
+def verify_anchor_set(aset, count=200, seed=7, tries=an.DEFAULT_TRIES):
+    """Checks of a stored set: every anchor's start solves its own data (stacked rows
+    ≤ ROW_TOL), and on held-out scenes (never anchors or training scenes: another seed)
+    the success rate per family. Returns a dict with ok."""
+    from .real_tracker import rows_residual, stacked_rows_into
+
+    kinds = an.kind_codes(aset.problem)
+    rows = np.zeros((an.REGISTRY[aset.problem].n_rows, 27))
+    worst = 0.0
+    for i in range(aset.n_anchors):
+        stacked_rows_into(kinds, aset.data[i], rows)
+        worst = max(worst, rows_residual(rows, aset.x[i], np.zeros(27), np.zeros((3, 3)),
+                                         np.zeros((3, 3))))
+    per_family = {}
+    for fam in FAMILIES:
+        S = an.scene_samples(aset.problem, (fam,), count, seed=seed + 1_000_003)
+        sol = an.solve_normalised(aset, S.data, S.Q, S.perm, tries=tries)
+        hitm = sol.ok & an.same_configuration(sol.R2, sol.t2, sol.R3, sol.t3, S.truth, 1e-6)
+        per_family[fam] = {"samples": count, "success": float(np.mean(hitm)),
+                           "returned": float(np.mean(sol.ok)),
+                           "other_solution": int(np.sum(sol.ok & ~hitm))}
+    ok = worst <= an.ROW_TOL and all(v["success"] > 0 for v in per_family.values())
+    return {"problem": aset.problem, "ok": bool(ok), "anchors": aset.n_anchors,
+            "anchor_start_residual": worst, "held_out": per_family, "version": aset.version}

@@ -1,0 +1,635 @@
+"""Anchor solvers: the one real configuration a RANSAC sample needs, by tracking one real
+path from a learned anchor (Hruby, Duff, Leykin, Pajdla, CVPR 2022; DESIGN §7's data
+homotopy without γ, in real arithmetic: solver_core.real_tracker).
+
+A minimal sample is point tracks (a point in each view) and line tracks (a line in each
+view), turned into a problem's correspondences by a fixed rule (LAYOUTS). Before
+anything else the sample is normalised: each view v is rotated by Q_v (a rotation of a
+calibrated camera about its centre changes no geometry) so that its first feature's
+direction p sits on the optical axis and the second feature's direction d lies in the
+half-plane y = 0, x > 0. Similar geometry then gives similar numbers, which is what
+lets a few hundred anchors cover a scene distribution. A configuration (R2, t2, R3, t3)
+of the original data is (Q2 R2 Q1ᵀ, Q2 t2, Q3 R3 Q1ᵀ, Q3 t3) of the normalised data.
+
+The features of a sample (what the selector compares) are its normalised data without
+the entries the normalisation fixed. An AnchorSet holds the anchors (normalised data,
+real solution, patches) and the selector's labelled training scenes: for each, its
+features and the anchors whose path reaches its true configuration. The selector
+ranks anchors by votes of the nearest training scenes (scipy's cKDTree).
+
+Building (connectivity, greedy cover, labels) is solver_core.anchor_build.
+"""
+
+import json
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+from scipy.spatial import cKDTree
+
+from .geometry import quaternion_to_rotation, rotation_to_quaternion
+from .problems import REGISTRY
+from .provenance import content_version
+from .real_tracker import (
+    DEFAULT_REAL,
+    KIND_CODES,
+    N_SAMPLE_INFO,
+    chart_of,
+    solve_samples,
+)
+
+ANCHOR_DIR = Path(__file__).parent / "data" / "anchors"
+FORMAT_VERSION = 1
+# relative residual of the stacked (unrandomised) rows an endpoint must reach: true
+# solutions polish to ~1e-15, a path that ended on a solution of the randomised system
+# only (w1 > 0 adds such solutions) sits at ~1e-3 or above
+ROW_TOL = 1e-10
+DEFAULT_TRIES = 3  # anchors tried per sample before giving up
+NEIGHBOURS = 16  # training scenes that vote for anchors
+
+
+@dataclass(frozen=True)
+class Layout:
+    """How point and line tracks become a problem's correspondences (canonical order).
+
+    points_as: the kind of each point track (PPP, or PPL: the third view's point
+    (u, v) is replaced by the line x = u through it in the normalised third view, whose
+    normal (1, 0, −u) moves linearly with the data, so the straight line between two
+    samples' data does not sweep the line's direction around).
+    lines_as: the kind of each line track (LLL, or PLL: the first view's line gives its
+    point nearest the optical axis of the normalised first view).
+    """
+
+    problem: str
+    points_as: tuple
+    lines_as: tuple
+
+    @property
+    def n_points(self):
+        return len(self.points_as)
+
+    @property
+    def n_lines(self):
+        return len(self.lines_as)
+
+    @property
+    def kinds(self):
+        return tuple(self.points_as) + tuple(self.lines_as)
+
+
+LAYOUTS = {
+    "3PPP+1PPL": Layout("3PPP+1PPL", ("PPP",) * 3 + ("PPL",), ()),
+    "1PPP+4PPL": Layout("1PPP+4PPL", ("PPP",) + ("PPL",) * 4, ()),
+    "3PPP+1LLL": Layout("3PPP+1LLL", ("PPP",) * 3, ("LLL",)),
+    "1PPP+4LLL": Layout("1PPP+4LLL", ("PPP",), ("LLL",) * 4),
+    "5LLL+1PLL": Layout("5LLL+1PLL", (), ("LLL",) * 5 + ("PLL",)),
+}
+ANCHOR_PROBLEMS = tuple(LAYOUTS)
+
+for _lay in LAYOUTS.values():  # the canonical order the problem's rows expect
+    assert REGISTRY[_lay.problem].kinds == _lay.kinds, _lay
+
+
+def _unit(v):
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _foot(l, p):
+    """Direction of the point of line l (unit normal) nearest the direction p."""
+    return _unit(p - np.sum(p * l, axis=-1, keepdims=True) * l)
+
+
+def _rotation_to_axis(c):
+    """The smallest rotations (..., 3, 3) taking unit directions c (..., 3) to e_z."""
+    z = np.array([0.0, 0.0, 1.0])
+    k = np.cross(c, z)
+    sn = np.linalg.norm(k, axis=-1)
+    cs = c[..., 2]
+    K = np.zeros(c.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    K = K - np.swapaxes(K, -1, -2)
+    f = np.where(sn > 1e-15, (1 - cs) / np.where(sn > 1e-15, sn * sn, 1.0), 0.5)
+    return np.eye(3) + K + f[..., None, None] * (K @ K)
+
+
+def _rotation_about_z(theta):
+    c, s = np.cos(theta), np.sin(theta)
+    R = np.zeros(theta.shape + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1] = c, -s, s, c
+    R[..., 2, 2] = 1.0
+    return R
+
+
+def normalise(layout, points, lines, reorder=True):
+    """Minimal samples of tracks → (data, Q, perm), the canonical form of module doc:
+
+    - each view is rotated so that the centroid of its features (points; a line by its
+      point nearest the axis) is on the optical axis;
+    - the feature farthest from its view's centroid (over all views), f*, is rotated
+      onto the +x axis in every view;
+    - with reorder, the views are ordered: the view where f* is farthest becomes the
+      third, of the other two the one where it is farther the second (every view of a
+      track sample holds the same kinds of feature, so any order is the same problem),
+      and the other features of f*'s kind are ordered by their angle about the axis in
+      the third view; f* takes the layout's distinguished place (the PPL point of
+      3PPP+1PPL, the PPP point of 1PPP+4PPL, the PLL line of 5LLL+1PLL, last
+      otherwise).
+
+    points: (S, n_points, 3, 3) homogeneous calibrated points per (original) view;
+    lines: (S, n_lines, 3, 3) line normals. Returns data (S, n_corr, 3, 3) unit vectors
+    in canonical view order, Q (S, 3, 3, 3) the rotation of each canonical view and
+    perm (S, 3): canonical view k is the user's view perm[:, k].
+    """
+    S = points.shape[0] if layout.n_points else lines.shape[0]
+    pts = _unit(np.asarray(points, float).reshape(S, layout.n_points, 3, 3))
+    lns = _unit(np.asarray(lines, float).reshape(S, layout.n_lines, 3, 3))
+    e_z = np.array([0.0, 0.0, 1.0])
+    # orientation features: the points if there are two, else points and lines (a
+    # line placed by its point nearest the optical axis)
+    is_line = np.array([False] * layout.n_points
+                       + [True] * (layout.n_lines if layout.n_points < 2 else 0))
+
+    def placed(Qv):
+        P = np.einsum("svij,snvj->snvi", Qv, pts)
+        if layout.n_points >= 2:
+            return P
+        return np.concatenate([P, _foot(np.einsum("svij,snvj->snvi", Qv, lns), e_z)], 1)
+
+    eye = np.broadcast_to(np.eye(3), (S, 3, 3, 3))
+    c = _unit(placed(eye).sum(axis=1))  # (S, 3 views, 3)
+    Q1 = _rotation_to_axis(c)
+    P1 = placed(Q1)
+    P1 = P1 * np.where(P1[..., 2:3] < 0, -1.0, 1.0)
+    radius = np.hypot(P1[..., 0], P1[..., 1]) / P1[..., 2]  # (S, n, 3)
+    flat = radius.reshape(S, -1).argmax(axis=1)
+    f_star, v_star = np.divmod(flat, 3)
+    ar = np.arange(S)
+    theta = np.arctan2(P1[ar, f_star, :, 1], P1[ar, f_star, :, 0])  # (S, 3)
+    Q = _rotation_about_z(-theta) @ Q1
+    if reorder:
+        perm = np.empty((S, 3), np.int64)
+        perm[:, 2] = v_star
+        others = np.array([[1, 2], [0, 2], [0, 1]])[v_star]
+        r_o = radius[ar[:, None], f_star[:, None], others]
+        first_is_b = r_o[:, 0] >= r_o[:, 1]
+        perm[:, 1] = np.where(first_is_b, others[:, 0], others[:, 1])
+        perm[:, 0] = np.where(first_is_b, others[:, 1], others[:, 0])
+    else:
+        perm = np.tile(np.arange(3), (S, 1))
+    Q = np.take_along_axis(Q, perm[:, :, None, None], axis=1)
+    pts = np.take_along_axis(pts, perm[:, None, :, None], axis=2)
+    lns = np.take_along_axis(lns, perm[:, None, :, None], axis=2)
+    pts = np.einsum("svij,snvj->snvi", Q, pts)
+    lns = np.einsum("svij,snvj->snvi", Q, lns)
+    if reorder:
+        order = _feature_order(layout, pts, lns, f_star, is_line)
+        pts = np.take_along_axis(pts, order[0][:, :, None, None], axis=1)
+        lns = np.take_along_axis(lns, order[1][:, :, None, None], axis=1)
+    data = np.empty((S, len(layout.kinds), 3, 3))
+    for c, kind in enumerate(layout.points_as):
+        data[:, c] = pts[:, c]
+        if kind == "PPL":  # the line through the third view's point along y
+            x = pts[:, c, 2]
+            u = x[:, 0] / x[:, 2]
+            data[:, c, 2] = _unit(np.stack([np.ones_like(u), 0 * u, -u], axis=-1))
+    for c, kind in enumerate(layout.lines_as):
+        data[:, layout.n_points + c] = lns[:, c]
+        if kind == "PLL":  # the first view's line → its point nearest the axis
+            data[:, layout.n_points + c, 0] = _foot(lns[:, c, 0], e_z)
+    return _orient(data, layout.kinds), Q, perm
+
+
+# where the distinguished feature f* goes among its kind's tracks
+_STAR_FIRST = {"1PPP+4PPL"}
+
+
+def _feature_order(layout, pts, lns, f_star, is_line):
+    """(point order (S, n_points), line order (S, n_lines)): the tracks of f*'s kind
+    by angle about the axis in the third view, f* first or last (normalise)."""
+    S = pts.shape[0]
+    ar = np.arange(S)
+    orders = []
+    for group, n, offset, group_is_line in ((pts, layout.n_points, 0, False),
+                                            (lns, layout.n_lines, layout.n_points, True)):
+        if n == 0:
+            orders.append(np.zeros((S, 0), np.int64))
+            continue
+        d3 = _foot(group[:, :, 2], np.array([0.0, 0, 1])) if group_is_line else group[:, :, 2]
+        ang = np.mod(np.arctan2(d3[..., 1], d3[..., 0]), 2 * np.pi)
+        local = f_star - offset
+        mine = (local >= 0) & (local < n) & (is_line[np.clip(f_star, 0, len(is_line) - 1)]
+                                            == group_is_line)
+        key = ang.copy()
+        star = np.where(mine, local, -1)
+        big = -1.0 if layout.problem in _STAR_FIRST else 10.0
+        key[ar[mine], star[mine]] = big
+        orders.append(np.argsort(key, axis=1))
+    return orders
+
+
+def _orient(data, kinds):
+    """Canonical signs: points with z > 0, lines with z ≥ 0 (the selector's features
+    must not see an arbitrary sign; the tracker aligns signs per anchor anyway)."""
+    for c in range(len(kinds)):
+        for v in range(3):
+            sign = np.where(data[:, c, v, 2] < 0, -1.0, 1.0)
+            data[:, c, v] *= sign[:, None]
+    return data
+
+
+def feature_mask(data):
+    """Entries of the flat normalised data (S, n_corr, 3, 3) that vary: the selector's
+    features drop those the normalisation fixed (constant ones only dilute distances)."""
+    flat = data.reshape(data.shape[0], -1)
+    return np.ptp(flat, axis=0) > 1e-9
+
+
+def _cameras(R2, t2, R3, t3):
+    """(S, 3, 3, 4) cameras [I|0], [R2|t2], [R3|t3]."""
+    S = R2.shape[0]
+    P = np.zeros((S, 3, 3, 4))
+    P[:, 0, :, :3] = np.eye(3)
+    P[:, 1, :, :3], P[:, 1, :, 3] = R2, t2
+    P[:, 2, :, :3], P[:, 2, :, 3] = R3, t3
+    return P
+
+
+def _normal_form(P, ref):
+    """Cameras P (S, 3, 3, 4) moved so that view ref (S,) is [I|0] (a rigid motion of
+    space), as (R, t) of all views with |t| = 1 over the two others."""
+    S = P.shape[0]
+    ar = np.arange(S)
+    Rr, tr = P[ar, ref, :, :3], P[ar, ref, :, 3]
+    H = np.zeros((S, 4, 4))
+    H[:, :3, :3] = np.swapaxes(Rr, 1, 2)
+    H[:, :3, 3] = -np.einsum("sji,sj->si", Rr, tr)
+    H[:, 3, 3] = 1.0
+    P = np.einsum("svij,sjk->svik", P, H)
+    return P
+
+
+def _unit_t(P):
+    t = P[:, :, :, 3]
+    n = np.linalg.norm(t.reshape(len(P), -1), axis=1)
+    P = P.copy()
+    P[:, :, :, 3] /= n[:, None, None]
+    return P
+
+
+def solution_in_frame(Q, perm, R2, t2, R3, t3):
+    """Configurations of the user's data (S samples, user's A = [I|0]) → the canonical
+    frames' (canonical view order, rotations Q), with |(t2, t3)| = 1."""
+    P = _cameras(R2, t2, R3, t3)
+    P = np.take_along_axis(P, perm[:, :, None, None], axis=1)
+    P = _normal_form(P, np.zeros(len(P), np.int64))
+    Q0 = np.zeros((len(P), 4, 4))
+    Q0[:, :3, :3] = np.swapaxes(Q[:, 0], 1, 2)
+    Q0[:, 3, 3] = 1.0
+    P = _unit_t(np.einsum("svij,svjk,skl->svil", Q, P, Q0))
+    return P[:, 1, :, :3], P[:, 1, :, 3], P[:, 2, :, :3], P[:, 2, :, 3]
+
+
+def solution_from_frame(Q, perm, R2n, t2n, R3n, t3n):
+    """The inverse of solution_in_frame: canonical-frame configurations → the user's
+    views (user's A = [I|0], |(t2, t3)| = 1)."""
+    P = _cameras(R2n, t2n, R3n, t3n)
+    Q0 = np.zeros((len(P), 4, 4))
+    Q0[:, :3, :3] = Q[:, 0]
+    Q0[:, 3, 3] = 1.0
+    P = np.einsum("svji,svjk,skl->svil", Q, P, Q0)
+    inv = np.argsort(perm, axis=1)
+    P = np.take_along_axis(P, inv[:, :, None, None], axis=1)
+    P = _unit_t(_normal_form(P, np.zeros(len(P), np.int64)))
+    return P[:, 1, :, :3], P[:, 1, :, 3], P[:, 2, :, :3], P[:, 2, :, 3]
+
+
+def start_point(R2, t2, R3, t3):
+    """The real start x = (q2, q3, t2, t3), |q| = 1, |t| = 1, and its chart."""
+    q2 = rotation_to_quaternion(R2)
+    q3 = rotation_to_quaternion(R3)
+    t = np.concatenate([t2, t3])
+    x = np.concatenate([q2, q3, t / np.linalg.norm(t)])
+    return x, chart_of(x)
+
+
+def endpoint_cameras(x):
+    """(R2, t2, R3, t3) of real endpoints x (S, 14) (normal form, |t| = 1)."""
+    q2, q3 = x[:, 0:4], x[:, 4:8]
+    n2 = np.sum(q2 * q2, axis=1)
+    n3 = np.sum(q3 * q3, axis=1)
+    R2 = quaternion_to_rotation(q2) / n2[:, None, None]
+    R3 = quaternion_to_rotation(q3) / n3[:, None, None]
+    t = np.concatenate([x[:, 8:11] / n2[:, None], x[:, 11:14] / n3[:, None]], axis=1)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    return R2, t[:, :3], R3, t[:, 3:]
+
+
+# The rows the real homotopy tracks: "randomised" (11 fixed real combinations, a square
+# system) or "stacked" (every row, Gauss–Newton: no solutions of the randomised system
+# that are not genuine, so none can cross the genuine path; measured ~2.3× the cost
+# per path for a few points more connectivity on 3PPP+1PPL).
+HOMOTOPY_ROWS = "randomised"
+
+
+def homotopy_rows(problem_name, rows=None):
+    """The (m, k) matrix applied to the k stacked rows in the anchor homotopies."""
+    if (rows or HOMOTOPY_ROWS) == "stacked":
+        return np.eye(REGISTRY[problem_name].n_rows)
+    return real_randomizer(problem_name)
+
+
+def kind_codes(problem_name):
+    return np.array([KIND_CODES[k] for k in LAYOUTS[problem_name].kinds], np.int64)
+
+
+def selector_features(data, mask):
+    """The selector's feature vectors of normalised data (the entries in mask)."""
+    return np.ascontiguousarray(data.reshape(data.shape[0], -1)[:, mask], np.float64)
+
+
+def real_randomizer(problem_name):
+    """The fixed real 11 × k randomiser of a problem's anchor homotopies (seeded by the
+    name, as the complex one)."""
+    import zlib
+
+    p = REGISTRY[problem_name]
+    rng = np.random.default_rng(zlib.crc32(("trifocal-real-randomizer:" + problem_name)
+                                           .encode()))
+    return rng.standard_normal((11, p.n_rows)) / np.sqrt(p.n_rows)
+
+
+# ----------------------------------------------------------------------------------
+# anchor sets
+
+
+@dataclass
+class AnchorSet:
+    """Anchors of one problem and the selector's labelled training scenes."""
+
+    problem: str
+    data: np.ndarray  # (A, n_corr, 3, 3) normalised anchor data
+    x: np.ndarray  # (A, 14) real solutions on their charts
+    chart: np.ndarray  # (A, 3, 11) chart arrays (real_tracker.chart_of)
+    train_features: np.ndarray  # (T, f) float32
+    train_labels: np.ndarray  # (T, L) int16: anchors reaching each scene, -1 padded
+    feature_mask: np.ndarray  # (n_corr·9,) bool: entries of the flat data kept
+    meta: dict
+    _tree: object = None
+
+    @property
+    def layout(self):
+        return LAYOUTS[self.problem]
+
+    @property
+    def kinds(self):
+        return kind_codes(self.problem)
+
+    @property
+    def n_anchors(self):
+        return len(self.x)
+
+    @property
+    def version(self):
+        return content_version(FORMAT_VERSION, (self.data, self.x, self.train_features,
+                                                self.train_labels))
+
+    def feature_vectors(self, data):
+        return selector_features(data, self.feature_mask)
+
+    @property
+    def tree(self):
+        if self._tree is None:
+            self._tree = cKDTree(self.train_features.astype(np.float64))
+        return self._tree
+
+    def ranked_anchors(self, data, tries=DEFAULT_TRIES, neighbours=NEIGHBOURS):
+        """(S, tries) anchors to try per sample (−1 pads), best first: votes of the
+        nearest training scenes, each neighbour's vote weighted by 1/(1 + rank)."""
+        f = self.feature_vectors(data)
+        nn = min(neighbours, len(self.train_features))
+        _, idx = self.tree.query(f, k=nn)
+        idx = np.asarray(idx).reshape(len(f), nn)
+        fallback = np.asarray(self.meta.get("cover_order", range(self.n_anchors)), np.int64)
+        return _vote(idx, self.train_labels.astype(np.int64), self.n_anchors, tries,
+                     fallback)
+
+    def save(self, directory=ANCHOR_DIR):
+        path = Path(directory) / f"{self.problem}.npz"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, data=self.data, x=self.x, chart=self.chart,
+                            train_features=self.train_features.astype(np.float32),
+                            train_labels=self.train_labels.astype(np.int16),
+                            feature_mask=self.feature_mask,
+                            meta=json.dumps({"format_version": FORMAT_VERSION, **self.meta}))
+        return path
+
+
+@njit(cache=True)
+def _vote(idx, labels, n_anchors, tries, fallback):
+    S, nn = idx.shape
+    out = -np.ones((S, tries), np.int64)
+    score = np.zeros(n_anchors)
+    for s in range(S):
+        score[:] = 0.0
+        for r in range(nn):
+            w = 1.0 / (1.0 + r)
+            row = labels[idx[s, r]]
+            for j in range(row.shape[0]):
+                a = row[j]
+                if a < 0:
+                    break
+                score[a] += w
+        for t in range(tries):
+            best = -1
+            bs = 0.0
+            for a in range(n_anchors):
+                if score[a] > bs:
+                    bs = score[a]
+                    best = a
+            if best < 0:  # no neighbour votes left: the anchors covering most scenes
+                for a in fallback:
+                    used = False
+                    for u in range(t):
+                        if out[s, u] == a:
+                            used = True
+                    if not used:
+                        best = a
+                        break
+            if best < 0:
+                break
+            out[s, t] = best
+            score[best] = -1.0
+    return out
+
+
+def anchor_path(problem, directory=ANCHOR_DIR):
+    return Path(directory) / f"{problem}.npz"
+
+
+def load_anchor_set(problem, directory=ANCHOR_DIR):
+    """The stored AnchorSet of a problem, or None if not built."""
+    path = anchor_path(problem, directory)
+    if not path.exists():
+        return None
+    return _load_cached(str(path.resolve()), path.stat().st_mtime_ns)
+
+
+@lru_cache(maxsize=None)
+def _load_cached(path_str, mtime):
+    with np.load(path_str) as f:
+        meta = json.loads(str(f["meta"]))
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"{path_str}: anchor format {meta.get('format_version')}")
+        return AnchorSet(meta["problem"], f["data"], f["x"], f["chart"],
+                         f["train_features"], f["train_labels"], f["feature_mask"], meta)
+
+
+def available_anchor_sets(directory=ANCHOR_DIR):
+    return [p for p in ANCHOR_PROBLEMS if anchor_path(p, directory).exists()]
+
+
+# ----------------------------------------------------------------------------------
+# solving samples
+
+
+@dataclass
+class SampleSolutions:
+    """What solve_normalised returns per sample: the configuration (normalised frames
+    and original frames), the anchor that reached it, and what was tried."""
+
+    ok: np.ndarray  # (S,) bool
+    x: np.ndarray  # (S, 14) endpoint in the normalised frames
+    R2: np.ndarray
+    t2: np.ndarray
+    R3: np.ndarray
+    t3: np.ndarray
+    info: np.ndarray  # (S, N_SAMPLE_INFO) as real_tracker.solve_samples
+
+    @property
+    def tries(self):
+        return self.info[:, 0].astype(int)
+
+
+def solve_normalised(aset, data, Q, perm, tries=DEFAULT_TRIES, options=DEFAULT_REAL,
+                     order=None):
+    """Solve normalised samples data (S, n_corr, 3, 3) with frames Q (S, 3, 3, 3) and
+    view orders perm (S, 3) (normalise): the first anchor path per sample whose endpoint
+    passes the checks, mapped back to the user's views."""
+    if order is None:
+        order = aset.ranked_anchors(data, tries)
+    S = data.shape[0]
+    out_x = np.zeros((S, 14))
+    info = np.zeros((S, N_SAMPLE_INFO))
+    solve_samples(homotopy_rows(aset.problem, aset.meta.get("homotopy_rows")), aset.kinds,
+                  np.ascontiguousarray(data), aset.data, aset.x, aset.chart,
+                  np.ascontiguousarray(order, np.int64), options.vector(), ROW_TOL, out_x,
+                  info)
+    ok = info[:, 1] >= 0
+    cams = endpoint_cameras(np.where(ok[:, None], out_x, _IDENTITY_X))
+    R2, t2, R3, t3 = solution_from_frame(Q, perm, *cams)
+    return SampleSolutions(ok, out_x, R2, t2, R3, t3, info)
+
+
+# the endpoint of samples without a solution (R = I, t = e_x): never reported as one
+_IDENTITY_X = np.array([1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0, 0, 0, 0.0])
+_IDENTITY_X[8] = 1.0
+
+
+# ----------------------------------------------------------------------------------
+# samples of synthetic scenes (builder, benchmark, tests)
+
+
+@dataclass
+class SceneSamples:
+    """Minimal samples of synthetic scenes, normalised, with their true configurations
+    (original frames: R2, t2, R3, t3 with |(t2, t3)| = 1)."""
+
+    problem: str
+    families: np.ndarray  # (S,) family name of each sample
+    data: np.ndarray  # (S, n_corr, 3, 3) normalised
+    Q: np.ndarray  # (S, 3, 3, 3)
+    perm: np.ndarray  # (S, 3) user's view of each canonical view
+    truth: tuple  # (R2, t2, R3, t3) arrays, original frames
+    truth_frame: tuple  # ... in the normalised frames
+    seed: int
+
+    def __len__(self):
+        return len(self.families)
+
+    def start_points(self):
+        """(x (S, 14), chart (S, 3, 11)) of the true solutions: anchor candidates."""
+        xs, charts = zip(*(start_point(*(a[i] for a in self.truth_frame))
+                           for i in range(len(self))))
+        return np.array(xs), np.array(charts)
+
+    def subset(self, idx):
+        idx = np.asarray(idx)
+        return SceneSamples(self.problem, self.families[idx], self.data[idx], self.Q[idx],
+                            self.perm[idx], tuple(a[idx] for a in self.truth),
+                            tuple(a[idx] for a in self.truth_frame), self.seed)
+
+
+def scene_samples(problem, families, count, seed, start=0, noise_px=0.0):
+    """count samples per family: scene i of family f is scenes.scene_rng(seed, f, i)'s
+    (one minimal sample of tracks per scene, pixel noise of std noise_px)."""
+    from . import scenes
+
+    lay = LAYOUTS[problem]
+    fam, pts, lns, truth = [], [], [], []
+    for f in families:
+        for i in range(start, start + count):
+            rng = scenes.scene_rng(seed, f, i)
+            sc = scenes.sample_scene(f, rng)
+            P = np.zeros((lay.n_points, 3, 3))
+            L = np.zeros((lay.n_lines, 3, 3))
+            if lay.n_points:
+                px = sc.project_points(sc.sample_points(lay.n_points, rng), rng, noise_px)
+                for v in range(3):
+                    P[:, v] = sc.calibrate_points(px[:, v], v)
+            if lay.n_lines:
+                seg = sc.project_segments(sc.sample_segments(lay.n_lines, rng), rng,
+                                          noise_px)
+                for v in range(3):
+                    L[:, v] = sc.calibrate_lines(seg[:, v], v)
+            fam.append(f)
+            pts.append(P)
+            lns.append(L)
+            truth.append(sc.normalised)
+    data, Q, perm = normalise(lay, np.array(pts), np.array(lns))
+    truth = tuple(np.array(a) for a in zip(*truth))
+    frame = solution_in_frame(Q, perm, *truth)
+    return SceneSamples(problem, np.array(fam), data, Q, perm, truth, frame, seed)
+
+
+def same_configuration(R2, t2, R3, t3, truth, tol):
+    """Per sample: the configuration equals truth (R2, t2, R3, t3; t up to sign) with
+    every entry within tol (noiseless) — the benchmark's and the builder's test."""
+    tR2, tt2, tR3, tt3 = truth
+    dR = np.maximum(np.abs(R2 - tR2).max(axis=(1, 2)), np.abs(R3 - tR3).max(axis=(1, 2)))
+    t = np.concatenate([t2, t3], axis=1)
+    tt = np.concatenate([tt2, tt3], axis=1)
+    dt = np.minimum(np.abs(t - tt).max(axis=1), np.abs(t + tt).max(axis=1))
+    return np.maximum(dR, dt) <= tol
+
+
+def rotation_errors_deg(R2, t2, R3, t3, truth):
+    """Per sample: the largest of the two rotation errors and the two translation
+    direction errors (t up to one common sign), in degrees (the noisy test: ≤ 1°)."""
+    tR2, tt2, tR3, tt3 = truth
+
+    def rot(Ra, Rb):
+        c = (np.einsum("sij,sij->s", Ra, Rb) - 1) / 2
+        return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+    def ang(a, b, sign):
+        a = a / np.linalg.norm(a, axis=1, keepdims=True)
+        b = b / np.linalg.norm(b, axis=1, keepdims=True)
+        return np.degrees(np.arccos(np.clip(sign * np.sum(a * b, axis=1), -1, 1)))
+
+    t = np.concatenate([t2, t3], axis=1)
+    tt = np.concatenate([tt2, tt3], axis=1)
+    sign = np.where(np.sum(t * tt, axis=1) < 0, -1.0, 1.0)
+    return np.max([rot(R2, tR2), rot(R3, tR3), ang(t2, tt2, sign), ang(t3, tt3, sign)],
+                  axis=0)
