@@ -11,7 +11,15 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from solver_core.payload import MAX_CORRESPONDENCES, METHODS, InputError, parse_payload
+from solver_core.payload import (
+    ANCHOR_PROBLEMS,
+    DEFAULT_ANCHOR_TRIES,
+    MAX_ANCHOR_TRIES,
+    MAX_CORRESPONDENCES,
+    METHODS,
+    InputError,
+    parse_payload,
+)
 from solver_core.problems import ALL_KINDS, AUTO_OPTIMAL_MAX_DEGREE
 from solver_core.settings import Settings
 
@@ -45,7 +53,10 @@ class SolveOptions(BaseModel):
         default=None,
         description=f"auto (default): optimal when the problem's start system is stored and "
                     f"its degree is ≤ {AUTO_OPTIMAL_MAX_DEGREE} (faster there), else witness; "
-                    "GET /v1/problems lists the choice per problem")
+                    "GET /v1/problems lists the choice per problem. anchor: a few real paths "
+                    "from learned anchors (RANSAC speed), only for "
+                    f"{', '.join(ANCHOR_PROBLEMS)}; a partial answer by design (result "
+                    "status `partial`, or `no_solution` when no path reached one)")
     seed: Annotated[int, Field(ge=0, lt=2**63)] | None = Field(
         default=None, description="default: derived from the data (deterministic)")
     real_only: bool | None = Field(default=None, description="omit complex solutions")
@@ -56,6 +67,10 @@ class SolveOptions(BaseModel):
         description=f"solver time limit in seconds; default "
                     f"{_default('time_limit_s'):g} (TRIFOCAL_TIME_LIMIT_S), at most "
                     f"{_default('max_time_limit_s'):g} (TRIFOCAL_MAX_TIME_LIMIT_S)")
+    anchor_tries: Annotated[int, Field(ge=1, le=MAX_ANCHOR_TRIES)] | None = Field(
+        default=None,
+        description=f"anchors tried by the anchor method (default {DEFAULT_ANCHOR_TRIES}); "
+                    "the other methods ignore it")
 
 
 class SolveRequest(BaseModel):

@@ -65,7 +65,8 @@ def _solve(args):
     if args.real_only:
         out["solutions"] = [s for s in out["solutions"] if s["real"]]
     print(json.dumps(out, indent=None if args.compact else 1))
-    return 0 if out["status"] == "complete" else 1
+    # "partial" is the anchor method's answer by design (its reached real solutions)
+    return 0 if out["status"] in ("complete", "partial") else 1
 
 
 def _degrees(args):
@@ -135,7 +136,79 @@ def _starts_verify(args):
     return 0 if ok and names else 1
 
 
+def _anchors_build(args):
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from . import anchors
+    from .anchor_build import BuildOptions, build_anchor_set
+
+    out = Path(args.out) if args.out else anchors.ANCHOR_DIR
+    given = {k: getattr(args, k) for k in ("seed", "candidates", "train", "threads")
+             if getattr(args, k) is not None}
+    options = BuildOptions(**given)
+    for name in args.problem or anchors.ANCHOR_PROBLEMS:
+        path = anchors.anchor_path(name, out)
+        if path.exists() and not args.force:  # resumable: built ones are skipped
+            print(json.dumps({"problem": name, "skipped": "already built (--force rebuilds)",
+                              "path": str(path)}), flush=True)
+            continue
+        partial = out / f"{name}.partial.npz"  # an interrupted build resumes from it
+        bars = {}  # one bar per stage (connectivity, labels); progress gives increments
+
+        def progress(stage, n, total, bars=bars, name=name):
+            if stage not in bars:
+                for old in bars.values():
+                    old.close()
+                bars[stage] = tqdm(desc=f"{name} {stage}", total=total, unit=" paths",
+                                   file=sys.stderr, disable=args.quiet)
+            bars[stage].update(n)
+
+        t0 = time.perf_counter()
+        try:
+            aset = build_anchor_set(name, options, partial=partial, progress=progress)
+        finally:
+            for bar in bars.values():
+                bar.close()
+        saved = aset.save(out)
+        partial.unlink(missing_ok=True)
+        m = aset.meta
+        print(json.dumps({"problem": name, "anchors": aset.n_anchors,
+                          "connectivity_rate": round(m["connectivity_rate"], 4),
+                          "candidates_covered": round(m["candidates_covered"], 4),
+                          "train_labelled": round(m["train_labelled"], 4),
+                          "seconds": round(time.perf_counter() - t0, 1),
+                          "anchor_set": aset.version, "path": str(saved)}), flush=True)
+    return 0
+
+
+def _anchors_verify(args):
+    from .anchor_build import verify_anchor_set
+    from .anchors import ANCHOR_DIR, available_anchor_sets, load_anchor_set
+
+    directory = args.dir or ANCHOR_DIR
+    names = args.problem or available_anchor_sets(directory)
+    ok = True
+    for name in names:
+        aset = load_anchor_set(name, directory)
+        out = {"problem": name, "ok": False, "error": "not built"} if aset is None else \
+            verify_anchor_set(aset)
+        ok &= out["ok"]
+        if args.json:
+            print(json.dumps(out), flush=True)
+        else:
+            for k, v in out.items():
+                print(f"{k:>22}: {v}")
+            print(flush=True)
+    if not names:
+        print(f"no anchor sets in {directory}", file=sys.stderr)
+    return 0 if ok and names else 1
+
+
 def build_parser():
+    from .payload import ANCHOR_PROBLEMS, METHODS
+
     p = argparse.ArgumentParser(prog="trifocal", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("serve", add_help=False,
@@ -157,7 +230,8 @@ def build_parser():
 
     s = sub.add_parser("solve", help="solve one payload (JSON file) and print the result")
     s.add_argument("file")
-    s.add_argument("--method", choices=("auto", "optimal", "witness"), default=None)
+    s.add_argument("--method", choices=METHODS, default=None,
+                   help="overrides options.method (anchor: a few real paths, partial answer)")
     s.add_argument("--seed", type=int, default=None, help="overrides options.seed")
     s.add_argument("--real-only", action="store_true", help="print real solutions only")
     s.add_argument("--compact", action="store_true", help="one-line JSON")
@@ -178,6 +252,28 @@ def build_parser():
     sv.add_argument("--dir", default=None)
     sv.add_argument("--threads", type=int, default=None)
     sv.set_defaults(func=_starts_verify)
+
+    an = sub.add_parser("anchors", help="anchor sets of the anchor method (RANSAC speed)")
+    ansub = an.add_subparsers(dest="action", required=True)
+    ab = ansub.add_parser("build", help="build anchor sets (resumable: skips built ones, an "
+                                        "interrupted build resumes from its partial file)")
+    ab.add_argument("--problem", nargs="*", default=None, choices=ANCHOR_PROBLEMS,
+                    help="names (default: all five)")
+    ab.add_argument("--seed", type=int, default=None, help="default: BuildOptions' (2026)")
+    ab.add_argument("--candidates", type=int, default=None,
+                    help="candidate scenes per family (default: BuildOptions')")
+    ab.add_argument("--train", type=int, default=None,
+                    help="training scenes per family (default: BuildOptions')")
+    ab.add_argument("--out", default=None, help="directory (default: the packaged one)")
+    ab.add_argument("--force", action="store_true", help="rebuild existing ones")
+    ab.add_argument("--threads", type=int, default=None)
+    ab.add_argument("--quiet", action="store_true", help="no progress bar")
+    ab.set_defaults(func=_anchors_build)
+    av = ansub.add_parser("verify", help="anchor residuals and held-out success per family")
+    av.add_argument("--problem", nargs="*", default=None, choices=ANCHOR_PROBLEMS)
+    av.add_argument("--dir", default=None, help="directory (default: the packaged one)")
+    av.add_argument("--json", action="store_true", help="one JSON line per problem")
+    av.set_defaults(func=_anchors_verify)
 
     d = sub.add_parser("degrees", help="reproduce Theorem 6 on random complex instances")
     d.add_argument("--instances", type=int, default=2)

@@ -2,7 +2,8 @@
 
 Input: {"correspondences": [{"type": "PPL", "views": [[x, y, w], [x, y], [a, b, c]]}, ...],
         "intrinsics": null | [K_A, K_B, K_C],
-        "options": {"method": ..., "seed": ..., "real_only": ..., "time_limit_s": ...}}
+        "options": {"method": ..., "seed": ..., "real_only": ..., "time_limit_s": ...,
+                    "anchor_tries": ...}}
 Views are in the user's order; relabelling onto one of the 66 problems is recorded in the
 Instance, never applied to the stored views. Every malformed input gives InputError,
 with one {"loc", "msg"} per problem found, never any other exception.
@@ -24,15 +25,27 @@ from solver_core.problems import ALL_KINDS, ProblemError, Relabelling, relabel
 from solver_core.settings import Settings, get_settings
 
 __all__ = [
+    "ANCHOR_PROBLEMS",
+    "DEFAULT_ANCHOR_TRIES",
+    "MAX_ANCHOR_TRIES",
     "METHODS",
     "MAX_CORRESPONDENCES",
     "InputError",
     "Instance",
+    "anchor_method_errors",
     "parse_payload",
     "parse_payload_json",
 ]
 
-METHODS = ("auto", "optimal", "witness")
+METHODS = ("auto", "optimal", "witness", "anchor")
+
+# The anchor method (solver_core.anchors): the problems with an anchor layout and the
+# anchors tried per instance. The same values as solver_core.anchors' ANCHOR_PROBLEMS and
+# DEFAULT_TRIES, kept here because that module imports numba and the API, which
+# validates with this one, must not (tests/unit/test_anchor_method.py checks they agree).
+ANCHOR_PROBLEMS = ("3PPP+1PPL", "1PPP+4PPL", "3PPP+1LLL", "1PPP+4LLL", "5LLL+1PLL")
+DEFAULT_ANCHOR_TRIES = 3
+MAX_ANCHOR_TRIES = 64
 
 # Each correspondence has codimension >= 1 and a minimal set sums to 11.
 MAX_CORRESPONDENCES = 11
@@ -42,7 +55,7 @@ _MAX_COND = 1e12
 
 _TOP_KEYS = ("correspondences", "intrinsics", "options")
 _ITEM_KEYS = ("type", "views")
-_OPTION_KEYS = ("method", "seed", "real_only", "time_limit_s")
+_OPTION_KEYS = ("method", "seed", "real_only", "time_limit_s", "anchor_tries")
 
 
 class InputError(ValueError):
@@ -76,6 +89,7 @@ class Instance:
     real_only: bool
     time_limit_s: float
     intrinsics: tuple | None
+    anchor_tries: int = DEFAULT_ANCHOR_TRIES  # anchors tried by the anchor method
 
     @property
     def problem(self):
@@ -98,11 +112,14 @@ class Instance:
 
     def data_hash(self) -> str:
         """Hex sha256 of the solve-relevant data (kinds, normalised views, method,
-        real_only, time_limit_s), not the seed: the default seed and job identity."""
-        return _data_hash(self.kinds, self.views, self.method, self.real_only, self.time_limit_s)
+        real_only, time_limit_s, and anchor_tries for the anchor method), not the seed:
+        the default seed and job identity."""
+        return _data_hash(self.kinds, self.views, self.method, self.real_only, self.time_limit_s,
+                          self.anchor_tries)
 
 
-def _data_hash(kinds, views, method, real_only, time_limit_s) -> str:
+def _data_hash(kinds, views, method, real_only, time_limit_s,
+               anchor_tries=DEFAULT_ANCHOR_TRIES) -> str:
     h = hashlib.sha256(b"trifocal-data-v1\0")
     head = {
         "kinds": list(kinds),
@@ -111,6 +128,10 @@ def _data_hash(kinds, views, method, real_only, time_limit_s) -> str:
         # float.hex is exact: 60 and 60.0 hash alike, 60.000000001 does not.
         "time_limit_s": float(time_limit_s).hex(),
     }
+    if method == "anchor":
+        # only the anchor method reads it: the other methods' hashes (and derived seeds)
+        # are those of payloads without the option
+        head["anchor_tries"] = int(anchor_tries)
     h.update(json.dumps(head, sort_keys=True, separators=(",", ":")).encode())
     h.update(b"\0")
     # Every vector has 3 entries and len(kinds) is in the header: fixed framing.
@@ -360,7 +381,7 @@ def _intrinsics(obj, errs: list):
 def _options(obj, errs: list, settings: Settings) -> dict:
     """Validated options (None where a given value was invalid); absent or null -> default."""
     out = {"method": "auto", "seed": None, "real_only": False,
-           "time_limit_s": settings.time_limit_s}
+           "time_limit_s": settings.time_limit_s, "anchor_tries": DEFAULT_ANCHOR_TRIES}
     if obj is None:
         return out
     if not isinstance(obj, dict):
@@ -407,7 +428,28 @@ def _options(obj, errs: list, settings: Settings) -> dict:
                 )
             else:
                 out["time_limit_s"] = tl
+    a = obj.get("anchor_tries")
+    if a is not None:
+        if isinstance(a, bool) or not isinstance(a, int):
+            errs.append({"loc": "options.anchor_tries",
+                         "msg": f"expected an integer, got {_what(a)}"})
+        elif not 1 <= a <= MAX_ANCHOR_TRIES:
+            errs.append({"loc": "options.anchor_tries",
+                         "msg": f"out of range: need 1 <= anchor_tries <= {MAX_ANCHOR_TRIES}"})
+        else:
+            out["anchor_tries"] = int(a)
     return out
+
+
+def anchor_method_errors(problem_name: str) -> list:
+    """[{"loc", "msg"}] refusing the anchor method for a problem without an anchor layout
+    (empty when it has one). Whether its anchor set is stored is the solver's check."""
+    if problem_name in ANCHOR_PROBLEMS:
+        return []
+    return [{"loc": "options.method",
+             "msg": f"the anchor method has no anchor set for {problem_name}: anchor sets "
+                    f"exist for {', '.join(ANCHOR_PROBLEMS)} only; use 'auto', 'optimal' "
+                    "or 'witness'"}]
 
 
 # ----------------------------------------------------------------------------------
@@ -456,6 +498,9 @@ def _parse(obj, settings: Settings) -> Instance:
             relab = relabel(kinds)
         except ProblemError as e:
             errs.append({"loc": "correspondences", "msg": str(e)})
+        if relab is not None and opts["method"] == "anchor":
+            # the payload's numbers are JSON reals: no complex data can reach here
+            errs.extend(anchor_method_errors(relab.problem.name))
         if intr is None:
             views = raw
         elif not isinstance(intr, str):  # "bad": errors already recorded
@@ -473,7 +518,8 @@ def _parse(obj, settings: Settings) -> Instance:
 
     kinds = tuple(kinds)
     views = tuple(tuple(_ro(v) for v in triple) for triple in views)
-    h = _data_hash(kinds, views, opts["method"], opts["real_only"], opts["time_limit_s"])
+    h = _data_hash(kinds, views, opts["method"], opts["real_only"], opts["time_limit_s"],
+                   opts["anchor_tries"])
     seed_derived = opts["seed"] is None
     seed = int(h[:16], 16) & (2**63 - 1) if seed_derived else opts["seed"]
     return Instance(
@@ -486,6 +532,7 @@ def _parse(obj, settings: Settings) -> Instance:
         real_only=opts["real_only"],
         time_limit_s=opts["time_limit_s"],
         intrinsics=None if intr is None else intr[0],
+        anchor_tries=opts["anchor_tries"],
     )
 
 

@@ -15,6 +15,11 @@ not passed, and each returns a Step (its filtered endpoints and what it tracked)
 The solutions of the final method's steps are merged (a witness run recomputes the full
 set, so the optimal steps' solutions are not carried into it); stages and stats are
 derived from the steps. Filters: solver_core.filters; tolerances: solver_core.tolerances.
+
+The anchor method (solve_anchor) runs no ladder: a few real paths from learned anchors
+(solver_core.anchors), whose endpoints pass the same tight check, distinctness and
+cheirality as the ladder's; its answer is partial by design (status "partial", or
+"no_solution" when no path reached a solution).
 """
 
 import time
@@ -23,6 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import __version__, start_systems
+from .cameras import tight_residuals
 from .filters import (
     REACHED,
     Filtered,
@@ -32,10 +38,12 @@ from .filters import (
     merge_solutions,
 )
 from .geometry import canonical_order, stacked_rows
+from .monodromy import PointSet
+from .payload import DEFAULT_ANCHOR_TRIES  # = anchors.DEFAULT_TRIES
 from .problems import auto_method
-from .result import SolveResult
+from .result import Solution, SolveResult, solution_keys
 from .settings import solver_threads
-from .tolerances import RANK_TOL
+from .tolerances import DISTINCT_TOL, RANK_TOL, TIGHT_TOL
 from .tracker import CONSERVATIVE, DEFAULT, gamma_homotopy, random_gamma, track
 
 # full optimal runs with a new γ before the witness fallback, when solutions are missing
@@ -43,7 +51,7 @@ OPTIMAL_EXTRA_GAMMAS = 1
 # witness runs with a new γ when the first one misses solutions
 WITNESS_EXTRA_GAMMAS = 1
 
-OPTIMAL, WITNESS = "optimal", "witness"
+OPTIMAL, WITNESS, ANCHOR = "optimal", "witness", "anchor"
 
 
 @dataclass
@@ -212,7 +220,8 @@ def solve_instance(instance, witness_set=None, threads=None, options=DEFAULT):
                            input_problem=instance.relabelling.input_problem,
                            time_limit_s=instance.time_limit_s,
                            real_only=instance.real_only, witness_set=witness_set,
-                           threads=threads, options=options)
+                           threads=threads, options=options,
+                           anchor_tries=instance.anchor_tries)
 
 
 def rank_deficiency(problem, rows):
@@ -228,27 +237,112 @@ def rank_deficiency(problem, rows):
             "dependent data)")
 
 
+def _anchor_input_error(msg):
+    from .payload import InputError
+
+    return InputError([{"loc": "options.method", "msg": msg}])
+
+
+def check_anchor_input(problem, corr):
+    """InputError (loc options.method) unless the anchor method applies: a problem with
+    an anchor layout, real data."""
+    from .payload import InputError, anchor_method_errors
+
+    errs = anchor_method_errors(problem.name)
+    if errs:
+        raise InputError(errs)
+    if any(np.iscomplexobj(v) and np.any(np.imag(v) != 0) for _, vs in corr for v in vs):
+        raise _anchor_input_error("the anchor method tracks real paths: complex data need "
+                                  "'auto', 'optimal' or 'witness'")
+
+
+def solve_anchor(problem, corr, *, t0, base, seed_stats, tries=DEFAULT_ANCHOR_TRIES):
+    """The anchor method on canonical, canonically ordered, real correspondences
+    (check_anchor_input): the real configurations that the paths of `tries` ranked
+    anchors reach (solver_core.anchors), each kept only if its tight residual is
+    ≤ TIGHT_TOL (the filters' threshold), then distinct (DISTINCT_TOL, as the filters)
+    and finished as the ladder's solutions (cheirality sign, warnings). InputError
+    (loc options.method) if the problem's anchor set is not stored."""
+    from . import anchors
+
+    # the directory is read at call time (tests and tools point anchors.ANCHOR_DIR elsewhere)
+    out = anchors.solve_correspondences(problem.name, [(k, tuple(np.real(v) for v in vs))
+                                                       for k, vs in corr],
+                                        tries=tries, directory=anchors.ANCHOR_DIR)
+    if out is None:
+        raise _anchor_input_error(f"no anchor set stored for {problem.name} (build it with "
+                                  f"`trifocal anchors build --problem {problem.name}`); use "
+                                  "'auto', 'optimal' or 'witness'")
+    raw, astats = out
+    sols = []
+    if raw:
+        R2 = np.array([r[0] for r in raw], float)
+        R3 = np.array([r[2] for r in raw], float)
+        t = np.array([np.concatenate([r[1], r[3]]) for r in raw], float)
+        t /= np.linalg.norm(t, axis=1, keepdims=True)
+        # the normal form's sign (largest entry positive) before distinctness; cheirality
+        # decides the sign afterwards, as for the ladder's solutions
+        big = t[np.arange(len(t)), np.argmax(np.abs(t), axis=1)]
+        t = np.where((big < 0)[:, None], -t, t)
+        res = tight_residuals(corr, R2, R3, t)
+        sols = [Solution(R2[i], R3[i], t[i, :3].copy(), t[i, 3:].copy(), True, float(res[i]),
+                         path=int(raw[i][4])) for i in np.flatnonzero(res <= TIGHT_TOL)]
+    n_tight = len(sols)
+    if sols:  # two anchors reaching the same configuration: one solution
+        keep = PointSet(24, DISTINCT_TOL).add_mask(solution_keys(sols))
+        sols = [s for s, k in zip(sols, keep) if k]
+    finish_solutions(sols, corr)
+    sols.sort(key=lambda s: s.residual)
+    tried, reached, n = astats["anchors_tried"], astats["anchors_reached"], len(sols)
+    stages = empty_stages()
+    stages.update(endpoints=tried, in_L_special=reached, physical=reached, tight=n_tight,
+                  distinct=n)
+    stats = {"method": ANCHOR, "paths": tried, "failed_paths": tried - reached,
+             "seconds": 0.0, **seed_stats, "anchors_tried": tried,
+             "anchors_reached": reached, "anchors": astats["anchors"],
+             "anchor_tries": int(tries), "tight_rejected": reached - n_tight}
+    base["versions"]["anchor_set"] = astats["anchor_set"]
+    if n:
+        status = "partial"
+        warnings = [f"the anchor method returns only the real solutions its paths reached "
+                    f"({n} of at most {problem.degree}); use 'auto' for the complete set"]
+    else:
+        status = "no_solution"
+        warnings = [f"no anchor path reached a solution ({tried} anchors tried): the "
+                    "instance may still have real solutions; use 'auto' for the complete "
+                    "set"]
+    stats["seconds"] = round(time.perf_counter() - t0, 4)
+    return SolveResult(status=status, warnings=warnings, solutions=sols, stages=stages,
+                       stats=stats, **base)
+
+
 def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
                     view_order=(0, 1, 2), input_problem=None, time_limit_s=60.0,
                     real_only=False, method="witness", witness_set=None, threads=None,
-                    options=DEFAULT):
+                    options=DEFAULT, anchor_tries=DEFAULT_ANCHOR_TRIES):
     """Solve canonical (kind, views) data of `problem` (views in the canonical order;
-    complex data allowed, as for random complex instances).
+    complex data allowed, as for random complex instances, except for "anchor").
 
     method: "witness" (4912 paths), "optimal" (deg(w) paths from the problem's start
-    system; its lost solutions are recovered by the witness method) or "auto"
-    (optimal when a start system exists and the registry says it is faster).
-    stats.method says what produced the answer.
+    system; its lost solutions are recovered by the witness method), "auto"
+    (optimal when a start system exists and the registry says it is faster) or
+    "anchor" (anchor_tries real paths from learned anchors, solve_anchor: a partial
+    answer, real solutions only; no witness set is loaded, versions.witness_set is
+    null). stats.method says what produced the answer.
     """
     from .witness_set import load_witness_set
 
     t0 = time.perf_counter()
     deadline = time.monotonic() + time_limit_s
     threads = threads or solver_threads()
-    ws = witness_set or load_witness_set()
+    ws = None if method == ANCHOR else (witness_set or load_witness_set())
     corr = canonical_order(list(correspondences))
     rows = stacked_rows(corr)
-    versions = {"trifocal": __version__, "witness_set": ws.version, "start_system": None}
+    versions = {"trifocal": __version__, "witness_set": None if ws is None else ws.version,
+                "start_system": None}
+    if method == ANCHOR:
+        check_anchor_input(problem, corr)
+        versions["anchor_set"] = None
     base = dict(problem=problem.name, input_problem=input_problem or problem.name,
                 degree=problem.degree, view_order=tuple(view_order),
                 versions=versions, real_only=real_only)
@@ -260,6 +354,9 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
                  "seconds": round(time.perf_counter() - t0, 4), **seed_stats}
         return SolveResult(status="degenerate", warnings=[degenerate], solutions=[],
                            stages=empty_stages(), stats=stats, **base)
+    if method == ANCHOR:
+        return solve_anchor(problem, corr, t0=t0, base=base, seed_stats=seed_stats,
+                            tries=anchor_tries)
 
     rng = np.random.default_rng(seed)
     gamma = random_gamma(rng)
@@ -305,7 +402,13 @@ def solve(payload, *, method=None, seed=None, witness_set=None, threads=None):
     method/seed override the payload's options. The one entry point used by the CLI
     and the worker. Raises payload.InputError for invalid input.
     """
-    from .payload import InputError, Instance, parse_payload, parse_payload_json
+    from .payload import (
+        InputError,
+        Instance,
+        anchor_method_errors,
+        parse_payload,
+        parse_payload_json,
+    )
 
     if isinstance(payload, Instance):
         inst = payload
@@ -317,6 +420,10 @@ def solve(payload, *, method=None, seed=None, witness_set=None, threads=None):
         inst = replace(inst, seed=int(seed), seed_derived=False)
     if method is not None:
         inst = replace(inst, method=method)
+    if inst.method == ANCHOR:  # method= may name it for a payload validated without it
+        errs = anchor_method_errors(inst.problem.name)
+        if errs:
+            raise InputError(errs)
     if inst.method == "optimal" and start_systems.load_start_system(inst.problem.name) is None:
         raise InputError([{"loc": "options.method",
                            "msg": f"no optimal start system for {inst.problem.name} "
