@@ -24,7 +24,7 @@ from scipy.spatial import cKDTree
 
 from . import anchors as an
 from .provenance import commit
-from .real_tracker import DEFAULT_REAL, track_pairs
+from .real_tracker import DEFAULT_REAL
 from .scenes import FAMILIES
 
 
@@ -44,30 +44,27 @@ class BuildOptions:
 def reach(problem, anchors, targets, pairs, threads=2, options=DEFAULT_REAL, tol=1e-6,
           progress=None):
     """Per (anchor, target) pair: whether the anchor's path reaches the target's true
-    configuration. anchors, targets: SceneSamples; pairs: (P, 2) int indices."""
-    x, chart = anchors.start_points()
-    R = an.homotopy_rows(problem)
-    kinds = an.kind_codes(problem)
-    opts = options.vector()
-    out = np.zeros((len(pairs), 14))
-    codes = np.zeros(len(pairs), np.int64)
-    chunks = np.array_split(np.arange(len(pairs)), max(1, len(pairs) // 2000))
+    configuration. anchors: (data, x, chart) arrays; targets: SceneSamples; pairs:
+    (P, 2) int indices."""
+    data, x, chart = anchors
+    hit = np.zeros(len(pairs), bool)
+    truth = an._cams_join(*targets.truth_frame)
+    bounds = [(lo, min(lo + 2000, len(pairs))) for lo in range(0, len(pairs), 2000)]
 
-    # out[idx] is a copy for fancy indices: track into views of contiguous chunks
-    def run_view(lo_hi):
+    def run(lo_hi):
         lo, hi = lo_hi
-        track_pairs(R, kinds, targets.data, anchors.data, x, chart,
-                    np.ascontiguousarray(pairs[lo:hi]), opts, out[lo:hi], codes[lo:hi])
+        cams, ok = an.track_pairs_cams(problem, targets.data, data, x, chart, pairs[lo:hi],
+                                       options)
+        same = an.same_configuration(*an._cams_split(cams),
+                                     an._cams_split(truth[pairs[lo:hi, 1]]), tol)
+        hit[lo:hi] = ok & same
         return hi - lo
 
-    bounds = [(int(c[0]), int(c[-1]) + 1) for c in chunks if len(c)]
     with ThreadPoolExecutor(max(1, threads)) as pool:
-        for n in pool.map(run_view, bounds):
+        for n in pool.map(run, bounds):
             if progress:
                 progress(n)
-    R2, t2, R3, t3 = an.endpoint_cameras(out)
-    truth = tuple(a[pairs[:, 1]] for a in targets.truth_frame)
-    return an.same_configuration(R2, t2, R3, t3, truth, tol) & (codes == 0)
+    return hit
 
 
 def greedy_cover(n_candidates, pairs, hit, max_anchors, min_gain):
@@ -109,6 +106,15 @@ def _nearest_pairs(tree, features, k, exclude_self):
     return np.array(rows, np.int64).reshape(-1, 2)
 
 
+def _options_key(o, problem):
+    """What a partial file's stages depend on (resuming with other options would mix
+    two builds)."""
+    d = asdict(o)
+    d.pop("threads")
+    return repr((sorted(d.items()), an.formulation(problem), an.HOMOTOPY_ROWS,
+                 sorted(asdict(DEFAULT_REAL).items())))
+
+
 def build_anchor_set(problem, options=BuildOptions(), partial=None, progress=None):
     """Build the AnchorSet of one problem (module doc). progress(stage, n_done, n_total)
     is called as paths finish; partial: a path to save/resume the stages."""
@@ -118,13 +124,14 @@ def build_anchor_set(problem, options=BuildOptions(), partial=None, progress=Non
     if partial is not None and Path(partial).exists():
         with np.load(partial, allow_pickle=False) as f:
             state = {k: f[k] for k in f.files}
-        if state.get("options_seed", np.array(-1)).item() != o.seed:
-            state = {}
+        if str(state.get("options", np.array(""))) != _options_key(o, problem):
+            state = {}  # another build's stages (options or formulation changed)
 
     def save():
         if partial is not None:
             Path(partial).parent.mkdir(parents=True, exist_ok=True)
-            np.savez(partial, options_seed=np.array(o.seed), **state)
+            np.savez(partial, options=np.array(_options_key(o, problem)),
+                     **{k: v for k, v in state.items() if k != "options"})
 
     cand = an.scene_samples(problem, FAMILIES, o.candidates, seed=o.seed, start=0)
     mask = an.feature_mask(cand.data)
@@ -132,7 +139,8 @@ def build_anchor_set(problem, options=BuildOptions(), partial=None, progress=Non
     tree = cKDTree(feats)
     if "conn_pairs" not in state:
         pairs = _nearest_pairs(tree, feats, o.neighbours, exclude_self=True)
-        hit = reach(problem, cand, cand, pairs, o.threads, tol=o.tol,
+        cx, cchart = cand.start_points()
+        hit = reach(problem, (cand.data, cx, cchart), cand, pairs, o.threads, tol=o.tol,
                     progress=progress and (lambda n: progress("connectivity", n, len(pairs))))
         state.update(conn_pairs=pairs, conn_hit=hit)
         save()
@@ -147,7 +155,7 @@ def build_anchor_set(problem, options=BuildOptions(), partial=None, progress=Non
     if "label_pairs" not in state:
         atree = cKDTree(an.selector_features(anchors.data, mask))
         lp = _nearest_pairs(atree, tfeats, o.label_anchors, exclude_self=False)
-        lhit = reach(problem, anchors, train, lp, o.threads, tol=o.tol,
+        lhit = reach(problem, (anchors.data, x, chart), train, lp, o.threads, tol=o.tol,
                      progress=progress and (lambda n: progress("labels", n, len(lp))))
         state.update(label_pairs=lp, label_hit=lhit)
         save()
@@ -175,6 +183,7 @@ def build_anchor_set(problem, options=BuildOptions(), partial=None, progress=Non
         "problem": problem,
         "build_options": asdict(o),
         "homotopy_rows": an.HOMOTOPY_ROWS,
+        "formulation": an.formulation(problem),
         "tracker_options": asdict(DEFAULT_REAL),
         "families": list(FAMILIES),
         "n_anchors": len(chosen),
@@ -199,15 +208,21 @@ def verify_anchor_set(aset, count=200, seed=7, tries=an.DEFAULT_TRIES):
     """Checks of a stored set: every anchor's start solves its own data (stacked rows
     ≤ ROW_TOL), and on held-out scenes (never anchors or training scenes: another seed)
     the success rate per family. Returns a dict with ok."""
-    from .real_tracker import rows_residual, stacked_rows_into
+    from .geometry import trifocal_tensor
+    from .real_tracker import stacked_rows_into
 
     kinds = an.kind_codes(aset.problem)
     rows = np.zeros((an.REGISTRY[aset.problem].n_rows, 27))
-    worst = 0.0
-    for i in range(aset.n_anchors):
+    # every anchor's start is its configuration: its tensor satisfies its stacked rows
+    idx = np.arange(aset.n_anchors)
+    cams, ok = an.track_pairs_cams(aset.problem, aset.data, aset.data, aset.x, aset.chart,
+                                   np.stack([idx, idx], 1))
+    worst = 0.0 if ok.all() else np.inf
+    for i, (R2, t2, R3, t3) in enumerate(zip(*an._cams_split(cams))):
         stacked_rows_into(kinds, aset.data[i], rows)
-        worst = max(worst, rows_residual(rows, aset.x[i], np.zeros(27), np.zeros((3, 3)),
-                                         np.zeros((3, 3))))
+        T = trifocal_tensor(R2, t2, R3, t3).reshape(27)
+        r = np.abs(rows @ T).max() / (np.abs(rows).sum(axis=1).max() * np.abs(T).max())
+        worst = max(worst, float(r))
     per_family = {}
     for fam in FAMILIES:
         S = an.scene_samples(aset.problem, (fam,), count, seed=seed + 1_000_003)

@@ -122,7 +122,7 @@ def _rotation_about_z(theta):
     return R
 
 
-def normalise(layout, points, lines, reorder=True):
+def normalise(layout, points, lines, reorder=True, frame=None, with_frame=False):
     """Minimal samples of tracks → (data, Q, perm), the canonical form of module doc:
 
     - each view is rotated so that the centroid of its features (points; a line by its
@@ -141,6 +141,9 @@ def normalise(layout, points, lines, reorder=True):
     lines: (S, n_lines, 3, 3) line normals. Returns data (S, n_corr, 3, 3) unit vectors
     in canonical view order, Q (S, 3, 3, 3) the rotation of each canonical view and
     perm (S, 3): canonical view k is the user's view perm[:, k].
+
+    frame: a with_frame=True result's frame (Q, perm, point order, line order) to apply
+    instead of choosing one (the same samples with noise, in the noise-free frame).
     """
     S = points.shape[0] if layout.n_points else lines.shape[0]
     pts = _unit(np.asarray(points, float).reshape(S, layout.n_points, 3, 3))
@@ -168,7 +171,9 @@ def normalise(layout, points, lines, reorder=True):
     ar = np.arange(S)
     theta = np.arctan2(P1[ar, f_star, :, 1], P1[ar, f_star, :, 0])  # (S, 3)
     Q = _rotation_about_z(-theta) @ Q1
-    if reorder:
+    if frame is not None:
+        Q, perm = frame[0], frame[1]
+    elif reorder:
         perm = np.empty((S, 3), np.int64)
         perm[:, 2] = v_star
         others = np.array([[1, 2], [0, 2], [0, 1]])[v_star]
@@ -178,13 +183,19 @@ def normalise(layout, points, lines, reorder=True):
         perm[:, 0] = np.where(first_is_b, others[:, 1], others[:, 0])
     else:
         perm = np.tile(np.arange(3), (S, 1))
-    Q = np.take_along_axis(Q, perm[:, :, None, None], axis=1)
+    if frame is None:
+        Q = np.take_along_axis(Q, perm[:, :, None, None], axis=1)
     pts = np.take_along_axis(pts, perm[:, None, :, None], axis=2)
     lns = np.take_along_axis(lns, perm[:, None, :, None], axis=2)
     pts = np.einsum("svij,snvj->snvi", Q, pts)
     lns = np.einsum("svij,snvj->snvi", Q, lns)
-    if reorder:
+    order = (np.tile(np.arange(layout.n_points), (S, 1)),
+             np.tile(np.arange(layout.n_lines), (S, 1)))
+    if frame is not None:
+        order = frame[2], frame[3]
+    elif reorder:
         order = _feature_order(layout, pts, lns, f_star, is_line)
+    if reorder or frame is not None:
         pts = np.take_along_axis(pts, order[0][:, :, None, None], axis=1)
         lns = np.take_along_axis(lns, order[1][:, :, None, None], axis=1)
     data = np.empty((S, len(layout.kinds), 3, 3))
@@ -198,6 +209,8 @@ def normalise(layout, points, lines, reorder=True):
         data[:, layout.n_points + c] = lns[:, c]
         if kind == "PLL":  # the first view's line → its point nearest the axis
             data[:, layout.n_points + c, 0] = _foot(lns[:, c, 0], e_z)
+    if with_frame:
+        return _orient(data, layout.kinds), Q, perm, (Q, perm, order[0], order[1])
     return _orient(data, layout.kinds), Q, perm
 
 
@@ -361,6 +374,89 @@ def real_randomizer(problem_name):
 
 
 # ----------------------------------------------------------------------------------
+# formulations: what the real path tracks, per problem
+
+# "depths": solver_core.depth_tracker (3PPP+1PPL: congruence of the four points in the
+# three camera frames; 12 unknowns, no non-configuration solutions but mirror images);
+# "tensor": solver_core.real_tracker (the rows of Prop. 13 on T, randomised).
+FORMULATIONS = {"3PPP+1PPL": "depths"}
+
+
+def formulation(problem):
+    return FORMULATIONS.get(problem, "tensor")
+
+
+def start_points(problem, data, truth_frame):
+    """(x (S, n), chart (S, 3, 11)) of configurations (normalised frames) on their data:
+    anchor starts. n = 14 (tensor) or 12 (depths, whose chart is unused)."""
+    S = len(data)
+    if formulation(problem) == "depths":
+        from .depth_tracker import start_depths
+
+        z = np.array([start_depths(data[i], *(a[i] for a in truth_frame)) for i in range(S)])
+        return z, np.zeros((S, 3, 11))
+    xs, charts = zip(*(start_point(*(a[i] for a in truth_frame)) for i in range(S)))
+    return np.array(xs), np.array(charts)
+
+
+def _cams_split(cams):
+    return (cams[:, :9].reshape(-1, 3, 3), cams[:, 9:12], cams[:, 12:21].reshape(-1, 3, 3),
+            cams[:, 21:24])
+
+
+def _cams_join(R2, t2, R3, t3):
+    return np.concatenate([R2.reshape(-1, 9), t2, R3.reshape(-1, 9), t3], axis=1)
+
+
+def track_pairs_cams(problem, targets, anchor_data, anchor_x, anchor_chart, pairs,
+                     options=DEFAULT_REAL):
+    """One path per (anchor, target) pair: (cams (P, 24) = R2, t2, R3, t3 in the
+    normalised frames, reached (P,) bool: the path succeeded and its endpoint is a
+    configuration)."""
+    targets = np.ascontiguousarray(targets)
+    pairs = np.ascontiguousarray(pairs, np.int64)
+    out = np.zeros((len(pairs), 24))
+    codes = np.zeros(len(pairs), np.int64)
+    if formulation(problem) == "depths":
+        from .depth_tracker import track_pairs_depths
+
+        track_pairs_depths(targets, anchor_data, anchor_x, pairs, options.vector(), out,
+                           codes)
+        return out, codes == 0
+    from .real_tracker import track_pairs
+
+    x = np.zeros((len(pairs), 14))
+    track_pairs(homotopy_rows(problem), kind_codes(problem), targets, anchor_data,
+                anchor_x, anchor_chart, pairs, options.vector(), x, codes)
+    ok = codes == 0
+    return _cams_join(*endpoint_cameras(np.where(ok[:, None], x, _IDENTITY_X))), ok
+
+
+def solve_samples_cams(problem, targets, anchor_data, anchor_x, anchor_chart, order,
+                       options=DEFAULT_REAL):
+    """Per sample, the first anchor of order whose path ends on a configuration that
+    passes the checks: (cams (S, 24) normalised frames, info (S, N_SAMPLE_INFO))."""
+    targets = np.ascontiguousarray(targets)
+    order = np.ascontiguousarray(order, np.int64)
+    S = len(targets)
+    info = np.zeros((S, N_SAMPLE_INFO))
+    if formulation(problem) == "depths":
+        from .depth_tracker import solve_samples_depths
+
+        cams = np.zeros((S, 24))
+        solve_samples_depths(targets, anchor_data, anchor_x, order, options.vector(), cams,
+                             info)
+        ok = info[:, 1] >= 0
+        cams[~ok] = _cams_join(*endpoint_cameras(_IDENTITY_X[None]))
+        return cams, info
+    x = np.zeros((S, 14))
+    solve_samples(homotopy_rows(problem), kind_codes(problem), targets, anchor_data,
+                  anchor_x, anchor_chart, order, options.vector(), ROW_TOL, x, info)
+    ok = info[:, 1] >= 0
+    return _cams_join(*endpoint_cameras(np.where(ok[:, None], x, _IDENTITY_X))), info
+
+
+# ----------------------------------------------------------------------------------
 # anchor sets
 
 
@@ -500,7 +596,7 @@ class SampleSolutions:
     and original frames), the anchor that reached it, and what was tried."""
 
     ok: np.ndarray  # (S,) bool
-    x: np.ndarray  # (S, 14) endpoint in the normalised frames
+    cams: np.ndarray  # (S, 24) R2, t2, R3, t3 in the normalised frames
     R2: np.ndarray
     t2: np.ndarray
     R3: np.ndarray
@@ -519,17 +615,11 @@ def solve_normalised(aset, data, Q, perm, tries=DEFAULT_TRIES, options=DEFAULT_R
     passes the checks, mapped back to the user's views."""
     if order is None:
         order = aset.ranked_anchors(data, tries)
-    S = data.shape[0]
-    out_x = np.zeros((S, 14))
-    info = np.zeros((S, N_SAMPLE_INFO))
-    solve_samples(homotopy_rows(aset.problem, aset.meta.get("homotopy_rows")), aset.kinds,
-                  np.ascontiguousarray(data), aset.data, aset.x, aset.chart,
-                  np.ascontiguousarray(order, np.int64), options.vector(), ROW_TOL, out_x,
-                  info)
+    cams, info = solve_samples_cams(aset.problem, data, aset.data, aset.x, aset.chart,
+                                    order, options)
     ok = info[:, 1] >= 0
-    cams = endpoint_cameras(np.where(ok[:, None], out_x, _IDENTITY_X))
-    R2, t2, R3, t3 = solution_from_frame(Q, perm, *cams)
-    return SampleSolutions(ok, out_x, R2, t2, R3, t3, info)
+    R2, t2, R3, t3 = solution_from_frame(Q, perm, *_cams_split(cams))
+    return SampleSolutions(ok, cams, R2, t2, R3, t3, info)
 
 
 # the endpoint of samples without a solution (R = I, t = e_x): never reported as one
@@ -559,10 +649,8 @@ class SceneSamples:
         return len(self.families)
 
     def start_points(self):
-        """(x (S, 14), chart (S, 3, 11)) of the true solutions: anchor candidates."""
-        xs, charts = zip(*(start_point(*(a[i] for a in self.truth_frame))
-                           for i in range(len(self))))
-        return np.array(xs), np.array(charts)
+        """(x, chart) of the true solutions (start_points): anchor candidates."""
+        return start_points(self.problem, self.data, self.truth_frame)
 
     def subset(self, idx):
         idx = np.asarray(idx)
@@ -572,35 +660,72 @@ class SceneSamples:
 
 
 def scene_samples(problem, families, count, seed, start=0, noise_px=0.0):
-    """count samples per family: scene i of family f is scenes.scene_rng(seed, f, i)'s
-    (one minimal sample of tracks per scene, pixel noise of std noise_px)."""
+    """count samples per family: scene i of family f is scenes.scene_rng(seed, f, i)'s,
+    one minimal sample of tracks per scene; pixel noise of std noise_px from a separate
+    generator, so that the scenes and tracks do not depend on the noise.
+
+    With noise, truth is the noisy instance's own solution that continues the true
+    configuration (one real path from the noise-free sample, in its frame, to the noisy
+    one): what an exact minimal solver can at best return (1 px moves it by degrees);
+    samples where that path fails have truth_defined False. exact_truth is the scene's.
+    """
     from . import scenes
 
     lay = LAYOUTS[problem]
-    fam, pts, lns, truth = [], [], [], []
+    fam, px_pts, px_seg, scs, truth = [], [], [], [], []
     for f in families:
         for i in range(start, start + count):
             rng = scenes.scene_rng(seed, f, i)
             sc = scenes.sample_scene(f, rng)
-            P = np.zeros((lay.n_points, 3, 3))
-            L = np.zeros((lay.n_lines, 3, 3))
-            if lay.n_points:
-                px = sc.project_points(sc.sample_points(lay.n_points, rng), rng, noise_px)
-                for v in range(3):
-                    P[:, v] = sc.calibrate_points(px[:, v], v)
-            if lay.n_lines:
-                seg = sc.project_segments(sc.sample_segments(lay.n_lines, rng), rng,
-                                          noise_px)
-                for v in range(3):
-                    L[:, v] = sc.calibrate_lines(seg[:, v], v)
+            X = sc.sample_points(lay.n_points, rng) if lay.n_points else None
+            Sg = sc.sample_segments(lay.n_lines, rng) if lay.n_lines else None
+            px_pts.append(sc.project_points(X) if X is not None else None)
+            px_seg.append(sc.project_segments(Sg) if Sg is not None else None)
             fam.append(f)
-            pts.append(P)
-            lns.append(L)
+            scs.append(sc)
             truth.append(sc.normalised)
-    data, Q, perm = normalise(lay, np.array(pts), np.array(lns))
     truth = tuple(np.array(a) for a in zip(*truth))
-    frame = solution_in_frame(Q, perm, *truth)
-    return SceneSamples(problem, np.array(fam), data, Q, perm, truth, frame, seed)
+
+    def calibrated(noise_rngs):
+        P = np.zeros((len(fam), lay.n_points, 3, 3))
+        L = np.zeros((len(fam), lay.n_lines, 3, 3))
+        for n, sc in enumerate(scs):
+            for v in range(3):
+                if lay.n_points:
+                    px = px_pts[n][:, v]
+                    if noise_rngs:
+                        px = px + noise_rngs[n].normal(0.0, noise_px, px.shape)
+                    P[n, :, v] = sc.calibrate_points(px, v)
+                if lay.n_lines:
+                    sg = px_seg[n][:, v]
+                    if noise_rngs:
+                        sg = sg + noise_rngs[n].normal(0.0, noise_px, sg.shape)
+                    L[n, :, v] = sc.calibrate_lines(sg, v)
+        return P, L
+
+    P0, L0 = calibrated(None)
+    data0, Q0, perm0, frame0 = normalise(lay, P0, L0, with_frame=True)
+    frame_truth = solution_in_frame(Q0, perm0, *truth)
+    samples = SceneSamples(problem, np.array(fam), data0, Q0, perm0, truth, frame_truth,
+                           seed)
+    samples.exact_truth = truth
+    samples.truth_defined = np.ones(len(fam), bool)
+    if noise_px <= 0:
+        return samples
+    rngs = [scenes.scene_rng(seed, fam[n], start + n % count, "noise")
+            for n in range(len(fam))]
+    P, L = calibrated(rngs)
+    data, Q, perm = normalise(lay, P, L)
+    data_in0, _, _ = normalise(lay, P, L, frame=frame0)
+    x0, chart0 = samples.start_points()
+    pairs = np.stack([np.arange(len(fam))] * 2, axis=1)
+    cams, ok = track_pairs_cams(problem, data_in0, data0, x0, chart0, pairs)
+    noisy_truth = solution_from_frame(Q0, perm0, *_cams_split(cams))
+    noisy = SceneSamples(problem, np.array(fam), data, Q, perm, noisy_truth,
+                         solution_in_frame(Q, perm, *noisy_truth), seed)
+    noisy.exact_truth = truth
+    noisy.truth_defined = ok
+    return noisy
 
 
 def same_configuration(R2, t2, R3, t3, truth, tol):
@@ -633,3 +758,72 @@ def rotation_errors_deg(R2, t2, R3, t3, truth):
     sign = np.where(np.sum(t * tt, axis=1) < 0, -1.0, 1.0)
     return np.max([rot(R2, tR2), rot(R3, tR3), ang(t2, tt2, sign), ang(t3, tt3, sign)],
                   axis=0)
+
+
+# ----------------------------------------------------------------------------------
+# the API's entry: one instance given as correspondences
+
+
+def normalise_correspondences(problem, corr):
+    """A user's instance (canonical (kind, views) correspondences of an anchor
+    problem, calibrated) → (data (1, n_corr, 3, 3), Q (1, 3, 3, 3), perm (1, 3),
+    order): the frames of normalise without reordering views (the kinds fix them);
+    the tracks of each kind are ordered by angle in the third view, the farthest
+    feature last, as the layouts' samples. A line takes part by its point nearest the
+    axis. order[c] is the user's correspondence at canonical position c."""
+    lay = LAYOUTS[problem]
+    kinds = [k for k, _ in corr]
+    if tuple(kinds) != lay.kinds:
+        raise ValueError(f"{problem}: expected kinds {lay.kinds}, got {tuple(kinds)}")
+    V = _unit(np.array([[np.asarray(v, float) for v in views] for _, views in corr]))
+    is_line = np.array([[f == "L" for f in k] for k in kinds])  # (n_corr, 3)
+    e_z = np.array([0.0, 0.0, 1.0])
+
+    def placed(Qv):
+        P = np.einsum("vij,cvj->cvi", Qv, V)
+        P = np.where(is_line[:, :, None], _foot(P, e_z), P)
+        return P * np.where(P[..., 2:3] < 0, -1.0, 1.0)
+
+    P0 = placed(np.broadcast_to(np.eye(3), (3, 3, 3)))
+    Q1 = _rotation_to_axis(_unit(P0.sum(axis=0)))
+    P1 = placed(Q1)
+    radius = np.hypot(P1[..., 0], P1[..., 1]) / P1[..., 2]
+    f_star = int(np.argmax(radius.max(axis=1)))
+    theta = np.arctan2(P1[f_star, :, 1], P1[f_star, :, 0])
+    Q = _rotation_about_z(-theta) @ Q1
+    P = placed(Q)
+    ang = np.mod(np.arctan2(P[:, 2, 1], P[:, 2, 0]), 2 * np.pi)
+    key = ang.copy()
+    key[f_star] = -1.0 if problem in _STAR_FIRST else 10.0
+    order = []
+    for k in dict.fromkeys(kinds):
+        idx = [c for c in range(len(kinds)) if kinds[c] == k]
+        order += sorted(idx, key=lambda c: key[c])
+    data = np.einsum("vij,cvj->cvi", Q, V)[order][None]
+    return _orient(data, lay.kinds), Q[None], np.arange(3)[None], order
+
+
+def solve_correspondences(problem, corr, tries=DEFAULT_TRIES, options=DEFAULT_REAL,
+                          directory=ANCHOR_DIR):
+    """Anchor solve of one instance: the real configurations reached (at most one per
+    anchor tried, each passing the stacked rows and cheirality), in the user's view
+    order of corr (canonical: A = [I|0]), and stats. None if the problem has no
+    anchor set."""
+    aset = load_anchor_set(problem, directory)
+    if aset is None:
+        return None
+    data, Q, perm, _ = normalise_correspondences(problem, corr)
+    order = aset.ranked_anchors(data, tries)
+    sols, tried, reached = [], 0, 0
+    for j in range(order.shape[1]):  # every ranked anchor: all real solutions reached
+        if order[0, j] < 0:
+            break
+        tried += 1
+        r = solve_normalised(aset, data, Q, perm, tries=1, options=options,
+                             order=order[:, j:j + 1])
+        if r.ok[0]:
+            reached += 1
+            sols.append((r.R2[0], r.t2[0], r.R3[0], r.t3[0], int(r.info[0, 1])))
+    stats = {"anchors_tried": tried, "anchors_reached": reached,
+             "anchor_set": aset.version, "anchors": aset.n_anchors}
+    return sols, stats

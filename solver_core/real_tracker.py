@@ -243,19 +243,45 @@ def tensor_of(x, phi, R2, R3):
                 phi[9 * i + 3 * j + k] = R2[j, i] * x[11 + k] - x[8 + j] * R3[k, i]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def form_L(C, s, Ls):
+    """Ls ← L(s) = Σ_k s^k C_k."""
+    s2 = s * s
+    s3 = s2 * s
+    for a in range(C.shape[1]):
+        for e in range(NF):
+            Ls[a, e] = C[0, a, e] + s * C[1, a, e] + s2 * C[2, a, e] + s3 * C[3, a, e]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def form_Hs(C, s, phi, Hs):
+    """Hs ← H_s = L'(s)·Φ."""
+    for a in range(C.shape[1]):
+        hs = 0.0
+        for e in range(NF):
+            hs += (C[1, a, e] + 2.0 * s * C[2, a, e] + 3.0 * s * s * C[3, a, e]) * phi[e]
+        Hs[a] = hs
+
+
+@njit(cache=True, nogil=True, inline="always")
+def residual(Ls, x, phi, F, sc):
+    """F ← L·Φ(x) (phi ← Φ(x)): the chord iterations' evaluation."""
+    tensor_of(x, phi, sc[0:9].reshape((3, 3)), sc[9:18].reshape((3, 3)))
+    for a in range(Ls.shape[0]):
+        f = 0.0
+        for e in range(NF):
+            f += Ls[a, e] * phi[e]
+        F[a] = f
+
+
 @njit(cache=True, nogil=True)
-def evaluate(C, s, x, chart, want_hs, Ls, phi, F, Hs, Jx, Ju, sc):
-    """F ← H(x, s), Ju ← H_x on the chart (m × 11), Hs ← H_s (if want_hs).
+def evaluate(Ls, x, chart, phi, F, Jx, Ju, sc):
+    """F ← H(x, s) = L(s)·Φ(x) for Ls = L(s), Ju ← H_x on the chart (m × 11).
 
     chart: (3, 11) rows red_index, pivot_of, fold_coef (as system.Chart). sc: scratch.
     The Jacobian uses the bilinear structure of T, as system.residual_and_jacobian.
     """
-    s2 = s * s
-    s3 = s2 * s
-    M = C.shape[1]
-    for a in range(M):
-        for e in range(NF):
-            Ls[a, e] = C[0, a, e] + s * C[1, a, e] + s2 * C[2, a, e] + s3 * C[3, a, e]
+    M = Ls.shape[0]
     R2 = sc[0:9].reshape((3, 3))
     R3 = sc[9:18].reshape((3, 3))
     dR2 = sc[18:54].reshape((4, 3, 3))
@@ -294,11 +320,6 @@ def evaluate(C, s, x, chart, want_hs, Ls, phi, F, Hs, Jx, Ju, sc):
                     g3 += M2[i, j] * dR3[p, j, i]
             Jx[a, p] = g2
             Jx[a, 4 + p] = -g3
-        if want_hs:
-            hs = 0.0
-            for e in range(NF):
-                hs += (C[1, a, e] + 2.0 * s * C[2, a, e] + 3.0 * s2 * C[3, a, e]) * phi[e]
-            Hs[a] = hs
     for c in range(D):
         v = int(chart[0, c])
         p = int(chart[1, c])
@@ -428,6 +449,24 @@ def lu_solve_neg(A, piv, b, out):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def factor(Ju, tau, piv):
+    """Factor the chart Jacobian: LU when square, Householder QR (least squares) when
+    there are more rows. Returns the pivot ratio (0: singular)."""
+    if Ju.shape[0] == Ju.shape[1]:
+        return lu_factor(Ju, piv)
+    return qr_factor(Ju, tau)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def solve_neg(Ju, tau, piv, b, qw, out):
+    """out ← −J⁺ b for a factor()ed Ju."""
+    if Ju.shape[0] == Ju.shape[1]:
+        lu_solve_neg(Ju, piv, b, out)
+    else:
+        qr_solve_neg(Ju, tau, b, qw, out)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _unfold(du, chart, dx):
     """dx ← the full-coordinate step of a chart step du (stays on the patches)."""
     for i in range(N):
@@ -488,17 +527,20 @@ def predict(s, x, v, s_prev, x_prev, v_prev, have_prev, h, xp):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def correct(C, s1, xp, chart, opts, Ls, phi, F, Hs, Jx, Ju, tau, qw, du, dx, v, sc):
-    """Newton at s1 from xp (in place). Returns (accepted, first update). On acceptance
-    v holds the tangent dx/ds at the corrected point (from the last Jacobian)."""
+def correct(C, s1, xp, chart, opts, Ls, phi, F, Hs, Jx, Ju, tau, piv, qw, du, dx, v, sc):
+    """Newton at s1 from xp (in place), a fresh Jacobian per update (chord updates on
+    the prediction's Jacobian contract too slowly on these systems: condition numbers
+    of 1e4–1e5 were measured). Returns (accepted, first update); on acceptance v holds
+    the tangent dx/ds at the corrected point (from the last Jacobian)."""
     scale = max(1.0, _inf_norm(xp))
+    form_L(C, s1, Ls)
     upd1 = 0.0
     prev = 0.0
     for it in range(int(opts[CORR_ITERS])):
-        evaluate(C, s1, xp, chart, True, Ls, phi, F, Hs, Jx, Ju, sc)
-        if qr_factor(Ju, tau) < PIVOT_MIN:
+        evaluate(Ls, xp, chart, phi, F, Jx, Ju, sc)
+        if factor(Ju, tau, piv) < PIVOT_MIN:
             return False, np.inf
-        qr_solve_neg(Ju, tau, F, qw, du)
+        solve_neg(Ju, tau, piv, F, qw, du)
         _unfold(du, chart, dx)
         upd = _inf_norm(dx) / scale
         for i in range(N):
@@ -510,7 +552,8 @@ def correct(C, s1, xp, chart, opts, Ls, phi, F, Hs, Jx, Ju, tau, qw, du, dx, v, 
         elif upd > opts[MAX_CONTR] * prev and upd > 1e-14:
             return False, upd1
         if upd < opts[NEWTON_TOL]:
-            qr_solve_neg(Ju, tau, Hs, qw, du)
+            form_Hs(C, s1, phi, Hs)  # phi is Φ one (tiny) update before xp
+            solve_neg(Ju, tau, piv, Hs, qw, du)
             _unfold(du, chart, v)
             return True, upd1
         prev = upd
@@ -561,8 +604,8 @@ def genuine_residual(rows_poly, s, phi):
 
 
 @njit(cache=True, nogil=True)
-def leap(C, rows_poly, s, s_far, x, x_far, chart, opts, Ls, phi, F, Hs, Jx, Ju, tau, qw, du,
-         dx, xp, vt, sc):
+def leap(C, rows_poly, s, s_far, x, x_far, chart, opts, Ls, phi, F, Hs, Jx, Ju, tau, piv,
+         qw, du, dx, xp, vt, sc):
     """Past a stall at s: xp ← the secant prediction leap_h ahead, corrected with a
     wider basin; True if it converged onto the genuine path (every stacked row
     vanishes), with vt its tangent."""
@@ -574,8 +617,8 @@ def leap(C, rows_poly, s, s_far, x, x_far, chart, opts, Ls, phi, F, Hs, Jx, Ju, 
     wide[MAX_UPD1] = LEAP_MAX_FIRST_UPDATE
     wide[MAX_CONTR] = LEAP_MAX_CONTRACTION
     wide[CORR_ITERS] = LEAP_ITERS
-    ok, _ = correct(C, s + hl, xp, chart, wide, Ls, phi, F, Hs, Jx, Ju, tau, qw, du, dx, vt,
-                    sc)
+    ok, _ = correct(C, s + hl, xp, chart, wide, Ls, phi, F, Hs, Jx, Ju, tau, piv, qw, du,
+                    dx, vt, sc)
     if not ok:
         return False
     tensor_of(xp, phi, sc[0:9].reshape((3, 3)), sc[9:18].reshape((3, 3)))
@@ -583,14 +626,14 @@ def leap(C, rows_poly, s, s_far, x, x_far, chart, opts, Ls, phi, F, Hs, Jx, Ju, 
 
 
 @njit(cache=True, nogil=True)
-def track_real(C, rows_poly, x0, chart, opts, x, info, wf):
+def track_real(C, rows_poly, x0, chart, opts, x, info, wf, wi):
     """Track one real path from x0 at s = 0 to s = 1; x ← the polished endpoint.
 
     Returns a Code. info: [steps, rejected, s reached, relative residual, leaps].
     rows_poly: the stacked rows' coefficients in s (for the leaps' genuineness test).
     C: (4, m, 27) with m ≥ 11 rows: m > 11 is solved in the least-squares sense
     (Gauss–Newton), exact along the path, where every row vanishes.
-    wf: float workspace (≥ work_size(m)).
+    wf: float workspace (≥ work_size(m)), wi: int workspace (≥ 11).
     """
     M = C.shape[1]
     o = 0
@@ -599,6 +642,7 @@ def track_real(C, rows_poly, x0, chart, opts, x, info, wf):
     Ju = wf[o:o + M * D].reshape((M, D)); o += M * D  # noqa: E702
     tau = wf[o:o + D]; o += D  # noqa: E702
     qw = wf[o:o + M]; o += M  # noqa: E702
+    piv = wi[0:D]
     phi = wf[o:o + NF]; o += NF  # noqa: E702
     F = wf[o:o + M]; o += M  # noqa: E702
     Hs = wf[o:o + M]; o += M  # noqa: E702
@@ -615,10 +659,12 @@ def track_real(C, rows_poly, x0, chart, opts, x, info, wf):
     for i in range(N):
         x[i] = x0[i]
     info[:] = 0.0
-    evaluate(C, 0.0, x, chart, True, Ls, phi, F, Hs, Jx, Ju, sc)
-    if qr_factor(Ju, tau) < START_PIVOT_MIN:
+    form_L(C, 0.0, Ls)
+    evaluate(Ls, x, chart, phi, F, Jx, Ju, sc)
+    if factor(Ju, tau, piv) < START_PIVOT_MIN:
         return _SINGULAR_START
-    qr_solve_neg(Ju, tau, Hs, qw, du)
+    form_Hs(C, 0.0, phi, Hs)
+    solve_neg(Ju, tau, piv, Hs, qw, du)
     _unfold(du, chart, v)
     s = 0.0
     s_prev = 0.0
@@ -637,7 +683,7 @@ def track_real(C, rows_poly, x0, chart, opts, x, info, wf):
             s1 = 1.0 if 1.0 - (s + hh) < 1e-14 else s + hh
             predict(s, x, v, s_prev, x_prev, v_prev, have_prev, s1 - s, xp)
             accepted, upd1 = correct(C, s1, xp, chart, opts, Ls, phi, F, Hs, Jx, Ju, tau,
-                                     qw, du, dx, vt, sc)
+                                     piv, qw, du, dx, vt, sc)
             h = step_control(accepted, hh, upd1, opts)
             if accepted:
                 if s1 - s_far > 2.0 * opts[LEAP_H]:
@@ -660,7 +706,7 @@ def track_real(C, rows_poly, x0, chart, opts, x, info, wf):
             break
         leaps += 1
         if not leap(C, rows_poly, s, s_far, x, x_far, chart, opts, Ls, phi, F, Hs, Jx, Ju,
-                    tau, qw, du, dx, xp, vt, sc):
+                    tau, piv, qw, du, dx, xp, vt, sc):
             break
         for i in range(N):
             x_far[i] = x[i]
@@ -679,18 +725,19 @@ def track_real(C, rows_poly, x0, chart, opts, x, info, wf):
     if code != _SUCCESS:
         return code
     res = np.inf
+    form_L(C, 1.0, Ls)
     for _ in range(int(opts[POLISH_ITERS])):
-        evaluate(C, 1.0, x, chart, False, Ls, phi, F, Hs, Jx, Ju, sc)
+        evaluate(Ls, x, chart, phi, F, Jx, Ju, sc)
         res = _relative_residual(Ls, phi, F)
         if res <= opts[POLISH_TOL] * 1e-2:
             break
-        if qr_factor(Ju, tau) == 0.0:
+        if factor(Ju, tau, piv) == 0.0:
             break
-        qr_solve_neg(Ju, tau, F, qw, du)
+        solve_neg(Ju, tau, piv, F, qw, du)
         _unfold(du, chart, dx)
         for i in range(N):
             x[i] += dx[i]
-    evaluate(C, 1.0, x, chart, False, Ls, phi, F, Hs, Jx, Ju, sc)
+    residual(Ls, x, phi, F, sc)
     res = _relative_residual(Ls, phi, F)
     info[3] = res
     return _SUCCESS if res <= opts[POLISH_TOL] else _ACCURACY_LIMIT
@@ -847,6 +894,7 @@ def solve_samples(R, kinds, targets, anchor_data, anchor_x, anchor_chart, order,
     C = np.empty((4, R.shape[0], NF))
     b = np.empty((nc, 3, 3))
     wf = np.empty(work_size(R.shape[0]))
+    wi = np.empty(D, np.int64)
     pinfo = np.empty(N_INFO)
     x = np.empty(N)
     phi = np.empty(NF)
@@ -866,7 +914,8 @@ def solve_samples(R, kinds, targets, anchor_data, anchor_x, anchor_chart, order,
             info[n, 0] += 1
             _aligned(anchor_data[ai], targets[n], b)
             data_polynomial(R, kinds, anchor_data[ai], b, rows_poly, C)
-            code = track_real(C, rows_poly, anchor_x[ai], anchor_chart[ai], opts, x, pinfo, wf)
+            code = track_real(C, rows_poly, anchor_x[ai], anchor_chart[ai], opts, x, pinfo, wf,
+                              wi)
             steps += pinfo[0]
             info[n, 2] = code
             if code != _SUCCESS:
@@ -903,6 +952,7 @@ def track_pairs(R, kinds, targets, anchor_data, anchor_x, anchor_chart, pairs, o
     C = np.empty((4, R.shape[0], NF))
     b = np.empty((nc, 3, 3))
     wf = np.empty(work_size(R.shape[0]))
+    wi = np.empty(D, np.int64)
     pinfo = np.empty(N_INFO)
     for p in range(pairs.shape[0]):
         ai = pairs[p, 0]
@@ -910,4 +960,4 @@ def track_pairs(R, kinds, targets, anchor_data, anchor_x, anchor_chart, pairs, o
         _aligned(anchor_data[ai], targets[ti], b)
         data_polynomial(R, kinds, anchor_data[ai], b, rows_poly, C)
         codes[p] = track_real(C, rows_poly, anchor_x[ai], anchor_chart[ai], opts, out_x[p],
-                              pinfo, wf)
+                              pinfo, wf, wi)

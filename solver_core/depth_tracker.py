@@ -1,0 +1,381 @@
+"""Real path tracker for 3PPP+1PPL in depth coordinates (the formulation of Hruby et al.'s
+4p3v solver): the anchor solvers' fast path for four point tracks.
+
+Why not the tensor rows of real_tracker: a system that is linear in T has solutions
+that are not configurations (the randomised rows add thousands; the stacked rows keep
+those where Prop. 13's rows vanish but Theorem 8's conditions fail), and real ones cross
+the genuine path: about half of the failed paths measured on held-out scenes stopped at
+such a crossing while the genuine solution went on. Here the only real solutions that
+are not configurations are mirror images (an improper congruence), which meet proper
+ones only where the four points are coplanar.
+
+Unknowns (12), in the normalised frames of solver_core.anchors (unit rays x_iv, point
+i = 0..3 in view v = A, B, C; the fourth point's third view is the line x = u):
+  z[0:3]  = λ_10, λ_20, λ_30     depths in A (λ_00 = 1 fixes the scale)
+  z[3:7]  = λ_01 .. λ_31          depths in B
+  z[7:10] = λ_02, λ_12, λ_22      depths in C
+  z[10:12] = α, β                 point 3 in C: α·(u, 0, 1) + β·(0, 1, 0), on the line
+With Y_iv the points in camera v's frame, the 12 equations say the four points are
+congruent in the three frames: |Y_iv − Y_kv|² = |Y_iA − Y_kA|² for the six pairs and
+v = B, C. The data move along the straight line x(s) = (1 − s)·a + s·b, u(s) likewise;
+the equations are quadratic in z and in s. Cameras come from the points by Procrustes:
+a proper rotation with an exact fit is a configuration; an improper one is a mirror.
+"""
+
+import numpy as np
+from numba import njit
+
+from .real_tracker import (
+    _ACCURACY_LIMIT,
+    _SINGULAR_START,
+    _SUCCESS,
+    _TRACKING,
+    CORR_ITERS,
+    H_INIT,
+    MAX_CONTR,
+    MAX_UPD1,
+    NEWTON_TOL,
+    PIVOT_MIN,
+    POLISH_ITERS,
+    START_PIVOT_MIN,
+    lu_factor,
+    lu_solve_neg,
+    step_control,
+    termination,
+)
+
+NZ = 12
+PAIRS = np.array([(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)], np.int64)
+FIT_TOL = 1e-9  # Procrustes fit residual (relative) of a configuration (~1e-15 exact)
+
+CHECK_OK = 0
+CHECK_MIRROR = 1  # an improper congruence: the mirror image, no configuration
+CHECK_FIT = 2  # the points do not fit one rigid motion (a non-converged endpoint)
+CHECK_CHEIRALITY = 3  # a depth ≤ 0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _u_of(line):
+    """u of the vertical line x = u: (1, 0, −u) up to scale."""
+    return -line[2] / line[0]
+
+
+@njit(cache=True, nogil=True)
+def _points(a, b, s, z, Y, dY):
+    """Y[v, i] ← the points in camera v's frame at s, dY ← ∂Y/∂s."""
+    for v in range(3):
+        for i in range(4):
+            if v == 2 and i == 3:
+                ua = _u_of(a[3, 2])
+                u = ua + s * (_u_of(b[3, 2]) - ua)
+                du = _u_of(b[3, 2]) - ua
+                Y[v, i, 0] = z[10] * u
+                Y[v, i, 1] = z[11]
+                Y[v, i, 2] = z[10]
+                dY[v, i, 0] = z[10] * du
+                dY[v, i, 1] = 0.0
+                dY[v, i, 2] = 0.0
+                continue
+            if v == 0:
+                lam = 1.0 if i == 0 else z[i - 1]
+            elif v == 1:
+                lam = z[3 + i]
+            else:
+                lam = z[7 + i]
+            for c in range(3):
+                x = a[i, v, c] + s * (b[i, v, c] - a[i, v, c])
+                Y[v, i, c] = lam * x
+                dY[v, i, c] = lam * (b[i, v, c] - a[i, v, c])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _var(i, v):
+    """Index in z of point i's unknown in view v (−1: λ_00 = 1; point 3 in C: α, β)."""
+    if v == 0:
+        return i - 1
+    if v == 1:
+        return 3 + i
+    return 7 + i if i < 3 else 10
+
+
+@njit(cache=True, nogil=True)
+def evaluate_depths(a, b, s, z, F, J, Hs, Y, dY):
+    """F ← H(z, s), J ← H_z (12 × 12), Hs ← H_s."""
+    _points(a, b, s, z, Y, dY)
+    J[:] = 0.0
+    ua = _u_of(a[3, 2])
+    u = ua + s * (_u_of(b[3, 2]) - ua)
+    for vv in range(2):
+        v = vv + 1
+        for p in range(6):
+            i, k = PAIRS[p, 0], PAIRS[p, 1]
+            e = 6 * vv + p
+            f = 0.0
+            g = 0.0
+            for c in range(3):
+                dv = Y[v, i, c] - Y[v, k, c]
+                d0 = Y[0, i, c] - Y[0, k, c]
+                f += dv * dv - d0 * d0
+                g += 2.0 * dv * (dY[v, i, c] - dY[v, k, c]) - 2.0 * d0 * (dY[0, i, c]
+                                                                       - dY[0, k, c])
+            F[e] = f
+            Hs[e] = g
+            # ∂E = Σ over the four (view w, point pt) items of 2c (Y_wi − Y_wk)·∂Y_w,pt,
+            # c = (+1 for view v, −1 for A) × (+1 for point i, −1 for point k)
+            for item in range(4):
+                w = v if item < 2 else 0
+                pt = i if item % 2 == 0 else k
+                coef = 2.0 * (1.0 if item < 2 else -1.0) * (1.0 if item % 2 == 0 else -1.0)
+                d0 = Y[w, i, 0] - Y[w, k, 0]
+                d1 = Y[w, i, 1] - Y[w, k, 1]
+                d2 = Y[w, i, 2] - Y[w, k, 2]
+                if w == 2 and pt == 3:
+                    J[e, 10] += coef * (d0 * u + d2)
+                    J[e, 11] += coef * d1
+                    continue
+                var = _var(pt, w)
+                if var < 0:
+                    continue
+                x0 = a[pt, w, 0] + s * (b[pt, w, 0] - a[pt, w, 0])
+                x1 = a[pt, w, 1] + s * (b[pt, w, 1] - a[pt, w, 1])
+                x2 = a[pt, w, 2] + s * (b[pt, w, 2] - a[pt, w, 2])
+                J[e, var] += coef * (d0 * x0 + d1 * x1 + d2 * x2)
+
+
+@njit(cache=True, nogil=True)
+def _newton(a, b, s1, zp, opts, F, J, Hs, Y, dY, piv, dz, v):
+    scale = max(1.0, np.max(np.abs(zp)))
+    upd1 = 0.0
+    prev = 0.0
+    for it in range(int(opts[CORR_ITERS])):
+        evaluate_depths(a, b, s1, zp, F, J, Hs, Y, dY)
+        if lu_factor(J, piv) < PIVOT_MIN:
+            return False, np.inf
+        lu_solve_neg(J, piv, F, dz)
+        upd = np.max(np.abs(dz)) / scale
+        zp += dz
+        if it == 0:
+            upd1 = upd
+            if upd > opts[MAX_UPD1]:
+                return False, upd1
+        elif upd > opts[MAX_CONTR] * prev and upd > 1e-14:
+            return False, upd1
+        if upd < opts[NEWTON_TOL]:
+            lu_solve_neg(J, piv, Hs, v)
+            return True, upd1
+        prev = upd
+    return False, upd1
+
+
+@njit(cache=True, nogil=True)
+def track_depths(a, b, z0, opts, z, info):
+    """One real path from the anchor's depths z0 (data a) to data b. Returns a Code;
+    info: [steps, rejected, s reached, relative residual]."""
+    F = np.empty(NZ)
+    J = np.empty((NZ, NZ))
+    Hs = np.empty(NZ)
+    Y = np.empty((3, 4, 3))
+    dY = np.empty((3, 4, 3))
+    piv = np.empty(NZ, np.int64)
+    dz = np.empty(NZ)
+    v = np.empty(NZ)
+    vt = np.empty(NZ)
+    v_prev = np.empty(NZ)
+    z_prev = np.empty(NZ)
+    zp = np.empty(NZ)
+    z[:] = z0
+    info[:] = 0.0
+    evaluate_depths(a, b, 0.0, z, F, J, Hs, Y, dY)
+    if lu_factor(J, piv) < START_PIVOT_MIN:
+        return _SINGULAR_START
+    lu_solve_neg(J, piv, Hs, v)
+    s = 0.0
+    s_prev = 0.0
+    have_prev = False
+    h = opts[H_INIT]
+    steps = 0
+    rejected = 0
+    code = termination(s, h, np.max(np.abs(z)), steps, opts)
+    while code == _TRACKING:
+        hh = min(h, 1.0 - s)
+        s1 = 1.0 if 1.0 - (s + hh) < 1e-14 else s + hh
+        hs = s1 - s
+        if have_prev:  # cubic Hermite through the last two points (real_tracker.predict)
+            delta = s - s_prev
+            tau = 1.0 + hs / delta
+            t2 = tau * tau
+            t3 = t2 * tau
+            h00 = 2 * t3 - 3 * t2 + 1
+            h10 = t3 - 2 * t2 + tau
+            h01 = -2 * t3 + 3 * t2
+            h11 = t3 - t2
+            for i in range(NZ):
+                zp[i] = (h00 * z_prev[i] + h10 * delta * v_prev[i] + h01 * z[i]
+                         + h11 * delta * v[i])
+        else:
+            for i in range(NZ):
+                zp[i] = z[i] + hs * v[i]
+        accepted, upd1 = _newton(a, b, s1, zp, opts, F, J, Hs, Y, dY, piv, dz, vt)
+        h = step_control(accepted, hh, upd1, opts)
+        if accepted:
+            z_prev[:] = z
+            v_prev[:] = v
+            z[:] = zp
+            v[:] = vt
+            s_prev = s
+            s = s1
+            have_prev = True
+        else:
+            rejected += 1
+        steps += 1
+        code = termination(s, h, np.max(np.abs(z)), steps, opts)
+    info[0] = steps
+    info[1] = rejected
+    info[2] = s
+    if code != _SUCCESS:
+        return code
+    for _ in range(int(opts[POLISH_ITERS])):
+        evaluate_depths(a, b, 1.0, z, F, J, Hs, Y, dY)
+        if lu_factor(J, piv) == 0.0:
+            break
+        lu_solve_neg(J, piv, F, dz)
+        z += dz
+    evaluate_depths(a, b, 1.0, z, F, J, Hs, Y, dY)
+    size = 0.0
+    for vv in range(3):
+        for i in range(4):
+            for c in range(3):
+                size = max(size, abs(Y[vv, i, c]))
+    res = np.max(np.abs(F)) / max(size * size, 1e-300)
+    info[3] = res
+    return _SUCCESS if res <= 1e3 * opts[NEWTON_TOL] * 1e-5 else _ACCURACY_LIMIT
+
+
+@njit(cache=True, nogil=True)
+def procrustes(P, Q):
+    """(R, t, det sign, fit residual): Q ≈ R P + t over the rows, R orthogonal."""
+    cp = np.zeros(3)
+    cq = np.zeros(3)
+    n = P.shape[0]
+    for i in range(n):
+        cp += P[i]
+        cq += Q[i]
+    cp /= n
+    cq /= n
+    H = np.zeros((3, 3))
+    for i in range(n):
+        for r in range(3):
+            for c in range(3):
+                H[r, c] += (Q[i, r] - cq[r]) * (P[i, c] - cp[c])
+    U, _, Vt = np.linalg.svd(H)
+    R = U @ Vt
+    det = np.linalg.det(R)
+    t = cq - R @ cp
+    res = 0.0
+    size = 0.0
+    for i in range(n):
+        d = Q[i] - (R @ P[i] + t)
+        res = max(res, np.max(np.abs(d)))
+        size = max(size, np.max(np.abs(Q[i])))
+    return R, t, det, res / max(size, 1e-300)
+
+
+@njit(cache=True, nogil=True)
+def cameras_of_depths(b, z, cams):
+    """cams (24,) ← R2, t2, R3, t3 (|t| = 1) of an endpoint on data b; returns a
+    CHECK_* code."""
+    Y = np.empty((3, 4, 3))
+    dY = np.empty((3, 4, 3))
+    _points(b, b, 0.0, z, Y, dY)
+    for vv in range(3):
+        for i in range(4):
+            if Y[vv, i, 2] <= 0.0:
+                return CHECK_CHEIRALITY
+    R2, t2, d2, r2 = procrustes(Y[0], Y[1])
+    R3, t3, d3, r3 = procrustes(Y[0], Y[2])
+    if d2 < 0 or d3 < 0:
+        return CHECK_MIRROR
+    if max(r2, r3) > FIT_TOL:
+        return CHECK_FIT
+    nt = np.sqrt(np.sum(t2 ** 2) + np.sum(t3 ** 2))
+    cams[0:9] = R2.ravel()
+    cams[9:12] = t2 / nt
+    cams[12:21] = R3.ravel()
+    cams[21:24] = t3 / nt
+    return CHECK_OK
+
+
+@njit(cache=True, nogil=True)
+def solve_samples_depths(targets, anchor_data, anchor_z, order, opts, out_cams, info):
+    """As real_tracker.solve_samples for 3PPP+1PPL in depths: the first anchor of
+    order[n] whose endpoint is a configuration (proper, exact fit, positive depths).
+    out_cams[n] ← (R2, t2, R3, t3) in the normalised frames; info[n] ← [tries, anchor,
+    last code, last check, steps, residual]."""
+    z = np.empty(NZ)
+    pinfo = np.empty(4)
+    cams = np.empty(24)
+    for n in range(targets.shape[0]):
+        info[n, :] = 0.0
+        info[n, 1] = -1
+        steps = 0.0
+        for j in range(order.shape[1]):
+            ai = order[n, j]
+            if ai < 0:
+                break
+            info[n, 0] += 1
+            code = track_depths(anchor_data[ai], targets[n], anchor_z[ai], opts, z, pinfo)
+            steps += pinfo[0]
+            info[n, 2] = code
+            info[n, 5] = pinfo[3]
+            if code != _SUCCESS:
+                continue
+            chk = cameras_of_depths(targets[n], z, cams)
+            info[n, 3] = chk
+            if chk != CHECK_OK:
+                continue
+            info[n, 1] = ai
+            out_cams[n] = cams
+            break
+        info[n, 4] = steps
+
+
+@njit(cache=True, nogil=True)
+def track_pairs_depths(targets, anchor_data, anchor_z, pairs, opts, out_cams, codes):
+    """One path per (anchor, target) pair; out_cams[p] ← its configuration and codes[p]
+    ← the path Code, or −1 − check when the endpoint is no configuration."""
+    z = np.empty(NZ)
+    pinfo = np.empty(4)
+    for p in range(pairs.shape[0]):
+        ai = pairs[p, 0]
+        ti = pairs[p, 1]
+        code = track_depths(anchor_data[ai], targets[ti], anchor_z[ai], opts, z, pinfo)
+        if code == _SUCCESS:
+            chk = cameras_of_depths(targets[ti], z, out_cams[p])
+            if chk != CHECK_OK:
+                code = -1 - chk
+        codes[p] = code
+
+
+def start_depths(data, R2, t2, R3, t3):
+    """The depths z (12,) of a configuration on normalised data (4, 3, 3) (triangulated
+    by two-view least squares from A and B; the fourth point's C coordinates from C)."""
+    cams = [np.hstack([np.eye(3), np.zeros((3, 1))]), np.hstack([R2, t2[:, None]]),
+            np.hstack([R3, t3[:, None]])]
+    X = []
+    for i in range(4):
+        rows = []
+        for v in (0, 1, 2) if i < 3 else (0, 1):
+            x = data[i, v]
+            P = cams[v]
+            rows.append(x[0] * P[2] - x[2] * P[0])
+            rows.append(x[1] * P[2] - x[2] * P[1])
+        Xh = np.linalg.svd(np.array(rows))[2][-1]
+        X.append(Xh[:3] / Xh[3])
+    X = np.array(X)
+    Yc = [X @ P[:, :3].T + P[:, 3] for P in cams]
+    lam = [[float(Yc[v][i] @ data[i, v] / (data[i, v] @ data[i, v])) for i in range(4)]
+           for v in range(3)]
+    s = lam[0][0]
+    z = np.array([lam[0][1], lam[0][2], lam[0][3], *lam[1], lam[2][0], lam[2][1], lam[2][2],
+                  Yc[2][3][2], Yc[2][3][1]]) / s
+    return z
