@@ -38,12 +38,13 @@ from solver_core.tolerances import TIGHT_TOL  # noqa: E402
 NOISY_DEG = 1.0  # a noisy sample is solved when every angle is within this
 
 
-def _timed_solve(aset, S, tries, repeats):
+def _timed_solve(aset, S, tries, repeats, selector):
     """(solutions, µs per sample of selection, of tracking): medians of repeats."""
     sel, trk = [], []
+    aset.ranked_anchors(S.data[:2], tries, selector)  # the tree is built once per set
     for _ in range(repeats):
         t0 = time.perf_counter()
-        order = aset.ranked_anchors(S.data, tries)
+        order = aset.ranked_anchors(S.data, tries, selector)
         t1 = time.perf_counter()
         an.solve_samples_cams(aset.problem, S.data, aset.data, aset.x, aset.chart, order)
         t2 = time.perf_counter()
@@ -159,8 +160,8 @@ def run(problems, families, count, seed, noise, tries_list, repeats, n_optimal,
                 S = an.scene_samples(problem, (fam,), count, seed=seed, noise_px=px)
                 if px == 0.0 and n_optimal:
                     opt_s = _optimal_seconds(problem, S, n_optimal)
-                for tries in tries_list:
-                    sol, us_sel, us_trk = _timed_solve(aset, S, tries, repeats)
+                for tries, selector in ((t, sel) for t in tries_list for sel in an.SELECTORS):
+                    sol, us_sel, us_trk = _timed_solve(aset, S, tries, repeats, selector)
                     if px == 0.0:
                         hit = sol.ok & an.same_configuration(sol.R2, sol.t2, sol.R3, sol.t3,
                                                              S.truth, 1e-6)
@@ -174,6 +175,7 @@ def run(problems, families, count, seed, noise, tries_list, repeats, n_optimal,
                     row = {
                         "problem": problem, "family": fam,
                         "built_for": fam in built_for, "noise_px": px, "tries": tries,
+                        "selector": selector,
                         "samples": len(S), "success": round(success, 4),
                         "truth_defined": round(float(np.mean(S.truth_defined)), 4),
                         "returned": round(float(np.mean(sol.ok)), 4),
@@ -208,13 +210,14 @@ def markdown(result):
         lines += [f"One real step (evaluate + 11×11 LU + solve): {sc['real_step_us']} µs; "
                   f"one complex step of the complete solvers' kernel: "
                   f"{sc['complex_step_us']} µs (×{sc['ratio']}).", ""]
-    lines += ["| problem | family | noise px | tries | success | returned | not tight | "
-              "µs/sample | µs/correct | paths/sample | optimal s | speed-up per correct |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines += ["| problem | family | noise px | tries | selector | success | returned | "
+              "not tight | µs/sample | µs/correct | paths/sample | optimal s | "
+              "speed-up per correct |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         fam = r["family"] + ("" if r["built_for"] else " (shifted)")
         lines.append(
-            f"| {r['problem']} | {fam} | {r['noise_px']:g} | {r['tries']} | "
+            f"| {r['problem']} | {fam} | {r['noise_px']:g} | {r['tries']} | {r['selector']} | "
             f"{r['success']:.3f} | {r['returned']:.3f} | {r['not_tight']} | "
             f"{r['us_per_sample']:.0f} | "
             f"{r['us_per_correct'] if r['us_per_correct'] is not None else '—'} | "

@@ -24,24 +24,24 @@ from scipy.spatial import cKDTree
 
 from . import anchors as an
 from .provenance import commit
-from .real_tracker import DEFAULT_REAL
 from .scenes import FAMILIES
 
 
 @dataclass(frozen=True)
 class BuildOptions:
     seed: int = 2026
-    candidates: int = 1500  # candidate scenes per family
-    neighbours: int = 48  # candidates tried as anchors for each candidate
+    candidates: int = 400  # candidate scenes per family
+    neighbours: int = 0  # candidates tried as anchors of each (0: all; anchors that
+    # cover many scenes, far ones too, are what the greedy cover needs)
     max_anchors: int = 400
     min_gain: int = 2  # stop the greedy cover when an anchor adds fewer scenes
-    train: int = 4000  # labelled training scenes per family
-    label_anchors: int = 24  # nearest anchors tracked for each training scene
+    train: int = 2000  # labelled training scenes per family
+    label_anchors: int = 0  # anchors tracked for each training scene (0: all)
     tol: float = 1e-6  # "reaches the true configuration": every entry within this
     threads: int = 2
 
 
-def reach(problem, anchors, targets, pairs, threads=2, options=DEFAULT_REAL, tol=1e-6,
+def reach(problem, anchors, targets, pairs, threads=2, options=None, tol=1e-6,
           progress=None):
     """Per (anchor, target) pair: whether the anchor's path reaches the target's true
     configuration. anchors: (data, x, chart) arrays; targets: SceneSamples; pairs:
@@ -94,6 +94,11 @@ def greedy_cover(n_candidates, pairs, hit, max_anchors, min_gain):
 
 
 def _nearest_pairs(tree, features, k, exclude_self):
+    """(anchor, target) pairs: each target with its k nearest (k ≤ 0: all)."""
+    if k <= 0:
+        i, j = np.meshgrid(np.arange(tree.n), np.arange(len(features)), indexing="ij")
+        pairs = np.stack([i.ravel(), j.ravel()], axis=1)
+        return pairs[pairs[:, 0] != pairs[:, 1]] if exclude_self else pairs
     k = min(k + (1 if exclude_self else 0), tree.n)
     _, idx = tree.query(features, k=k)
     idx = np.asarray(idx).reshape(len(features), k)
@@ -112,7 +117,7 @@ def _options_key(o, problem):
     d = asdict(o)
     d.pop("threads")
     return repr((sorted(d.items()), an.formulation(problem), an.HOMOTOPY_ROWS,
-                 sorted(asdict(DEFAULT_REAL).items())))
+                 sorted(asdict(an.tracker_options(problem)).items())))
 
 
 def build_anchor_set(problem, options=BuildOptions(), partial=None, progress=None):
@@ -184,7 +189,7 @@ def build_anchor_set(problem, options=BuildOptions(), partial=None, progress=Non
         "build_options": asdict(o),
         "homotopy_rows": an.HOMOTOPY_ROWS,
         "formulation": an.formulation(problem),
-        "tracker_options": asdict(DEFAULT_REAL),
+        "tracker_options": asdict(an.tracker_options(problem)),
         "families": list(FAMILIES),
         "n_anchors": len(chosen),
         "candidates": len(cand),

@@ -48,6 +48,11 @@ FORMAT_VERSION = 1
 ROW_TOL = 1e-10
 DEFAULT_TRIES = 3  # anchors tried per sample before giving up
 NEIGHBOURS = 16  # training scenes that vote for anchors
+SELECTORS = ("cover", "vote")
+# measured on held-out scenes (results/anchor.md): with anchors that each reach many
+# scenes, the fixed cover order reaches the truth as often as the neighbours' votes
+# (3PPP+1PPL, 96 anchors: 17.2 % vs 15.5 % with 3 tries) at no per-sample cost
+DEFAULT_SELECTOR = "cover"
 
 
 @dataclass(frozen=True)
@@ -386,6 +391,19 @@ def formulation(problem):
     return FORMULATIONS.get(problem, "tensor")
 
 
+def tracker_options(problem):
+    """The real tracker's options of a problem's formulation: the loose tracker of the
+    reference for both (on held-out pairs it connected 2.2× as many on 3PPP+1PPL in
+    depths and 4× on 1PPP+4PPL on the tensor rows, at half the cost per connection)."""
+    if formulation(problem) == "depths":
+        from .depth_tracker import LOOSE
+
+        return LOOSE
+    from .real_tracker import LOOSE_REAL
+
+    return LOOSE_REAL
+
+
 def start_points(problem, data, truth_frame):
     """(x (S, n), chart (S, 3, 11)) of configurations (normalised frames) on their data:
     anchor starts. n = 14 (tensor) or 12 (depths, whose chart is unused)."""
@@ -409,10 +427,11 @@ def _cams_join(R2, t2, R3, t3):
 
 
 def track_pairs_cams(problem, targets, anchor_data, anchor_x, anchor_chart, pairs,
-                     options=DEFAULT_REAL):
+                     options=None):
     """One path per (anchor, target) pair: (cams (P, 24) = R2, t2, R3, t3 in the
     normalised frames, reached (P,) bool: the path succeeded and its endpoint is a
     configuration)."""
+    options = options or tracker_options(problem)
     targets = np.ascontiguousarray(targets)
     pairs = np.ascontiguousarray(pairs, np.int64)
     out = np.zeros((len(pairs), 24))
@@ -422,7 +441,9 @@ def track_pairs_cams(problem, targets, anchor_data, anchor_x, anchor_chart, pair
 
         track_pairs_depths(targets, anchor_data, anchor_x, pairs, options.vector(), out,
                            codes)
-        return out, codes == 0
+        ok = codes == 0
+        out[~ok] = _cams_join(*endpoint_cameras(_IDENTITY_X[None]))
+        return out, ok
     from .real_tracker import track_pairs
 
     x = np.zeros((len(pairs), 14))
@@ -433,9 +454,10 @@ def track_pairs_cams(problem, targets, anchor_data, anchor_x, anchor_chart, pair
 
 
 def solve_samples_cams(problem, targets, anchor_data, anchor_x, anchor_chart, order,
-                       options=DEFAULT_REAL):
+                       options=None):
     """Per sample, the first anchor of order whose path ends on a configuration that
     passes the checks: (cams (S, 24) normalised frames, info (S, N_SAMPLE_INFO))."""
+    options = options or tracker_options(problem)
     targets = np.ascontiguousarray(targets)
     order = np.ascontiguousarray(order, np.int64)
     S = len(targets)
@@ -444,8 +466,8 @@ def solve_samples_cams(problem, targets, anchor_data, anchor_x, anchor_chart, or
         from .depth_tracker import solve_samples_depths
 
         cams = np.zeros((S, 24))
-        solve_samples_depths(targets, anchor_data, anchor_x, order, options.vector(), cams,
-                             info)
+        solve_samples_depths(kind_codes(problem), targets, anchor_data, anchor_x, order,
+                             options.vector(), cams, info)
         ok = info[:, 1] >= 0
         cams[~ok] = _cams_join(*endpoint_cameras(_IDENTITY_X[None]))
         return cams, info
@@ -500,16 +522,28 @@ class AnchorSet:
             self._tree = cKDTree(self.train_features.astype(np.float64))
         return self._tree
 
-    def ranked_anchors(self, data, tries=DEFAULT_TRIES, neighbours=NEIGHBOURS):
-        """(S, tries) anchors to try per sample (−1 pads), best first: votes of the
-        nearest training scenes, each neighbour's vote weighted by 1/(1 + rank)."""
+    def ranked_anchors(self, data, tries=DEFAULT_TRIES, selector=None,
+                       neighbours=NEIGHBOURS):
+        """(S, tries) anchors to try per sample (−1 pads), best first.
+
+        selector "vote": votes of the nearest labelled training scenes (cKDTree), each
+        neighbour's weighted by 1/(1 + rank), then the cover order; "cover": the
+        greedy cover's order, the anchors that reach most training scenes first (no
+        per-sample work). DEFAULT_SELECTOR says which the benchmark found better.
+        """
+        selector = selector or DEFAULT_SELECTOR
+        cover = np.asarray(self.meta.get("cover_order", range(self.n_anchors)), np.int64)
+        if selector == "cover":
+            row = -np.ones(tries, np.int64)
+            row[:min(tries, len(cover))] = cover[:tries]
+            return np.tile(row, (len(data), 1))
+        if selector != "vote":
+            raise ValueError(f"unknown selector {selector!r}: 'vote' or 'cover'")
         f = self.feature_vectors(data)
         nn = min(neighbours, len(self.train_features))
         _, idx = self.tree.query(f, k=nn)
         idx = np.asarray(idx).reshape(len(f), nn)
-        fallback = np.asarray(self.meta.get("cover_order", range(self.n_anchors)), np.int64)
-        return _vote(idx, self.train_labels.astype(np.int64), self.n_anchors, tries,
-                     fallback)
+        return _vote(idx, self.train_labels.astype(np.int64), self.n_anchors, tries, cover)
 
     def save(self, directory=ANCHOR_DIR):
         path = Path(directory) / f"{self.problem}.npz"
@@ -608,7 +642,7 @@ class SampleSolutions:
         return self.info[:, 0].astype(int)
 
 
-def solve_normalised(aset, data, Q, perm, tries=DEFAULT_TRIES, options=DEFAULT_REAL,
+def solve_normalised(aset, data, Q, perm, tries=DEFAULT_TRIES, options=None,
                      order=None):
     """Solve normalised samples data (S, n_corr, 3, 3) with frames Q (S, 3, 3, 3) and
     view orders perm (S, 3) (normalise): the first anchor path per sample whose endpoint
@@ -720,7 +754,17 @@ def scene_samples(problem, families, count, seed, start=0, noise_px=0.0):
     x0, chart0 = samples.start_points()
     pairs = np.stack([np.arange(len(fam))] * 2, axis=1)
     cams, ok = track_pairs_cams(problem, data_in0, data0, x0, chart0, pairs)
-    noisy_truth = solution_from_frame(Q0, perm0, *_cams_split(cams))
+    from .real_tracker import polish_configuration
+
+    # the sample's own frame makes its own instance (the PPL line of 3PPP+1PPL is drawn
+    # in it): polish the continuation onto that one, from its image in that frame
+    own = _cams_join(*solution_in_frame(Q, perm, *solution_from_frame(Q0, perm0,
+                                                                      *_cams_split(cams))))
+    for n in np.flatnonzero(ok):
+        res = polish_configuration(kind_codes(problem), np.ascontiguousarray(data[n]), own[n],
+                                   4)
+        ok[n] = res <= ROW_TOL
+    noisy_truth = solution_from_frame(Q, perm, *_cams_split(own))
     noisy = SceneSamples(problem, np.array(fam), data, Q, perm, noisy_truth,
                          solution_in_frame(Q, perm, *noisy_truth), seed)
     noisy.exact_truth = truth
@@ -803,7 +847,7 @@ def normalise_correspondences(problem, corr):
     return _orient(data, lay.kinds), Q[None], np.arange(3)[None], order
 
 
-def solve_correspondences(problem, corr, tries=DEFAULT_TRIES, options=DEFAULT_REAL,
+def solve_correspondences(problem, corr, tries=DEFAULT_TRIES, options=None,
                           directory=ANCHOR_DIR):
     """Anchor solve of one instance: the real configurations reached (at most one per
     anchor tried, each passing the stacked rows and cheirality), in the user's view

@@ -27,24 +27,42 @@ from numba import njit
 
 from .real_tracker import (
     _ACCURACY_LIMIT,
+    _AT_INFINITY,
+    _MAX_STEPS,
     _SINGULAR_START,
+    _STEP_SIZE_TOO_SMALL,
     _SUCCESS,
     _TRACKING,
     CORR_ITERS,
     H_INIT,
+    H_MIN,
     MAX_CONTR,
+    MAX_FACTOR,
+    MAX_STEPS,
     MAX_UPD1,
     NEWTON_TOL,
     PIVOT_MIN,
     POLISH_ITERS,
+    POLISH_TOL,
+    REJECT_FACTOR,
     START_PIVOT_MIN,
+    X_MAX,
+    RealTrackerOptions,
     lu_factor,
     lu_solve_neg,
+    polish_configuration,
     step_control,
     termination,
 )
 
 NZ = 12
+# the loose tracker's options (Hruby et al.'s trainParam.txt: initial step 0.05, smallest
+# 1e-4, corrector tolerance 4e-2 with up to 9 updates, ×3 / ÷3 steps), polished at s = 1
+# max_contraction: a corrector update larger than this × the last one fails the step
+# (2.0: 27 % less time per path for 7 % fewer connections, measured on 140 scenes)
+LOOSE = RealTrackerOptions(h_init=0.05, h_min=1e-4, newton_tol=4e-2, corrector_iters=9,
+                           max_contraction=2.0, max_steps=500, max_step_factor=3.0,
+                           reject_factor=1 / 3, polish_iters=6, polish_tol=1e-12)
 PAIRS = np.array([(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)], np.int64)
 FIT_TOL = 1e-9  # Procrustes fit residual (relative) of a configuration (~1e-15 exact)
 
@@ -234,21 +252,7 @@ def track_depths(a, b, z0, opts, z, info):
     info[2] = s
     if code != _SUCCESS:
         return code
-    for _ in range(int(opts[POLISH_ITERS])):
-        evaluate_depths(a, b, 1.0, z, F, J, Hs, Y, dY)
-        if lu_factor(J, piv) == 0.0:
-            break
-        lu_solve_neg(J, piv, F, dz)
-        z += dz
-    evaluate_depths(a, b, 1.0, z, F, J, Hs, Y, dY)
-    size = 0.0
-    for vv in range(3):
-        for i in range(4):
-            for c in range(3):
-                size = max(size, abs(Y[vv, i, c]))
-    res = np.max(np.abs(F)) / max(size * size, 1e-300)
-    info[3] = res
-    return _SUCCESS if res <= 1e3 * opts[NEWTON_TOL] * 1e-5 else _ACCURACY_LIMIT
+    return _polish(a, b, z, opts, F, J, Hs, Y, dY, piv, dz, info)
 
 
 @njit(cache=True, nogil=True)
@@ -305,57 +309,6 @@ def cameras_of_depths(b, z, cams):
     return CHECK_OK
 
 
-@njit(cache=True, nogil=True)
-def solve_samples_depths(targets, anchor_data, anchor_z, order, opts, out_cams, info):
-    """As real_tracker.solve_samples for 3PPP+1PPL in depths: the first anchor of
-    order[n] whose endpoint is a configuration (proper, exact fit, positive depths).
-    out_cams[n] ← (R2, t2, R3, t3) in the normalised frames; info[n] ← [tries, anchor,
-    last code, last check, steps, residual]."""
-    z = np.empty(NZ)
-    pinfo = np.empty(4)
-    cams = np.empty(24)
-    for n in range(targets.shape[0]):
-        info[n, :] = 0.0
-        info[n, 1] = -1
-        steps = 0.0
-        for j in range(order.shape[1]):
-            ai = order[n, j]
-            if ai < 0:
-                break
-            info[n, 0] += 1
-            code = track_depths(anchor_data[ai], targets[n], anchor_z[ai], opts, z, pinfo)
-            steps += pinfo[0]
-            info[n, 2] = code
-            info[n, 5] = pinfo[3]
-            if code != _SUCCESS:
-                continue
-            chk = cameras_of_depths(targets[n], z, cams)
-            info[n, 3] = chk
-            if chk != CHECK_OK:
-                continue
-            info[n, 1] = ai
-            out_cams[n] = cams
-            break
-        info[n, 4] = steps
-
-
-@njit(cache=True, nogil=True)
-def track_pairs_depths(targets, anchor_data, anchor_z, pairs, opts, out_cams, codes):
-    """One path per (anchor, target) pair; out_cams[p] ← its configuration and codes[p]
-    ← the path Code, or −1 − check when the endpoint is no configuration."""
-    z = np.empty(NZ)
-    pinfo = np.empty(4)
-    for p in range(pairs.shape[0]):
-        ai = pairs[p, 0]
-        ti = pairs[p, 1]
-        code = track_depths(anchor_data[ai], targets[ti], anchor_z[ai], opts, z, pinfo)
-        if code == _SUCCESS:
-            chk = cameras_of_depths(targets[ti], z, out_cams[p])
-            if chk != CHECK_OK:
-                code = -1 - chk
-        codes[p] = code
-
-
 def start_depths(data, R2, t2, R3, t3):
     """The depths z (12,) of a configuration on normalised data (4, 3, 3) (triangulated
     by two-view least squares from A and B; the fourth point's C coordinates from C)."""
@@ -379,3 +332,233 @@ def start_depths(data, R2, t2, R3, t3):
     z = np.array([lam[0][1], lam[0][2], lam[0][3], *lam[1], lam[2][0], lam[2][1], lam[2][2],
                   Yc[2][3][2], Yc[2][3][1]]) / s
     return z
+
+
+POLISH_STEPS = 3  # Gauss–Newton steps of a returned configuration on all rows
+SUCCESSES_BEFORE_INCREASE = 4  # the loose tracker's step rule (Hruby et al.'s setting)
+END_ZONE = 0.05  # steps stop short of 1 − END_ZONE until inside it (theirs)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _tangent(a, b, s, z, F, J, Hs, Y, dY, piv, out):
+    """out ← dz/ds at (z, s); False where the Jacobian is singular."""
+    evaluate_depths(a, b, s, z, F, J, Hs, Y, dY)
+    if lu_factor(J, piv) < PIVOT_MIN:
+        return False
+    lu_solve_neg(J, piv, Hs, out)
+    return True
+
+
+@njit(cache=True, nogil=True)
+def track_depths_loose(a, b, z0, opts, z, info, rk4=True):
+    """The loose tracker of Hruby et al.'s solvers, in these coordinates: RK4 predictor,
+    Newton corrector accepted once an update is below newton_tol·|z| (2-norms; 4e-2
+    there), the step ×(1/reject_factor)... ×max_step_factor after four successes in a
+    row and ×reject_factor on a failure, stopped below h_min. A loose corrector goes on
+    through near-singular stretches that a strict one stops at (it connects about twice
+    as many anchor–target pairs, measured); the endpoint is then polished by Newton at
+    s = 1 and must pass the same checks. Returns a Code; info as track_depths."""
+    F = np.empty(NZ)
+    J = np.empty((NZ, NZ))
+    Hs = np.empty(NZ)
+    Y = np.empty((3, 4, 3))
+    dY = np.empty((3, 4, 3))
+    piv = np.empty(NZ, np.int64)
+    k1 = np.empty(NZ)
+    k2 = np.empty(NZ)
+    k3 = np.empty(NZ)
+    k4 = np.empty(NZ)
+    zt = np.empty(NZ)
+    zp = np.empty(NZ)
+    dz = np.empty(NZ)
+    z_prev = np.empty(NZ)
+    v_prev = np.empty(NZ)
+    v_at = np.empty(NZ)
+    have_prev = False
+    s_prev = 0.0
+    z[:] = z0
+    info[:] = 0.0
+    evaluate_depths(a, b, 0.0, z, F, J, Hs, Y, dY)
+    if lu_factor(J, piv) < START_PIVOT_MIN:
+        return _SINGULAR_START
+    s = 0.0
+    h = opts[H_INIT]
+    steps = 0
+    rejected = 0
+    successes = 0
+    tol2 = opts[NEWTON_TOL] ** 2
+    code = _TRACKING
+    while code == _TRACKING:
+        if 1.0 - s <= 1e-14:
+            code = _SUCCESS
+            break
+        if steps >= opts[MAX_STEPS]:
+            code = _MAX_STEPS
+            break
+        hh = h
+        if 1.0 - s <= END_ZONE + 1e-14:
+            hh = min(hh, 1.0 - s)
+        elif hh > 1.0 - END_ZONE - s:
+            hh = 1.0 - END_ZONE - s
+        steps += 1
+        ok = _tangent(a, b, s, z, F, J, Hs, Y, dY, piv, k1)
+        for i in range(NZ):
+            v_at[i] = k1[i]
+        if ok and not rk4:  # Euler, or the Hermite cubic through the last two points
+            if have_prev:
+                delta = s - s_prev
+                tau = 1.0 + hh / delta
+                t2 = tau * tau
+                t3 = t2 * tau
+                h00 = 2 * t3 - 3 * t2 + 1
+                h10 = t3 - 2 * t2 + tau
+                h01 = -2 * t3 + 3 * t2
+                h11 = t3 - t2
+                for i in range(NZ):
+                    k4[i] = (h00 * z_prev[i] + h10 * delta * v_prev[i] + h01 * z[i]
+                             + h11 * delta * k1[i] - z[i]) / hh
+            else:
+                for i in range(NZ):
+                    k4[i] = k1[i]
+            for i in range(NZ):
+                k2[i] = k4[i]
+                k3[i] = k4[i]
+                k1[i] = k4[i]
+        elif ok:
+            for i in range(NZ):
+                zt[i] = z[i] + 0.5 * hh * k1[i]
+            ok = _tangent(a, b, s + 0.5 * hh, zt, F, J, Hs, Y, dY, piv, k2)
+        if ok and rk4:
+            for i in range(NZ):
+                zt[i] = z[i] + 0.5 * hh * k2[i]
+            ok = _tangent(a, b, s + 0.5 * hh, zt, F, J, Hs, Y, dY, piv, k3)
+        if ok and rk4:
+            for i in range(NZ):
+                zt[i] = z[i] + hh * k3[i]
+            ok = _tangent(a, b, s + hh, zt, F, J, Hs, Y, dY, piv, k4)
+        accepted = False
+        if ok:
+            for i in range(NZ):
+                zp[i] = z[i] + (hh / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            d2_prev = np.inf
+            for _ in range(int(opts[CORR_ITERS])):
+                evaluate_depths(a, b, s + hh, zp, F, J, Hs, Y, dY)
+                if lu_factor(J, piv) < PIVOT_MIN:
+                    break
+                lu_solve_neg(J, piv, F, dz)
+                d2 = 0.0
+                z2 = 0.0
+                for i in range(NZ):
+                    zp[i] += dz[i]
+                    d2 += dz[i] * dz[i]
+                    z2 += zp[i] * zp[i]
+                if d2 < tol2 * z2:
+                    accepted = True
+                    break
+                if d2 > opts[MAX_CONTR] ** 2 * d2_prev:  # moving away: fail the step now
+                    break
+                d2_prev = d2
+        if accepted:
+            for i in range(NZ):
+                z_prev[i] = z[i]
+                v_prev[i] = v_at[i]
+                z[i] = zp[i]
+            s_prev = s
+            have_prev = True
+            s = s + hh
+            successes += 1
+            if successes >= SUCCESSES_BEFORE_INCREASE:
+                successes = 0
+                h *= opts[MAX_FACTOR]
+        else:
+            rejected += 1
+            successes = 0
+            h *= opts[REJECT_FACTOR]
+            if h < opts[H_MIN]:
+                code = _STEP_SIZE_TOO_SMALL
+        z2 = 0.0
+        for i in range(NZ):
+            z2 += z[i] * z[i]
+        if z2 > opts[X_MAX] ** 2:
+            code = _AT_INFINITY
+    info[0] = steps
+    info[1] = rejected
+    info[2] = s
+    if code != _SUCCESS:
+        return code
+    return _polish(a, b, z, opts, F, J, Hs, Y, dY, piv, dz, info)
+
+
+@njit(cache=True, nogil=True)
+def _polish(a, b, z, opts, F, J, Hs, Y, dY, piv, dz, info):
+    """Newton at s = 1; SUCCESS when the relative residual reaches polish_tol."""
+    for _ in range(int(opts[POLISH_ITERS])):
+        evaluate_depths(a, b, 1.0, z, F, J, Hs, Y, dY)
+        if lu_factor(J, piv) == 0.0:
+            break
+        lu_solve_neg(J, piv, F, dz)
+        z += dz
+    evaluate_depths(a, b, 1.0, z, F, J, Hs, Y, dY)
+    size = 0.0
+    for vv in range(3):
+        for i in range(4):
+            for c in range(3):
+                size = max(size, abs(Y[vv, i, c]))
+    res = np.max(np.abs(F)) / max(size * size, 1e-300)
+    info[3] = res
+    return _SUCCESS if res <= opts[POLISH_TOL] else _ACCURACY_LIMIT
+
+
+@njit(cache=True, nogil=True)
+def solve_samples_depths(kinds, targets, anchor_data, anchor_z, order, opts, out_cams, info):
+    """As real_tracker.solve_samples for 3PPP+1PPL in depths: the first anchor of
+    order[n] whose endpoint is a configuration (proper, exact fit, positive depths).
+    out_cams[n] ← (R2, t2, R3, t3) in the normalised frames; info[n] ← [tries, anchor,
+    last code, last check, steps, residual]."""
+    z = np.empty(NZ)
+    pinfo = np.empty(4)
+    cams = np.empty(24)
+    for n in range(targets.shape[0]):
+        info[n, :] = 0.0
+        info[n, 1] = -1
+        steps = 0.0
+        for j in range(order.shape[1]):
+            ai = order[n, j]
+            if ai < 0:
+                break
+            info[n, 0] += 1
+            code = track_depths_loose(anchor_data[ai], targets[n], anchor_z[ai], opts, z,
+                                      pinfo)
+            steps += pinfo[0]
+            info[n, 2] = code
+            info[n, 5] = pinfo[3]
+            if code != _SUCCESS:
+                continue
+            chk = cameras_of_depths(targets[n], z, cams)
+            info[n, 3] = chk
+            if chk != CHECK_OK:
+                continue
+            # the answer on every row of the data, as the complete solvers' (a depth
+            # endpoint of an ill-conditioned sample is only ~1e-8 accurate)
+            info[n, 5] = polish_configuration(kinds, targets[n], cams, POLISH_STEPS)
+            info[n, 1] = ai
+            out_cams[n] = cams
+            break
+        info[n, 4] = steps
+
+
+@njit(cache=True, nogil=True)
+def track_pairs_depths(targets, anchor_data, anchor_z, pairs, opts, out_cams, codes):
+    """One path per (anchor, target) pair; out_cams[p] ← its configuration and codes[p]
+    ← the path Code, or −1 − check when the endpoint is no configuration."""
+    z = np.empty(NZ)
+    pinfo = np.empty(4)
+    for p in range(pairs.shape[0]):
+        ai = pairs[p, 0]
+        ti = pairs[p, 1]
+        code = track_depths_loose(anchor_data[ai], targets[ti], anchor_z[ai], opts, z, pinfo)
+        if code == _SUCCESS:
+            chk = cameras_of_depths(targets[ti], z, out_cams[p])
+            if chk != CHECK_OK:
+                code = -1 - chk
+        codes[p] = code

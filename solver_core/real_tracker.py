@@ -83,6 +83,7 @@ class RealTrackerOptions:
     max_leaps: int = 2
     leap_h: float = 0.02
     genuine_tol: float = 1e-9
+    loose: int = 0  # 1: the drivers track with track_real_loose
 
     def vector(self):
         return np.array(list(asdict(self).values()), np.float64)
@@ -91,7 +92,7 @@ class RealTrackerOptions:
 DEFAULT_REAL = RealTrackerOptions()
 (H_INIT, H_MIN, MAX_STEPS, PRED_TOL, MAX_UPD1, MAX_CONTR, NEWTON_TOL, CORR_ITERS, X_MAX,
  POLISH_ITERS, POLISH_TOL, MAX_FACTOR, MIN_FACTOR, REJECT_FACTOR, MAX_LEAPS, LEAP_H,
- GENUINE_TOL) = range(17)
+ GENUINE_TOL, LOOSE_MODE) = range(18)
 
 
 # ----------------------------------------------------------------------------------
@@ -743,6 +744,163 @@ def track_real(C, rows_poly, x0, chart, opts, x, info, wf, wi):
     return _SUCCESS if res <= opts[POLISH_TOL] else _ACCURACY_LIMIT
 
 
+LOOSE_SUCCESSES = 4  # track_real_loose: steps in a row before the step grows
+LOOSE_END_ZONE = 0.05  # ... and it stops short of 1 − this until inside it
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _tangent_at(C, s, x, chart, Ls, phi, F, Hs, Jx, Ju, tau, piv, qw, du, out, sc):
+    """out ← dx/ds at (x, s) (full coordinates); False where H_x is singular."""
+    form_L(C, s, Ls)
+    evaluate(Ls, x, chart, phi, F, Jx, Ju, sc)
+    if factor(Ju, tau, piv) < PIVOT_MIN:
+        return False
+    form_Hs(C, s, phi, Hs)
+    solve_neg(Ju, tau, piv, Hs, qw, du)
+    _unfold(du, chart, out)
+    return True
+
+
+@njit(cache=True, nogil=True)
+def track_real_loose(C, x0, chart, opts, x, info, wf, wi):
+    """The loose tracker of Hruby et al.'s solvers on the tensor rows (as
+    depth_tracker.track_depths_loose): RK4, a Newton corrector accepted once an update
+    is below newton_tol·|x| (2-norms), ×max_step_factor after LOOSE_SUCCESSES steps in a
+    row, ×reject_factor on a failure, and a strict polish at s = 1. Returns a Code;
+    info as track_real."""
+    M = C.shape[1]
+    o = 0
+    Ls = wf[o:o + M * NF].reshape((M, NF)); o += M * NF  # noqa: E702
+    Jx = wf[o:o + M * N].reshape((M, N)); o += M * N  # noqa: E702
+    Ju = wf[o:o + M * D].reshape((M, D)); o += M * D  # noqa: E702
+    tau = wf[o:o + D]; o += D  # noqa: E702
+    qw = wf[o:o + M]; o += M  # noqa: E702
+    piv = wi[0:D]
+    phi = wf[o:o + NF]; o += NF  # noqa: E702
+    F = wf[o:o + M]; o += M  # noqa: E702
+    Hs = wf[o:o + M]; o += M  # noqa: E702
+    du = wf[o:o + D]; o += D  # noqa: E702
+    dx = wf[o:o + N]; o += N  # noqa: E702
+    k1 = wf[o:o + N]; o += N  # noqa: E702
+    k2 = wf[o:o + N]; o += N  # noqa: E702
+    k3 = wf[o:o + N]; o += N  # noqa: E702
+    xp = wf[o:o + N]; o += N  # noqa: E702
+    k4 = wf[o:o + N]; o += N  # noqa: E702
+    xt = wf[o:o + N]; o += N  # noqa: E702
+    sc = wf[o:o + 120]; o += 120  # noqa: E702
+    for i in range(N):
+        x[i] = x0[i]
+    info[:] = 0.0
+    form_L(C, 0.0, Ls)
+    evaluate(Ls, x, chart, phi, F, Jx, Ju, sc)
+    if factor(Ju, tau, piv) < START_PIVOT_MIN:
+        return _SINGULAR_START
+    s = 0.0
+    h = opts[H_INIT]
+    steps = 0
+    rejected = 0
+    successes = 0
+    tol2 = opts[NEWTON_TOL] ** 2
+    code = _TRACKING
+    while code == _TRACKING:
+        if 1.0 - s <= 1e-14:
+            code = _SUCCESS
+            break
+        if steps >= opts[MAX_STEPS]:
+            code = _MAX_STEPS
+            break
+        hh = h
+        if 1.0 - s <= LOOSE_END_ZONE + 1e-14:
+            hh = min(hh, 1.0 - s)
+        elif hh > 1.0 - LOOSE_END_ZONE - s:
+            hh = 1.0 - LOOSE_END_ZONE - s
+        steps += 1
+        ok = _tangent_at(C, s, x, chart, Ls, phi, F, Hs, Jx, Ju, tau, piv, qw, du, k1, sc)
+        if ok:
+            for i in range(N):
+                xt[i] = x[i] + 0.5 * hh * k1[i]
+            ok = _tangent_at(C, s + 0.5 * hh, xt, chart, Ls, phi, F, Hs, Jx, Ju, tau, piv,
+                             qw, du, k2, sc)
+        if ok:
+            for i in range(N):
+                xt[i] = x[i] + 0.5 * hh * k2[i]
+            ok = _tangent_at(C, s + 0.5 * hh, xt, chart, Ls, phi, F, Hs, Jx, Ju, tau, piv,
+                             qw, du, k3, sc)
+        if ok:
+            for i in range(N):
+                xt[i] = x[i] + hh * k3[i]
+            ok = _tangent_at(C, s + hh, xt, chart, Ls, phi, F, Hs, Jx, Ju, tau, piv, qw, du,
+                             k4, sc)
+        accepted = False
+        if ok:
+            for i in range(N):
+                xp[i] = x[i] + (hh / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            form_L(C, s + hh, Ls)
+            d2_prev = np.inf
+            for _ in range(int(opts[CORR_ITERS])):
+                evaluate(Ls, xp, chart, phi, F, Jx, Ju, sc)
+                if factor(Ju, tau, piv) < PIVOT_MIN:
+                    break
+                solve_neg(Ju, tau, piv, F, qw, du)
+                _unfold(du, chart, dx)
+                d2 = 0.0
+                x2 = 0.0
+                for i in range(N):
+                    xp[i] += dx[i]
+                    d2 += dx[i] * dx[i]
+                    x2 += xp[i] * xp[i]
+                if d2 < tol2 * x2:
+                    accepted = True
+                    break
+                if d2 > opts[MAX_CONTR] ** 2 * d2_prev:
+                    break
+                d2_prev = d2
+        if accepted:
+            for i in range(N):
+                x[i] = xp[i]
+            s = s + hh
+            successes += 1
+            if successes >= LOOSE_SUCCESSES:
+                successes = 0
+                h *= opts[MAX_FACTOR]
+        else:
+            rejected += 1
+            successes = 0
+            h *= opts[REJECT_FACTOR]
+            if h < opts[H_MIN]:
+                code = _STEP_SIZE_TOO_SMALL
+        if _inf_norm(x) > opts[X_MAX]:
+            code = _AT_INFINITY
+    info[0] = steps
+    info[1] = rejected
+    info[2] = s
+    if code != _SUCCESS:
+        return code
+    form_L(C, 1.0, Ls)
+    for _ in range(int(opts[POLISH_ITERS])):
+        evaluate(Ls, x, chart, phi, F, Jx, Ju, sc)
+        if factor(Ju, tau, piv) == 0.0:
+            break
+        solve_neg(Ju, tau, piv, F, qw, du)
+        _unfold(du, chart, dx)
+        for i in range(N):
+            x[i] += dx[i]
+    residual(Ls, x, phi, F, sc)
+    res = _relative_residual(Ls, phi, F)
+    info[3] = res
+    return _SUCCESS if res <= opts[POLISH_TOL] else _ACCURACY_LIMIT
+
+
+# the loose tracker's options (Hruby et al.'s trainParam.txt: initial step 0.05, smallest
+# 1e-4, corrector tolerance 4e-2 with up to 9 updates, ×3 / ÷3 steps), polished at s = 1;
+# max_contraction: an update larger than this × the last one fails the step;
+# loose = 1 selects track_real_loose in the drivers
+LOOSE_REAL = RealTrackerOptions(h_init=0.05, h_min=1e-4, newton_tol=4e-2, corrector_iters=9,
+                                max_contraction=2.0, max_steps=500, max_step_factor=3.0,
+                                reject_factor=1 / 3, polish_iters=6, polish_tol=1e-12,
+                                loose=1)
+
+
 @njit(cache=True, nogil=True)
 def work_size(m):
     """Float workspace of track_real for m rows."""
@@ -914,8 +1072,12 @@ def solve_samples(R, kinds, targets, anchor_data, anchor_x, anchor_chart, order,
             info[n, 0] += 1
             _aligned(anchor_data[ai], targets[n], b)
             data_polynomial(R, kinds, anchor_data[ai], b, rows_poly, C)
-            code = track_real(C, rows_poly, anchor_x[ai], anchor_chart[ai], opts, x, pinfo, wf,
-                              wi)
+            if opts[LOOSE_MODE] > 0:
+                code = track_real_loose(C, anchor_x[ai], anchor_chart[ai], opts, x, pinfo, wf,
+                                        wi)
+            else:
+                code = track_real(C, rows_poly, anchor_x[ai], anchor_chart[ai], opts, x,
+                                  pinfo, wf, wi)
             steps += pinfo[0]
             info[n, 2] = code
             if code != _SUCCESS:
@@ -959,5 +1121,124 @@ def track_pairs(R, kinds, targets, anchor_data, anchor_x, anchor_chart, pairs, o
         ti = pairs[p, 1]
         _aligned(anchor_data[ai], targets[ti], b)
         data_polynomial(R, kinds, anchor_data[ai], b, rows_poly, C)
-        codes[p] = track_real(C, rows_poly, anchor_x[ai], anchor_chart[ai], opts, out_x[p],
-                              pinfo, wf, wi)
+        if opts[LOOSE_MODE] > 0:
+            codes[p] = track_real_loose(C, anchor_x[ai], anchor_chart[ai], opts, out_x[p],
+                                        pinfo, wf, wi)
+        else:
+            codes[p] = track_real(C, rows_poly, anchor_x[ai], anchor_chart[ai], opts,
+                                  out_x[p], pinfo, wf, wi)
+
+
+# ----------------------------------------------------------------------------------
+# the final polish of a configuration on all stacked rows
+
+
+@njit(cache=True, nogil=True)
+def quaternion_of(R, x, o):
+    """x[o:o+4] ← a unit quaternion of the rotation R (Shepperd: the largest of the four
+    diagonal combinations is square-rooted; as geometry.rotation_to_quaternion)."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    c0 = 1 + tr
+    c1 = 1 + R[0, 0] - R[1, 1] - R[2, 2]
+    c2 = 1 - R[0, 0] + R[1, 1] - R[2, 2]
+    c3 = 1 - R[0, 0] - R[1, 1] + R[2, 2]
+    m = 0
+    best = c0
+    if c1 > best:
+        m, best = 1, c1
+    if c2 > best:
+        m, best = 2, c2
+    if c3 > best:
+        m, best = 3, c3
+    s = np.sqrt(max(best, 0.0))
+    h = 2 * s
+    ab4 = R[2, 1] - R[1, 2]
+    ac4 = R[0, 2] - R[2, 0]
+    ad4 = R[1, 0] - R[0, 1]
+    bc4 = R[1, 0] + R[0, 1]
+    bd4 = R[0, 2] + R[2, 0]
+    cd4 = R[2, 1] + R[1, 2]
+    if m == 0:
+        x[o], x[o + 1], x[o + 2], x[o + 3] = s / 2, ab4 / h, ac4 / h, ad4 / h
+    elif m == 1:
+        x[o], x[o + 1], x[o + 2], x[o + 3] = ab4 / h, s / 2, bc4 / h, bd4 / h
+    elif m == 2:
+        x[o], x[o + 1], x[o + 2], x[o + 3] = ac4 / h, bc4 / h, s / 2, cd4 / h
+    else:
+        x[o], x[o + 1], x[o + 2], x[o + 3] = ad4 / h, bd4 / h, cd4 / h, s / 2
+
+
+@njit(cache=True, nogil=True)
+def chart_into(x, chart):
+    """chart ← the real patches through x (chart_of, in numba)."""
+    c = 0
+    for blk in range(3):
+        start = 0 if blk == 0 else (4 if blk == 1 else 8)
+        stop = 4 if blk == 0 else (8 if blk == 1 else 14)
+        nrm = 0.0
+        for i in range(start, stop):
+            nrm += x[i] * x[i]
+        p = start
+        for i in range(start, stop):
+            if abs(x[i]) > abs(x[p]):
+                p = i
+        for i in range(start, stop):
+            if i != p:
+                chart[0, c] = i
+                chart[1, c] = p
+                chart[2, c] = -x[i] / x[p]
+                c += 1
+    # system.Chart orders the reduced coordinates by index: they are, block by block
+
+
+@njit(cache=True, nogil=True)
+def polish_configuration(kinds, data, cams, iters):
+    """Gauss–Newton of the configuration cams (24: R2, t2, R3, t3) on every stacked row
+    of data, in (q, t) on real patches through it; cams ← the polished one. Returns the
+    final relative residual of the rows (the answer's accuracy: ~1e-16 when isolated)."""
+    k = 0
+    for c in range(kinds.shape[0]):
+        k += ROWS_OF_CODE[kinds[c]]
+    rows = np.empty((k, NF))
+    stacked_rows_into(kinds, data, rows)
+    x = np.empty(N)
+    quaternion_of(cams[0:9].reshape((3, 3)), x, 0)
+    quaternion_of(cams[12:21].reshape((3, 3)), x, 4)
+    for i in range(3):
+        x[8 + i] = cams[9 + i]
+        x[11 + i] = cams[21 + i]
+    chart = np.empty((3, D))
+    chart_into(x, chart)
+    phi = np.empty(NF)
+    F = np.empty(k)
+    Jx = np.empty((k, N))
+    Ju = np.empty((k, D))
+    tau = np.empty(D)
+    qw = np.empty(k)
+    du = np.empty(D)
+    dx = np.empty(N)
+    sc = np.empty(120)
+    for _ in range(iters):
+        evaluate(rows, x, chart, phi, F, Jx, Ju, sc)
+        if qr_factor(Ju, tau) == 0.0:
+            break
+        qr_solve_neg(Ju, tau, F, qw, du)
+        _unfold(du, chart, dx)
+        for i in range(N):
+            x[i] += dx[i]
+    residual(rows, x, phi, F, sc)
+    res = _relative_residual(rows, phi, F)
+    R2 = np.empty((3, 3))
+    R3 = np.empty((3, 3))
+    t2 = np.empty(3)
+    t3 = np.empty(3)
+    cameras_of(x, R2, R3, t2, t3)
+    sign = 1.0 if t2[0] * cams[9] + t2[1] * cams[10] + t2[2] * cams[11] + t3[0] * cams[21] \
+        + t3[1] * cams[22] + t3[2] * cams[23] >= 0 else -1.0
+    for i in range(3):
+        for j in range(3):
+            cams[3 * i + j] = R2[i, j]
+            cams[12 + 3 * i + j] = R3[i, j]
+        cams[9 + i] = sign * t2[i]
+        cams[21 + i] = sign * t3[i]
+    return res

@@ -62,13 +62,14 @@ def solve_job(payload: dict) -> dict:
     t0 = time.perf_counter()
     try:
         inst = parse_payload(payload)
+        # solve() refuses what this worker cannot do (an anchor set not stored here)
+        res = solve(inst, threads=get_settings().threads)
     except InputError as e:
         if job is not None:
             job.meta["error"] = f"invalid input: {e}"
         _progress(job, "done")
         _record(job, "invalid", None)
         return {"result": None}
-    res = solve(inst, threads=get_settings().threads)
     out = res.to_json()
     seconds = time.perf_counter() - t0
     if job is not None:
