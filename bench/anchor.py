@@ -59,7 +59,7 @@ def _not_tight(aset, S, sol):
     exceeds TIGHT_TOL: the checks a complete solve applies."""
     bad = 0
     kinds = an.LAYOUTS[aset.problem].kinds
-    R2n, t2n, R3n, t3n = an._cams_split(sol.cams)
+    R2n, t2n, R3n, t3n = an.cams_split(sol.cams)
     for i in np.flatnonzero(sol.ok):
         corr = [(k, tuple(S.data[i, c])) for c, k in enumerate(kinds)]
         t = np.concatenate([t2n[i], t3n[i]])[None]

@@ -48,15 +48,15 @@ def reach(problem, anchors, targets, pairs, threads=2, options=None, tol=1e-6,
     (P, 2) int indices."""
     data, x, chart = anchors
     hit = np.zeros(len(pairs), bool)
-    truth = an._cams_join(*targets.truth_frame)
+    truth = an.cams_join(*targets.truth_frame)
     bounds = [(lo, min(lo + 2000, len(pairs))) for lo in range(0, len(pairs), 2000)]
 
     def run(lo_hi):
         lo, hi = lo_hi
         cams, ok = an.track_pairs_cams(problem, targets.data, data, x, chart, pairs[lo:hi],
                                        options)
-        same = an.same_configuration(*an._cams_split(cams),
-                                     an._cams_split(truth[pairs[lo:hi, 1]]), tol)
+        same = an.same_configuration(*an.cams_split(cams),
+                                     an.cams_split(truth[pairs[lo:hi, 1]]), tol)
         hit[lo:hi] = ok & same
         return hi - lo
 
@@ -206,6 +206,10 @@ def build_anchor_set(problem, options=BuildOptions(), partial=None, progress=Non
         "code_version": commit(),
     }
     aset = an.AnchorSet(problem, anchors.data, x, chart, all_feats, L, mask, meta)
+    if progress:
+        progress("selector", 0, 1)
+    train_selector(aset)
+    aset.meta["seconds"] = round(time.perf_counter() - t0, 1)
     return aset
 
 
@@ -223,7 +227,7 @@ def verify_anchor_set(aset, count=200, seed=7, tries=an.DEFAULT_TRIES):
     cams, ok = an.track_pairs_cams(aset.problem, aset.data, aset.data, aset.x, aset.chart,
                                    np.stack([idx, idx], 1))
     worst = 0.0 if ok.all() else np.inf
-    for i, (R2, t2, R3, t3) in enumerate(zip(*an._cams_split(cams))):
+    for i, (R2, t2, R3, t3) in enumerate(zip(*an.cams_split(cams))):
         stacked_rows_into(kinds, aset.data[i], rows)
         T = trifocal_tensor(R2, t2, R3, t3).reshape(27)
         r = np.abs(rows @ T).max() / (np.abs(rows).sum(axis=1).max() * np.abs(T).max())
@@ -239,3 +243,65 @@ def verify_anchor_set(aset, count=200, seed=7, tries=an.DEFAULT_TRIES):
     ok = worst <= an.ROW_TOL and all(v["success"] > 0 for v in per_family.values())
     return {"problem": aset.problem, "ok": bool(ok), "anchors": aset.n_anchors,
             "anchor_start_residual": worst, "held_out": per_family, "version": aset.version}
+
+
+@dataclass(frozen=True)
+class SelectorOptions:
+    """The MLP selector's training (numpy, seeded; evaluated in numpy at run time)."""
+
+    hidden: int = 128
+    epochs: int = 60
+    batch: int = 128
+    learning_rate: float = 2e-3
+    seed: int = 7
+
+
+def train_selector(aset, options=SelectorOptions()):
+    """Fit the MLP selector to the set's labelled training scenes: features → for each
+    anchor, the probability that its path reaches the scene's true configuration
+    (two ReLU layers, sigmoid outputs, binary cross-entropy, Adam). Stores the weights
+    in aset.selector (anchors.AnchorSet.ranked_anchors "mlp") and returns the final
+    training loss."""
+    o = options
+    X = aset.train_features.astype(np.float64)
+    A = aset.n_anchors
+    Y = np.zeros((len(X), A))
+    for r, lab in enumerate(aset.train_labels.astype(np.int64)):
+        Y[r, lab[lab >= 0]] = 1.0
+    mu, sd = X.mean(axis=0), X.std(axis=0) + 1e-9
+    Xn = (X - mu) / sd
+    rng = np.random.default_rng(o.seed)
+    f = Xn.shape[1]
+    W = [rng.standard_normal((f, o.hidden)) * np.sqrt(2 / f), np.zeros(o.hidden),
+         rng.standard_normal((o.hidden, o.hidden)) * np.sqrt(2 / o.hidden),
+         np.zeros(o.hidden), rng.standard_normal((o.hidden, A)) * np.sqrt(1 / o.hidden),
+         np.zeros(A)]
+    m1 = [np.zeros_like(w) for w in W]
+    m2 = [np.zeros_like(w) for w in W]
+    t = 0
+    loss = np.inf
+    for _ in range(o.epochs):
+        order = rng.permutation(len(Xn))
+        total = 0.0
+        for lo in range(0, len(order), o.batch):
+            j = order[lo:lo + o.batch]
+            x, y = Xn[j], Y[j]
+            h1 = np.maximum(x @ W[0] + W[1], 0)
+            h2 = np.maximum(h1 @ W[2] + W[3], 0)
+            z = h2 @ W[4] + W[5]
+            p = 1 / (1 + np.exp(-z))
+            total += float(np.sum(np.logaddexp(0, z) - y * z))
+            g3 = (p - y) / len(j)
+            g2 = (g3 @ W[4].T) * (h2 > 0)
+            g1 = (g2 @ W[2].T) * (h1 > 0)
+            grads = [x.T @ g1, g1.sum(0), h1.T @ g2, g2.sum(0), h2.T @ g3, g3.sum(0)]
+            t += 1
+            for k, g in enumerate(grads):
+                m1[k] = 0.9 * m1[k] + 0.1 * g
+                m2[k] = 0.999 * m2[k] + 0.001 * g * g
+                W[k] -= o.learning_rate * (m1[k] / (1 - 0.9 ** t)) / (
+                    np.sqrt(m2[k] / (1 - 0.999 ** t)) + 1e-8)
+        loss = total / (len(Xn) * A)
+    aset.selector = {"mu": mu, "sd": sd, **{f"w{k}": w for k, w in enumerate(W)}}
+    aset.meta["selector_training"] = {**asdict(o), "final_loss": round(loss, 6)}
+    return loss

@@ -33,7 +33,6 @@ from .geometry import quaternion_to_rotation, rotation_to_quaternion
 from .problems import REGISTRY
 from .provenance import content_version
 from .real_tracker import (
-    DEFAULT_REAL,
     KIND_CODES,
     N_SAMPLE_INFO,
     chart_of,
@@ -48,11 +47,11 @@ FORMAT_VERSION = 1
 ROW_TOL = 1e-10
 DEFAULT_TRIES = 3  # anchors tried per sample before giving up
 NEIGHBOURS = 16  # training scenes that vote for anchors
-SELECTORS = ("cover", "vote")
-# measured on held-out scenes (results/anchor.md): with anchors that each reach many
-# scenes, the fixed cover order reaches the truth as often as the neighbours' votes
-# (3PPP+1PPL, 96 anchors: 17.2 % vs 15.5 % with 3 tries) at no per-sample cost
-DEFAULT_SELECTOR = "cover"
+SELECTORS = ("mlp", "cover", "vote")
+# measured on held-out scenes (results/anchor.md): the MLP's first anchor reached the
+# truth 2.9x as often as the cover order's (3PPP+1PPL, 96 anchors: 22 % vs 7.7 %; with 3
+# tries 34 % vs 17 %); the neighbours' votes did no better than the cover order
+DEFAULT_SELECTOR = "mlp"
 
 
 @dataclass(frozen=True)
@@ -417,12 +416,14 @@ def start_points(problem, data, truth_frame):
     return np.array(xs), np.array(charts)
 
 
-def _cams_split(cams):
+def cams_split(cams):
+    """(R2, t2, R3, t3) of configurations stored as rows of 24 (cams_join)."""
     return (cams[:, :9].reshape(-1, 3, 3), cams[:, 9:12], cams[:, 12:21].reshape(-1, 3, 3),
             cams[:, 21:24])
 
 
-def _cams_join(R2, t2, R3, t3):
+def cams_join(R2, t2, R3, t3):
+    """Configurations as rows of 24: R2 (9), t2, R3 (9), t3."""
     return np.concatenate([R2.reshape(-1, 9), t2, R3.reshape(-1, 9), t3], axis=1)
 
 
@@ -442,7 +443,7 @@ def track_pairs_cams(problem, targets, anchor_data, anchor_x, anchor_chart, pair
         track_pairs_depths(targets, anchor_data, anchor_x, pairs, options.vector(), out,
                            codes)
         ok = codes == 0
-        out[~ok] = _cams_join(*endpoint_cameras(_IDENTITY_X[None]))
+        out[~ok] = cams_join(*endpoint_cameras(NO_SOLUTION_X[None]))
         return out, ok
     from .real_tracker import track_pairs
 
@@ -450,7 +451,7 @@ def track_pairs_cams(problem, targets, anchor_data, anchor_x, anchor_chart, pair
     track_pairs(homotopy_rows(problem), kind_codes(problem), targets, anchor_data,
                 anchor_x, anchor_chart, pairs, options.vector(), x, codes)
     ok = codes == 0
-    return _cams_join(*endpoint_cameras(np.where(ok[:, None], x, _IDENTITY_X))), ok
+    return cams_join(*endpoint_cameras(np.where(ok[:, None], x, NO_SOLUTION_X))), ok
 
 
 def solve_samples_cams(problem, targets, anchor_data, anchor_x, anchor_chart, order,
@@ -469,13 +470,13 @@ def solve_samples_cams(problem, targets, anchor_data, anchor_x, anchor_chart, or
         solve_samples_depths(kind_codes(problem), targets, anchor_data, anchor_x, order,
                              options.vector(), cams, info)
         ok = info[:, 1] >= 0
-        cams[~ok] = _cams_join(*endpoint_cameras(_IDENTITY_X[None]))
+        cams[~ok] = cams_join(*endpoint_cameras(NO_SOLUTION_X[None]))
         return cams, info
     x = np.zeros((S, 14))
     solve_samples(homotopy_rows(problem), kind_codes(problem), targets, anchor_data,
                   anchor_x, anchor_chart, order, options.vector(), ROW_TOL, x, info)
     ok = info[:, 1] >= 0
-    return _cams_join(*endpoint_cameras(np.where(ok[:, None], x, _IDENTITY_X))), info
+    return cams_join(*endpoint_cameras(np.where(ok[:, None], x, NO_SOLUTION_X))), info
 
 
 # ----------------------------------------------------------------------------------
@@ -494,6 +495,7 @@ class AnchorSet:
     train_labels: np.ndarray  # (T, L) int16: anchors reaching each scene, -1 padded
     feature_mask: np.ndarray  # (n_corr·9,) bool: entries of the flat data kept
     meta: dict
+    selector: dict | None = None  # the MLP's weights (anchor_build.train_selector)
     _tree: object = None
 
     @property
@@ -526,24 +528,40 @@ class AnchorSet:
                        neighbours=NEIGHBOURS):
         """(S, tries) anchors to try per sample (−1 pads), best first.
 
-        selector "vote": votes of the nearest labelled training scenes (cKDTree), each
-        neighbour's weighted by 1/(1 + rank), then the cover order; "cover": the
-        greedy cover's order, the anchors that reach most training scenes first (no
-        per-sample work). DEFAULT_SELECTOR says which the benchmark found better.
+        selector "mlp": the MLP's scores (anchor_build.train_selector); "vote": votes of
+        the nearest labelled training scenes (cKDTree), each neighbour's weighted by
+        1/(1 + rank), then the cover order; "cover": the greedy cover's order, the
+        anchors that reach most training scenes first (no per-sample work).
+        DEFAULT_SELECTOR says which the benchmark found best.
         """
-        selector = selector or DEFAULT_SELECTOR
+        selector = selector or (DEFAULT_SELECTOR if self.selector else "cover")
         cover = np.asarray(self.meta.get("cover_order", range(self.n_anchors)), np.int64)
+        tries = min(tries, self.n_anchors)
         if selector == "cover":
-            row = -np.ones(tries, np.int64)
-            row[:min(tries, len(cover))] = cover[:tries]
-            return np.tile(row, (len(data), 1))
+            return np.tile(cover[:tries], (len(data), 1))
+        if selector == "mlp":
+            if not self.selector:
+                raise ValueError(f"{self.problem}: this anchor set has no MLP selector")
+            score = self.mlp_scores(data)
+            top = np.argpartition(-score, tries - 1, axis=1)[:, :tries]
+            rank = np.argsort(-np.take_along_axis(score, top, axis=1), axis=1)
+            return np.take_along_axis(top, rank, axis=1)
         if selector != "vote":
-            raise ValueError(f"unknown selector {selector!r}: 'vote' or 'cover'")
+            raise ValueError(f"unknown selector {selector!r}: one of {SELECTORS}")
         f = self.feature_vectors(data)
         nn = min(neighbours, len(self.train_features))
         _, idx = self.tree.query(f, k=nn)
         idx = np.asarray(idx).reshape(len(f), nn)
         return _vote(idx, self.train_labels.astype(np.int64), self.n_anchors, tries, cover)
+
+    def mlp_scores(self, data):
+        """(S, A) the MLP selector's logits: how likely each anchor's path reaches the
+        sample's configuration."""
+        w = self.selector
+        x = ((self.feature_vectors(data) - w["mu"]) / w["sd"]).astype(w["w0"].dtype)
+        h = np.maximum(x @ w["w0"] + w["w1"], 0)
+        h = np.maximum(h @ w["w2"] + w["w3"], 0)
+        return h @ w["w4"] + w["w5"]
 
     def save(self, directory=ANCHOR_DIR):
         path = Path(directory) / f"{self.problem}.npz"
@@ -552,6 +570,8 @@ class AnchorSet:
                             train_features=self.train_features.astype(np.float32),
                             train_labels=self.train_labels.astype(np.int16),
                             feature_mask=self.feature_mask,
+                            **{f"selector_{k}": v.astype(np.float32)
+                               for k, v in (self.selector or {}).items()},
                             meta=json.dumps({"format_version": FORMAT_VERSION, **self.meta}))
         return path
 
@@ -612,8 +632,10 @@ def _load_cached(path_str, mtime):
         meta = json.loads(str(f["meta"]))
         if meta.get("format_version") != FORMAT_VERSION:
             raise ValueError(f"{path_str}: anchor format {meta.get('format_version')}")
+        sel = {k[len("selector_"):]: f[k] for k in f.files if k.startswith("selector_")}
         return AnchorSet(meta["problem"], f["data"], f["x"], f["chart"],
-                         f["train_features"], f["train_labels"], f["feature_mask"], meta)
+                         f["train_features"], f["train_labels"], f["feature_mask"], meta,
+                         sel or None)
 
 
 def available_anchor_sets(directory=ANCHOR_DIR):
@@ -652,13 +674,13 @@ def solve_normalised(aset, data, Q, perm, tries=DEFAULT_TRIES, options=None,
     cams, info = solve_samples_cams(aset.problem, data, aset.data, aset.x, aset.chart,
                                     order, options)
     ok = info[:, 1] >= 0
-    R2, t2, R3, t3 = solution_from_frame(Q, perm, *_cams_split(cams))
+    R2, t2, R3, t3 = solution_from_frame(Q, perm, *cams_split(cams))
     return SampleSolutions(ok, cams, R2, t2, R3, t3, info)
 
 
 # the endpoint of samples without a solution (R = I, t = e_x): never reported as one
-_IDENTITY_X = np.array([1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0, 0, 0, 0.0])
-_IDENTITY_X[8] = 1.0
+NO_SOLUTION_X = np.array([1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0, 0, 0, 0.0])
+NO_SOLUTION_X[8] = 1.0
 
 
 # ----------------------------------------------------------------------------------
@@ -758,13 +780,13 @@ def scene_samples(problem, families, count, seed, start=0, noise_px=0.0):
 
     # the sample's own frame makes its own instance (the PPL line of 3PPP+1PPL is drawn
     # in it): polish the continuation onto that one, from its image in that frame
-    own = _cams_join(*solution_in_frame(Q, perm, *solution_from_frame(Q0, perm0,
-                                                                      *_cams_split(cams))))
+    own = cams_join(*solution_in_frame(Q, perm, *solution_from_frame(Q0, perm0,
+                                                                      *cams_split(cams))))
     for n in np.flatnonzero(ok):
         res = polish_configuration(kind_codes(problem), np.ascontiguousarray(data[n]), own[n],
                                    4)
         ok[n] = res <= ROW_TOL
-    noisy_truth = solution_from_frame(Q, perm, *_cams_split(own))
+    noisy_truth = solution_from_frame(Q, perm, *cams_split(own))
     noisy = SceneSamples(problem, np.array(fam), data, Q, perm, noisy_truth,
                          solution_in_frame(Q, perm, *noisy_truth), seed)
     noisy.exact_truth = truth

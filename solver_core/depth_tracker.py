@@ -26,13 +26,13 @@ import numpy as np
 from numba import njit
 
 from .real_tracker import (
-    _ACCURACY_LIMIT,
-    _AT_INFINITY,
-    _MAX_STEPS,
-    _SINGULAR_START,
-    _STEP_SIZE_TOO_SMALL,
-    _SUCCESS,
-    _TRACKING,
+    CODE_ACCURACY_LIMIT,
+    CODE_AT_INFINITY,
+    CODE_MAX_STEPS,
+    CODE_SINGULAR_START,
+    CODE_STEP_SIZE_TOO_SMALL,
+    CODE_SUCCESS,
+    CODE_TRACKING,
     CORR_ITERS,
     H_INIT,
     H_MIN,
@@ -205,7 +205,7 @@ def track_depths(a, b, z0, opts, z, info):
     info[:] = 0.0
     evaluate_depths(a, b, 0.0, z, F, J, Hs, Y, dY)
     if lu_factor(J, piv) < START_PIVOT_MIN:
-        return _SINGULAR_START
+        return CODE_SINGULAR_START
     lu_solve_neg(J, piv, Hs, v)
     s = 0.0
     s_prev = 0.0
@@ -214,7 +214,7 @@ def track_depths(a, b, z0, opts, z, info):
     steps = 0
     rejected = 0
     code = termination(s, h, np.max(np.abs(z)), steps, opts)
-    while code == _TRACKING:
+    while code == CODE_TRACKING:
         hh = min(h, 1.0 - s)
         s1 = 1.0 if 1.0 - (s + hh) < 1e-14 else s + hh
         hs = s1 - s
@@ -250,7 +250,7 @@ def track_depths(a, b, z0, opts, z, info):
     info[0] = steps
     info[1] = rejected
     info[2] = s
-    if code != _SUCCESS:
+    if code != CODE_SUCCESS:
         return code
     return _polish(a, b, z, opts, F, J, Hs, Y, dY, piv, dz, info)
 
@@ -380,20 +380,20 @@ def track_depths_loose(a, b, z0, opts, z, info, rk4=True):
     info[:] = 0.0
     evaluate_depths(a, b, 0.0, z, F, J, Hs, Y, dY)
     if lu_factor(J, piv) < START_PIVOT_MIN:
-        return _SINGULAR_START
+        return CODE_SINGULAR_START
     s = 0.0
     h = opts[H_INIT]
     steps = 0
     rejected = 0
     successes = 0
     tol2 = opts[NEWTON_TOL] ** 2
-    code = _TRACKING
-    while code == _TRACKING:
+    code = CODE_TRACKING
+    while code == CODE_TRACKING:
         if 1.0 - s <= 1e-14:
-            code = _SUCCESS
+            code = CODE_SUCCESS
             break
         if steps >= opts[MAX_STEPS]:
-            code = _MAX_STEPS
+            code = CODE_MAX_STEPS
             break
         hh = h
         if 1.0 - s <= END_ZONE + 1e-14:
@@ -475,16 +475,16 @@ def track_depths_loose(a, b, z0, opts, z, info, rk4=True):
             successes = 0
             h *= opts[REJECT_FACTOR]
             if h < opts[H_MIN]:
-                code = _STEP_SIZE_TOO_SMALL
+                code = CODE_STEP_SIZE_TOO_SMALL
         z2 = 0.0
         for i in range(NZ):
             z2 += z[i] * z[i]
         if z2 > opts[X_MAX] ** 2:
-            code = _AT_INFINITY
+            code = CODE_AT_INFINITY
     info[0] = steps
     info[1] = rejected
     info[2] = s
-    if code != _SUCCESS:
+    if code != CODE_SUCCESS:
         return code
     return _polish(a, b, z, opts, F, J, Hs, Y, dY, piv, dz, info)
 
@@ -506,7 +506,7 @@ def _polish(a, b, z, opts, F, J, Hs, Y, dY, piv, dz, info):
                 size = max(size, abs(Y[vv, i, c]))
     res = np.max(np.abs(F)) / max(size * size, 1e-300)
     info[3] = res
-    return _SUCCESS if res <= opts[POLISH_TOL] else _ACCURACY_LIMIT
+    return CODE_SUCCESS if res <= opts[POLISH_TOL] else CODE_ACCURACY_LIMIT
 
 
 @njit(cache=True, nogil=True)
@@ -532,7 +532,7 @@ def solve_samples_depths(kinds, targets, anchor_data, anchor_z, order, opts, out
             steps += pinfo[0]
             info[n, 2] = code
             info[n, 5] = pinfo[3]
-            if code != _SUCCESS:
+            if code != CODE_SUCCESS:
                 continue
             chk = cameras_of_depths(targets[n], z, cams)
             info[n, 3] = chk
@@ -557,7 +557,7 @@ def track_pairs_depths(targets, anchor_data, anchor_z, pairs, opts, out_cams, co
         ai = pairs[p, 0]
         ti = pairs[p, 1]
         code = track_depths_loose(anchor_data[ai], targets[ti], anchor_z[ai], opts, z, pinfo)
-        if code == _SUCCESS:
+        if code == CODE_SUCCESS:
             chk = cameras_of_depths(targets[ti], z, out_cams[p])
             if chk != CHECK_OK:
                 code = -1 - chk

@@ -29,13 +29,13 @@ from numba import njit
 
 from .tracker import Code
 
-_SUCCESS = int(Code.SUCCESS)
-_AT_INFINITY = int(Code.AT_INFINITY)
-_STEP_SIZE_TOO_SMALL = int(Code.STEP_SIZE_TOO_SMALL)
-_MAX_STEPS = int(Code.MAX_STEPS)
-_ACCURACY_LIMIT = int(Code.ACCURACY_LIMIT)
-_SINGULAR_START = int(Code.SINGULAR_START)
-_TRACKING = -1
+CODE_SUCCESS = int(Code.SUCCESS)
+CODE_AT_INFINITY = int(Code.AT_INFINITY)
+CODE_STEP_SIZE_TOO_SMALL = int(Code.STEP_SIZE_TOO_SMALL)
+CODE_MAX_STEPS = int(Code.MAX_STEPS)
+CODE_ACCURACY_LIMIT = int(Code.ACCURACY_LIMIT)
+CODE_SINGULAR_START = int(Code.SINGULAR_START)
+CODE_TRACKING = -1
 
 # codes of the endpoint checks of solve_samples (after a SUCCESS path)
 CHECK_OK = 0
@@ -573,16 +573,16 @@ def step_control(accepted, h, upd1, opts):
 
 @njit(cache=True, nogil=True, inline="always")
 def termination(s, h, xnorm, steps, opts):
-    """The one place that decides why a path stops (or _TRACKING)."""
+    """The one place that decides why a path stops (or CODE_TRACKING)."""
     if s >= 1.0:
-        return _SUCCESS
+        return CODE_SUCCESS
     if xnorm > opts[X_MAX]:
-        return _AT_INFINITY
+        return CODE_AT_INFINITY
     if steps >= opts[MAX_STEPS]:
-        return _MAX_STEPS
+        return CODE_MAX_STEPS
     if h < opts[H_MIN]:
-        return _STEP_SIZE_TOO_SMALL
-    return _TRACKING
+        return CODE_STEP_SIZE_TOO_SMALL
+    return CODE_TRACKING
 
 
 @njit(cache=True, nogil=True)
@@ -663,7 +663,7 @@ def track_real(C, rows_poly, x0, chart, opts, x, info, wf, wi):
     form_L(C, 0.0, Ls)
     evaluate(Ls, x, chart, phi, F, Jx, Ju, sc)
     if factor(Ju, tau, piv) < START_PIVOT_MIN:
-        return _SINGULAR_START
+        return CODE_SINGULAR_START
     form_Hs(C, 0.0, phi, Hs)
     solve_neg(Ju, tau, piv, Hs, qw, du)
     _unfold(du, chart, v)
@@ -679,7 +679,7 @@ def track_real(C, rows_poly, x0, chart, opts, x, info, wf, wi):
         x_far[i] = x[i]
     code = termination(s, h, _inf_norm(x), steps, opts)
     while True:
-        while code == _TRACKING:
+        while code == CODE_TRACKING:
             hh = min(h, 1.0 - s)
             s1 = 1.0 if 1.0 - (s + hh) < 1e-14 else s + hh
             predict(s, x, v, s_prev, x_prev, v_prev, have_prev, s1 - s, xp)
@@ -703,7 +703,7 @@ def track_real(C, rows_poly, x0, chart, opts, x, info, wf, wi):
                 rejected += 1
             steps += 1
             code = termination(s, h, _inf_norm(x), steps, opts)
-        if code != _STEP_SIZE_TOO_SMALL or leaps >= opts[MAX_LEAPS] or s <= s_far:
+        if code != CODE_STEP_SIZE_TOO_SMALL or leaps >= opts[MAX_LEAPS] or s <= s_far:
             break
         leaps += 1
         if not leap(C, rows_poly, s, s_far, x, x_far, chart, opts, Ls, phi, F, Hs, Jx, Ju,
@@ -723,7 +723,7 @@ def track_real(C, rows_poly, x0, chart, opts, x, info, wf, wi):
     info[0] = steps
     info[1] = rejected
     info[2] = s
-    if code != _SUCCESS:
+    if code != CODE_SUCCESS:
         return code
     res = np.inf
     form_L(C, 1.0, Ls)
@@ -741,7 +741,7 @@ def track_real(C, rows_poly, x0, chart, opts, x, info, wf, wi):
     residual(Ls, x, phi, F, sc)
     res = _relative_residual(Ls, phi, F)
     info[3] = res
-    return _SUCCESS if res <= opts[POLISH_TOL] else _ACCURACY_LIMIT
+    return CODE_SUCCESS if res <= opts[POLISH_TOL] else CODE_ACCURACY_LIMIT
 
 
 LOOSE_SUCCESSES = 4  # track_real_loose: steps in a row before the step grows
@@ -794,20 +794,20 @@ def track_real_loose(C, x0, chart, opts, x, info, wf, wi):
     form_L(C, 0.0, Ls)
     evaluate(Ls, x, chart, phi, F, Jx, Ju, sc)
     if factor(Ju, tau, piv) < START_PIVOT_MIN:
-        return _SINGULAR_START
+        return CODE_SINGULAR_START
     s = 0.0
     h = opts[H_INIT]
     steps = 0
     rejected = 0
     successes = 0
     tol2 = opts[NEWTON_TOL] ** 2
-    code = _TRACKING
-    while code == _TRACKING:
+    code = CODE_TRACKING
+    while code == CODE_TRACKING:
         if 1.0 - s <= 1e-14:
-            code = _SUCCESS
+            code = CODE_SUCCESS
             break
         if steps >= opts[MAX_STEPS]:
-            code = _MAX_STEPS
+            code = CODE_MAX_STEPS
             break
         hh = h
         if 1.0 - s <= LOOSE_END_ZONE + 1e-14:
@@ -868,13 +868,13 @@ def track_real_loose(C, x0, chart, opts, x, info, wf, wi):
             successes = 0
             h *= opts[REJECT_FACTOR]
             if h < opts[H_MIN]:
-                code = _STEP_SIZE_TOO_SMALL
+                code = CODE_STEP_SIZE_TOO_SMALL
         if _inf_norm(x) > opts[X_MAX]:
-            code = _AT_INFINITY
+            code = CODE_AT_INFINITY
     info[0] = steps
     info[1] = rejected
     info[2] = s
-    if code != _SUCCESS:
+    if code != CODE_SUCCESS:
         return code
     form_L(C, 1.0, Ls)
     for _ in range(int(opts[POLISH_ITERS])):
@@ -888,7 +888,7 @@ def track_real_loose(C, x0, chart, opts, x, info, wf, wi):
     residual(Ls, x, phi, F, sc)
     res = _relative_residual(Ls, phi, F)
     info[3] = res
-    return _SUCCESS if res <= opts[POLISH_TOL] else _ACCURACY_LIMIT
+    return CODE_SUCCESS if res <= opts[POLISH_TOL] else CODE_ACCURACY_LIMIT
 
 
 # the loose tracker's options (Hruby et al.'s trainParam.txt: initial step 0.05, smallest
@@ -1080,7 +1080,7 @@ def solve_samples(R, kinds, targets, anchor_data, anchor_x, anchor_chart, order,
                                   pinfo, wf, wi)
             steps += pinfo[0]
             info[n, 2] = code
-            if code != _SUCCESS:
+            if code != CODE_SUCCESS:
                 continue
             res = rows_residual(rows, x, phi, R2, R3)
             info[n, 5] = res
