@@ -38,6 +38,7 @@ from .real_tracker import (
     chart_of,
     solve_samples,
 )
+from .tolerances import TIGHT_TOL
 
 ANCHOR_DIR = Path(__file__).parent / "data" / "anchors"
 FORMAT_VERSION = 1
@@ -468,13 +469,14 @@ def solve_samples_cams(problem, targets, anchor_data, anchor_x, anchor_chart, or
 
         cams = np.zeros((S, 24))
         solve_samples_depths(kind_codes(problem), targets, anchor_data, anchor_x, order,
-                             options.vector(), cams, info)
+                             options.vector(), TIGHT_TOL, cams, info)
         ok = info[:, 1] >= 0
         cams[~ok] = cams_join(*endpoint_cameras(NO_SOLUTION_X[None]))
         return cams, info
     x = np.zeros((S, 14))
     solve_samples(homotopy_rows(problem), kind_codes(problem), targets, anchor_data,
-                  anchor_x, anchor_chart, order, options.vector(), ROW_TOL, x, info)
+                  anchor_x, anchor_chart, order, options.vector(), ROW_TOL, TIGHT_TOL, x,
+                  info)
     ok = info[:, 1] >= 0
     return cams_join(*endpoint_cameras(np.where(ok[:, None], x, NO_SOLUTION_X))), info
 

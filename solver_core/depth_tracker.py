@@ -53,6 +53,7 @@ from .real_tracker import (
     polish_configuration,
     step_control,
     termination,
+    tight_residual,
 )
 
 NZ = 12
@@ -69,7 +70,8 @@ FIT_TOL = 1e-9  # Procrustes fit residual (relative) of a configuration (~1e-15 
 CHECK_OK = 0
 CHECK_MIRROR = 1  # an improper congruence: the mirror image, no configuration
 CHECK_FIT = 2  # the points do not fit one rigid motion (a non-converged endpoint)
-CHECK_CHEIRALITY = 3  # a depth ≤ 0
+CHECK_CHEIRALITY = 4  # a depth ≤ 0
+CHECK_TIGHT = 3  # real_tracker.CHECK_TIGHT: the tight residual of the polished answer
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -510,7 +512,8 @@ def _polish(a, b, z, opts, F, J, Hs, Y, dY, piv, dz, info):
 
 
 @njit(cache=True, nogil=True)
-def solve_samples_depths(kinds, targets, anchor_data, anchor_z, order, opts, out_cams, info):
+def solve_samples_depths(kinds, targets, anchor_data, anchor_z, order, opts, tight_tol,
+                         out_cams, info):
     """As real_tracker.solve_samples for 3PPP+1PPL in depths: the first anchor of
     order[n] whose endpoint is a configuration (proper, exact fit, positive depths).
     out_cams[n] ← (R2, t2, R3, t3) in the normalised frames; info[n] ← [tries, anchor,
@@ -541,6 +544,9 @@ def solve_samples_depths(kinds, targets, anchor_data, anchor_z, order, opts, out
             # the answer on every row of the data, as the complete solvers' (a depth
             # endpoint of an ill-conditioned sample is only ~1e-8 accurate)
             info[n, 5] = polish_configuration(kinds, targets[n], cams, POLISH_STEPS)
+            if tight_residual(kinds, targets[n], cams) > tight_tol:
+                info[n, 3] = CHECK_TIGHT
+                continue
             info[n, 1] = ai
             out_cams[n] = cams
             break

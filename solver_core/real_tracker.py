@@ -1039,12 +1039,13 @@ def _aligned(a, b, out):
 
 @njit(cache=True, nogil=True)
 def solve_samples(R, kinds, targets, anchor_data, anchor_x, anchor_chart, order, opts,
-                  row_tol, out_x, info):
+                  row_tol, tight_tol, out_x, info):
     """For each target (normalised unit data, canonical order), track from the anchors
     order[n, :] (−1 ends the list) until an endpoint passes the checks: tracker SUCCESS,
-    every stacked row vanishes (relative residual ≤ row_tol) and cheirality (the sign of
-    t is then fixed). out_x[n] ← that endpoint (t negated where cheirality says so);
-    info[n] ← [tries, anchor (−1: none), last path code, last check, steps, rows res]."""
+    every stacked row vanishes (relative residual ≤ row_tol), cheirality (the sign of
+    t is then fixed) and the complete solvers' tight residual ≤ tight_tol (after a
+    polish on every row). out_x[n] ← that endpoint (t negated where cheirality says
+    so); info[n] ← [tries, anchor (−1: none), last code, last check, steps, rows res]."""
     nc = kinds.shape[0]
     k_rows = R.shape[1]
     rows = np.empty((k_rows, NF))
@@ -1091,6 +1092,9 @@ def solve_samples(R, kinds, targets, anchor_data, anchor_x, anchor_chart, order,
             sign = cheirality_sign(kinds, targets[n], R2, t2, R3, t3)
             if sign == 0:
                 info[n, 3] = CHECK_CHEIRALITY
+                continue
+            if tight_of_endpoint(kinds, targets[n], x, sign, tight_tol) > tight_tol:
+                info[n, 3] = CHECK_TIGHT
                 continue
             info[n, 3] = CHECK_OK
             info[n, 1] = ai
@@ -1242,3 +1246,109 @@ def polish_configuration(kinds, data, cams, iters):
         cams[9 + i] = sign * t2[i]
         cams[21 + i] = sign * t3[i]
     return res
+
+
+# ----------------------------------------------------------------------------------
+# the complete solvers' tight check (cameras.tight_residuals, one configuration)
+
+CHECK_TIGHT = 3  # the Theorem 8 residual exceeds TIGHT_TOL: not a configuration of the data
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _sv_ratio(M, r):
+    sv = np.linalg.svd(M)[1]
+    return sv[r] / sv[0] if sv[0] > 0 else np.inf
+
+
+@njit(cache=True, nogil=True)
+def tight_residual(kinds, data, cams):
+    """cameras.tight_residuals for one configuration cams (24: R2, t2, R3, t3) on
+    canonical data: unit data and cameras, σ_{r+1}/σ_1 of the Theorem 8 matrices (PLL:
+    the trilinear form over |T|). The same definition, numbers equal to rounding."""
+    P = np.zeros((3, 3, 4))
+    for i in range(3):
+        P[0, i, i] = 1.0
+        for j in range(3):
+            P[1, i, j] = cams[3 * i + j]
+            P[2, i, j] = cams[12 + 3 * i + j]
+        P[1, i, 3] = cams[9 + i]
+        P[2, i, 3] = cams[21 + i]
+    for v in range(3):
+        P[v] /= np.sqrt(np.sum(P[v] ** 2))
+    worst = 0.0
+    for c in range(kinds.shape[0]):
+        k = kinds[c]
+        u = data[c, 0] / np.sqrt(np.sum(data[c, 0] ** 2))
+        vv = data[c, 1] / np.sqrt(np.sum(data[c, 1] ** 2))
+        w = data[c, 2] / np.sqrt(np.sum(data[c, 2] ** 2))
+        if k == 0:  # PPP
+            M = np.zeros((9, 7))
+            M[0:3, :4] = P[0]
+            M[0:3, 4] = u
+            M[3:6, :4] = P[1]
+            M[3:6, 5] = vv
+            M[6:9, :4] = P[2]
+            M[6:9, 6] = w
+            r = _sv_ratio(M, 6)
+            pts = (u, vv, w)
+            for (a, b) in ((0, 1), (0, 2), (1, 2)):
+                T6 = np.zeros((6, 6))
+                T6[:3, :4] = P[a]
+                T6[:3, 4] = pts[a]
+                T6[3:, :4] = P[b]
+                T6[3:, 5] = pts[b]
+                r = max(r, _sv_ratio(T6, 5))
+        elif k == 1 or k == 2:  # PPL (x, x', l'') / PLP (x, l', x'')
+            b2, b3 = (1, 2) if k == 1 else (2, 1)
+            x2 = vv if k == 1 else w
+            l3 = w if k == 1 else vv
+            M = np.zeros((7, 6))
+            M[0:3, :4] = P[0]
+            M[0:3, 4] = u
+            M[3:6, :4] = P[b2]
+            M[3:6, 5] = x2
+            for j in range(4):
+                M[6, j] = l3[0] * P[b3, 0, j] + l3[1] * P[b3, 1, j] + l3[2] * P[b3, 2, j]
+            r = _sv_ratio(M, 5)
+        elif k == 3:  # LLL
+            M = np.zeros((4, 3))
+            lines = (u, vv, w)
+            for v3 in range(3):
+                for j in range(4):
+                    M[j, v3] = (lines[v3][0] * P[v3, 0, j] + lines[v3][1] * P[v3, 1, j]
+                                + lines[v3][2] * P[v3, 2, j])
+            r = _sv_ratio(M, 2)
+        else:  # PLL
+            phi = np.empty(NF)
+            nt = 0.0
+            val = 0.0
+            for i in range(3):
+                for j in range(3):
+                    for kk in range(3):
+                        t = cams[3 * j + i] * cams[21 + kk] - cams[9 + j] * cams[12 + 3 * kk + i]
+                        phi[9 * i + 3 * j + kk] = t
+                        nt += t * t
+                        val += t * u[i] * vv[j] * w[kk]
+            r = abs(val) / np.sqrt(nt) if nt > 0 else np.inf
+        worst = max(worst, r)
+    return worst
+
+
+@njit(cache=True, nogil=True)
+def tight_of_endpoint(kinds, data, x, sign, tight_tol):
+    """The tight residual of an endpoint x (sign: of t) after a Gauss–Newton polish on
+    every stacked row (x is polished in place)."""
+    cams = np.empty(24)
+    R2 = np.empty((3, 3))
+    R3 = np.empty((3, 3))
+    t2 = np.empty(3)
+    t3 = np.empty(3)
+    cameras_of(x, R2, R3, t2, t3)
+    for i in range(3):
+        for j in range(3):
+            cams[3 * i + j] = R2[i, j]
+            cams[12 + 3 * i + j] = R3[i, j]
+        cams[9 + i] = sign * t2[i]
+        cams[21 + i] = sign * t3[i]
+    polish_configuration(kinds, data, cams, 3)
+    return tight_residual(kinds, data, cams)
