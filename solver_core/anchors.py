@@ -473,12 +473,13 @@ def solve_samples_cams(problem, targets, anchor_data, anchor_x, anchor_chart, or
         ok = info[:, 1] >= 0
         cams[~ok] = cams_join(*endpoint_cameras(NO_SOLUTION_X[None]))
         return cams, info
-    x = np.zeros((S, 14))
+    cams = np.zeros((S, 24))
     solve_samples(homotopy_rows(problem), kind_codes(problem), targets, anchor_data,
-                  anchor_x, anchor_chart, order, options.vector(), ROW_TOL, TIGHT_TOL, x,
+                  anchor_x, anchor_chart, order, options.vector(), ROW_TOL, TIGHT_TOL, cams,
                   info)
     ok = info[:, 1] >= 0
-    return cams_join(*endpoint_cameras(np.where(ok[:, None], x, NO_SOLUTION_X))), info
+    cams[~ok] = cams_join(*endpoint_cameras(NO_SOLUTION_X[None]))
+    return cams, info
 
 
 # ----------------------------------------------------------------------------------

@@ -1039,13 +1039,14 @@ def _aligned(a, b, out):
 
 @njit(cache=True, nogil=True)
 def solve_samples(R, kinds, targets, anchor_data, anchor_x, anchor_chart, order, opts,
-                  row_tol, tight_tol, out_x, info):
+                  row_tol, tight_tol, out_cams, info):
     """For each target (normalised unit data, canonical order), track from the anchors
     order[n, :] (−1 ends the list) until an endpoint passes the checks: tracker SUCCESS,
     every stacked row vanishes (relative residual ≤ row_tol), cheirality (the sign of
     t is then fixed) and the complete solvers' tight residual ≤ tight_tol (after a
-    polish on every row). out_x[n] ← that endpoint (t negated where cheirality says
-    so); info[n] ← [tries, anchor (−1: none), last code, last check, steps, rows res]."""
+    polish on every row). out_cams[n] ← that configuration (R2, t2, R3, t3, the sign of
+    t by cheirality, polished); info[n] ← [tries, anchor (−1: none), last code, last
+    check, steps, rows res]."""
     nc = kinds.shape[0]
     k_rows = R.shape[1]
     rows = np.empty((k_rows, NF))
@@ -1061,6 +1062,7 @@ def solve_samples(R, kinds, targets, anchor_data, anchor_x, anchor_chart, order,
     R3 = np.empty((3, 3))
     t2 = np.empty(3)
     t3 = np.empty(3)
+    cams = np.empty(24)
     for n in range(targets.shape[0]):
         stacked_rows_into(kinds, targets[n], rows)
         info[n, :] = 0.0
@@ -1093,16 +1095,13 @@ def solve_samples(R, kinds, targets, anchor_data, anchor_x, anchor_chart, order,
             if sign == 0:
                 info[n, 3] = CHECK_CHEIRALITY
                 continue
-            if tight_of_endpoint(kinds, targets[n], x, sign, tight_tol) > tight_tol:
+            if tight_of_endpoint(kinds, targets[n], x, sign, cams) > tight_tol:
                 info[n, 3] = CHECK_TIGHT
                 continue
             info[n, 3] = CHECK_OK
             info[n, 1] = ai
-            for i in range(N):
-                out_x[n, i] = x[i]
-            if sign < 0:
-                for i in range(8, N):
-                    out_x[n, i] = -x[i]
+            for i in range(24):
+                out_cams[n, i] = cams[i]
             break
         info[n, 4] = steps
 
@@ -1335,10 +1334,9 @@ def tight_residual(kinds, data, cams):
 
 
 @njit(cache=True, nogil=True)
-def tight_of_endpoint(kinds, data, x, sign, tight_tol):
-    """The tight residual of an endpoint x (sign: of t) after a Gauss–Newton polish on
-    every stacked row (x is polished in place)."""
-    cams = np.empty(24)
+def tight_of_endpoint(kinds, data, x, sign, cams):
+    """cams ← the configuration of endpoint x (sign: of t), polished by Gauss–Newton on
+    every stacked row; returns its tight residual."""
     R2 = np.empty((3, 3))
     R3 = np.empty((3, 3))
     t2 = np.empty(3)
