@@ -10,14 +10,14 @@ are not configurations are mirror images (an improper congruence), which meet pr
 ones only where the four points are coplanar.
 
 Unknowns (12), in the normalised frames of solver_core.anchors (unit rays x_iv, point
-i = 0..3 in view v = A, B, C; the fourth point's third view is the line x = u):
+i = 0..3 in view v = A, B, C; the fourth point's third view is a line l):
   z[0:3]  = λ_10, λ_20, λ_30     depths in A (λ_00 = 1 fixes the scale)
   z[3:7]  = λ_01 .. λ_31          depths in B
   z[7:10] = λ_02, λ_12, λ_22      depths in C
-  z[10:12] = α, β                 point 3 in C: α·(u, 0, 1) + β·(0, 1, 0), on the line
+  z[10:12] = α, β                 point 3 in C: α·(l × e_y) + β·(e_z × l), on the line
 With Y_iv the points in camera v's frame, the 12 equations say the four points are
 congruent in the three frames: |Y_iv − Y_kv|² = |Y_iA − Y_kA|² for the six pairs and
-v = B, C. The data move along the straight line x(s) = (1 − s)·a + s·b, u(s) likewise;
+v = B, C. The data move along the straight line x(s) = (1 − s)·a + s·b, l(s) likewise;
 the equations are quadratic in z and in s. Cameras come from the points by Procrustes:
 a proper rotation with an exact fit is a configuration; an improper one is a mirror.
 """
@@ -75,9 +75,23 @@ CHECK_TIGHT = 3  # real_tracker.CHECK_TIGHT: the tight residual of the polished 
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _u_of(line):
-    """u of the vertical line x = u: (1, 0, −u) up to scale."""
-    return -line[2] / line[0]
+def _line_at(a, b, s, l, dl):
+    """l ← the fourth point's third-view line at s, dl ← dl/ds (b's sign matched to a's:
+    l and −l are one line, but the straight line from l to −l passes through 0)."""
+    dot = a[3, 2, 0] * b[3, 2, 0] + a[3, 2, 1] * b[3, 2, 1] + a[3, 2, 2] * b[3, 2, 2]
+    sg = -1.0 if dot < 0 else 1.0
+    for c in range(3):
+        dl[c] = sg * b[3, 2, c] - a[3, 2, c]
+        l[c] = a[3, 2, c] + s * dl[c]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _plane_point(l, alpha, beta, out):
+    """out ← α·(l × e_y) + β·(e_z × l): a point of the plane through C's centre and the
+    line l (linear in l; for the layouts' line x = u, (1, 0, −u): α·(u, 0, 1) + β·(0, 1, 0))."""
+    out[0] = -alpha * l[2] - beta * l[1]
+    out[1] = beta * l[0]
+    out[2] = alpha * l[0]
 
 
 @njit(cache=True, nogil=True)
@@ -86,15 +100,11 @@ def _points(a, b, s, z, Y, dY):
     for v in range(3):
         for i in range(4):
             if v == 2 and i == 3:
-                ua = _u_of(a[3, 2])
-                u = ua + s * (_u_of(b[3, 2]) - ua)
-                du = _u_of(b[3, 2]) - ua
-                Y[v, i, 0] = z[10] * u
-                Y[v, i, 1] = z[11]
-                Y[v, i, 2] = z[10]
-                dY[v, i, 0] = z[10] * du
-                dY[v, i, 1] = 0.0
-                dY[v, i, 2] = 0.0
+                l = np.empty(3)
+                dl = np.empty(3)
+                _line_at(a, b, s, l, dl)
+                _plane_point(l, z[10], z[11], Y[v, i])
+                _plane_point(dl, z[10], z[11], dY[v, i])
                 continue
             if v == 0:
                 lam = 1.0 if i == 0 else z[i - 1]
@@ -123,8 +133,9 @@ def evaluate_depths(a, b, s, z, F, J, Hs, Y, dY):
     """F ← H(z, s), J ← H_z (12 × 12), Hs ← H_s."""
     _points(a, b, s, z, Y, dY)
     J[:] = 0.0
-    ua = _u_of(a[3, 2])
-    u = ua + s * (_u_of(b[3, 2]) - ua)
+    l = np.empty(3)
+    dl = np.empty(3)
+    _line_at(a, b, s, l, dl)
     for vv in range(2):
         v = vv + 1
         for p in range(6):
@@ -149,9 +160,9 @@ def evaluate_depths(a, b, s, z, F, J, Hs, Y, dY):
                 d0 = Y[w, i, 0] - Y[w, k, 0]
                 d1 = Y[w, i, 1] - Y[w, k, 1]
                 d2 = Y[w, i, 2] - Y[w, k, 2]
-                if w == 2 and pt == 3:
-                    J[e, 10] += coef * (d0 * u + d2)
-                    J[e, 11] += coef * d1
+                if w == 2 and pt == 3:  # ∂Y/∂α = l × e_y, ∂Y/∂β = e_z × l
+                    J[e, 10] += coef * (-d0 * l[2] + d2 * l[0])
+                    J[e, 11] += coef * (-d0 * l[1] + d1 * l[0])
                     continue
                 var = _var(pt, w)
                 if var < 0:
@@ -331,8 +342,11 @@ def start_depths(data, R2, t2, R3, t3):
     lam = [[float(Yc[v][i] @ data[i, v] / (data[i, v] @ data[i, v])) for i in range(4)]
            for v in range(3)]
     s = lam[0][0]
+    l = data[3, 2]
+    basis = np.array([[-l[2], 0.0, l[0]], [-l[1], l[0], 0.0]]).T  # l × e_y, e_z × l
+    ab = np.linalg.lstsq(basis, Yc[2][3], rcond=None)[0]
     z = np.array([lam[0][1], lam[0][2], lam[0][3], *lam[1], lam[2][0], lam[2][1], lam[2][2],
-                  Yc[2][3][2], Yc[2][3][1]]) / s
+                  ab[0], ab[1]]) / s
     return z
 
 
