@@ -16,6 +16,7 @@ Hruby et al. on the same scenes in the same run (bench/reference_4p3v.py).
   python bench/anchor.py --out results/anchor.json --markdown results/anchor.md
 """
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -31,7 +32,6 @@ from common import emit, parser  # noqa: E402
 from solver_core import anchors as an  # noqa: E402
 from solver_core.cameras import tight_residuals  # noqa: E402
 from solver_core.problems import REGISTRY  # noqa: E402
-from solver_core.real_tracker import DEFAULT_REAL  # noqa: E402
 from solver_core.scenes import FAMILIES, SHIFTED_FAMILIES  # noqa: E402
 from solver_core.tolerances import TIGHT_TOL  # noqa: E402
 
@@ -240,7 +240,8 @@ def main():
     families = [f for f in a.families.split(",") if f]
     tries = [int(t) for t in a.tries.split(",")]
     result = {"seed": a.seed, "count_per_family": a.count, "repeats": a.repeats,
-              "tries": tries, "tracker_options": DEFAULT_REAL.__dict__,
+              "tries": tries,
+              "tracker_options": {p: dataclasses.asdict(an.tracker_options(p)) for p in problems},
               "step_costs": step_costs()}
     result["rows"] = run(problems, families, a.count, a.seed, a.noise, tries, a.repeats,
                          a.optimal, a.anchor_dir)

@@ -39,7 +39,6 @@ from .real_tracker import (
     MAX_CONTR,
     MAX_FACTOR,
     MAX_STEPS,
-    MAX_UPD1,
     NEWTON_TOL,
     PIVOT_MIN,
     POLISH_ITERS,
@@ -48,13 +47,11 @@ from .real_tracker import (
     START_PIVOT_MIN,
     X_MAX,
     RealTrackerOptions,
-    lu_factor,
     lu_solve_neg,
     polish_configuration,
-    step_control,
-    termination,
     tight_residual,
 )
+from .tracker import lu_factor
 
 NZ = 12
 # the loose tracker's options (Hruby et al.'s trainParam.txt: initial step 0.05, smallest
@@ -174,101 +171,6 @@ def evaluate_depths(a, b, s, z, F, J, Hs, Y, dY):
 
 
 @njit(cache=True, nogil=True)
-def _newton(a, b, s1, zp, opts, F, J, Hs, Y, dY, piv, dz, v):
-    scale = max(1.0, np.max(np.abs(zp)))
-    upd1 = 0.0
-    prev = 0.0
-    for it in range(int(opts[CORR_ITERS])):
-        evaluate_depths(a, b, s1, zp, F, J, Hs, Y, dY)
-        if lu_factor(J, piv) < PIVOT_MIN:
-            return False, np.inf
-        lu_solve_neg(J, piv, F, dz)
-        upd = np.max(np.abs(dz)) / scale
-        zp += dz
-        if it == 0:
-            upd1 = upd
-            if upd > opts[MAX_UPD1]:
-                return False, upd1
-        elif upd > opts[MAX_CONTR] * prev and upd > 1e-14:
-            return False, upd1
-        if upd < opts[NEWTON_TOL]:
-            lu_solve_neg(J, piv, Hs, v)
-            return True, upd1
-        prev = upd
-    return False, upd1
-
-
-@njit(cache=True, nogil=True)
-def track_depths(a, b, z0, opts, z, info):
-    """One real path from the anchor's depths z0 (data a) to data b. Returns a Code;
-    info: [steps, rejected, s reached, relative residual]."""
-    F = np.empty(NZ)
-    J = np.empty((NZ, NZ))
-    Hs = np.empty(NZ)
-    Y = np.empty((3, 4, 3))
-    dY = np.empty((3, 4, 3))
-    piv = np.empty(NZ, np.int64)
-    dz = np.empty(NZ)
-    v = np.empty(NZ)
-    vt = np.empty(NZ)
-    v_prev = np.empty(NZ)
-    z_prev = np.empty(NZ)
-    zp = np.empty(NZ)
-    z[:] = z0
-    info[:] = 0.0
-    evaluate_depths(a, b, 0.0, z, F, J, Hs, Y, dY)
-    if lu_factor(J, piv) < START_PIVOT_MIN:
-        return CODE_SINGULAR_START
-    lu_solve_neg(J, piv, Hs, v)
-    s = 0.0
-    s_prev = 0.0
-    have_prev = False
-    h = opts[H_INIT]
-    steps = 0
-    rejected = 0
-    code = termination(s, h, np.max(np.abs(z)), steps, opts)
-    while code == CODE_TRACKING:
-        hh = min(h, 1.0 - s)
-        s1 = 1.0 if 1.0 - (s + hh) < 1e-14 else s + hh
-        hs = s1 - s
-        if have_prev:  # cubic Hermite through the last two points (real_tracker.predict)
-            delta = s - s_prev
-            tau = 1.0 + hs / delta
-            t2 = tau * tau
-            t3 = t2 * tau
-            h00 = 2 * t3 - 3 * t2 + 1
-            h10 = t3 - 2 * t2 + tau
-            h01 = -2 * t3 + 3 * t2
-            h11 = t3 - t2
-            for i in range(NZ):
-                zp[i] = (h00 * z_prev[i] + h10 * delta * v_prev[i] + h01 * z[i]
-                         + h11 * delta * v[i])
-        else:
-            for i in range(NZ):
-                zp[i] = z[i] + hs * v[i]
-        accepted, upd1 = _newton(a, b, s1, zp, opts, F, J, Hs, Y, dY, piv, dz, vt)
-        h = step_control(accepted, hh, upd1, opts)
-        if accepted:
-            z_prev[:] = z
-            v_prev[:] = v
-            z[:] = zp
-            v[:] = vt
-            s_prev = s
-            s = s1
-            have_prev = True
-        else:
-            rejected += 1
-        steps += 1
-        code = termination(s, h, np.max(np.abs(z)), steps, opts)
-    info[0] = steps
-    info[1] = rejected
-    info[2] = s
-    if code != CODE_SUCCESS:
-        return code
-    return _polish(a, b, z, opts, F, J, Hs, Y, dY, piv, dz, info)
-
-
-@njit(cache=True, nogil=True)
 def procrustes(P, Q):
     """(R, t, det sign, fit residual): Q ≈ R P + t over the rows, R orthogonal."""
     cp = np.zeros(3)
@@ -366,14 +268,15 @@ def _tangent(a, b, s, z, F, J, Hs, Y, dY, piv, out):
 
 
 @njit(cache=True, nogil=True)
-def track_depths_loose(a, b, z0, opts, z, info, rk4=True):
+def track_depths_loose(a, b, z0, opts, z, info):
     """The loose tracker of Hruby et al.'s solvers, in these coordinates: RK4 predictor,
     Newton corrector accepted once an update is below newton_tol·|z| (2-norms; 4e-2
     there), the step ×(1/reject_factor)... ×max_step_factor after four successes in a
     row and ×reject_factor on a failure, stopped below h_min. A loose corrector goes on
     through near-singular stretches that a strict one stops at (it connects about twice
     as many anchor–target pairs, measured); the endpoint is then polished by Newton at
-    s = 1 and must pass the same checks. Returns a Code; info as track_depths."""
+    s = 1 and must pass the same checks. Returns a Code; info: [steps, rejected,
+    s reached, relative residual]."""
     F = np.empty(NZ)
     J = np.empty((NZ, NZ))
     Hs = np.empty(NZ)
@@ -387,11 +290,6 @@ def track_depths_loose(a, b, z0, opts, z, info, rk4=True):
     zt = np.empty(NZ)
     zp = np.empty(NZ)
     dz = np.empty(NZ)
-    z_prev = np.empty(NZ)
-    v_prev = np.empty(NZ)
-    v_at = np.empty(NZ)
-    have_prev = False
-    s_prev = 0.0
     z[:] = z0
     info[:] = 0.0
     evaluate_depths(a, b, 0.0, z, F, J, Hs, Y, dY)
@@ -418,37 +316,15 @@ def track_depths_loose(a, b, z0, opts, z, info, rk4=True):
             hh = 1.0 - END_ZONE - s
         steps += 1
         ok = _tangent(a, b, s, z, F, J, Hs, Y, dY, piv, k1)
-        for i in range(NZ):
-            v_at[i] = k1[i]
-        if ok and not rk4:  # Euler, or the Hermite cubic through the last two points
-            if have_prev:
-                delta = s - s_prev
-                tau = 1.0 + hh / delta
-                t2 = tau * tau
-                t3 = t2 * tau
-                h00 = 2 * t3 - 3 * t2 + 1
-                h10 = t3 - 2 * t2 + tau
-                h01 = -2 * t3 + 3 * t2
-                h11 = t3 - t2
-                for i in range(NZ):
-                    k4[i] = (h00 * z_prev[i] + h10 * delta * v_prev[i] + h01 * z[i]
-                             + h11 * delta * k1[i] - z[i]) / hh
-            else:
-                for i in range(NZ):
-                    k4[i] = k1[i]
-            for i in range(NZ):
-                k2[i] = k4[i]
-                k3[i] = k4[i]
-                k1[i] = k4[i]
-        elif ok:
+        if ok:
             for i in range(NZ):
                 zt[i] = z[i] + 0.5 * hh * k1[i]
             ok = _tangent(a, b, s + 0.5 * hh, zt, F, J, Hs, Y, dY, piv, k2)
-        if ok and rk4:
+        if ok:
             for i in range(NZ):
                 zt[i] = z[i] + 0.5 * hh * k2[i]
             ok = _tangent(a, b, s + 0.5 * hh, zt, F, J, Hs, Y, dY, piv, k3)
-        if ok and rk4:
+        if ok:
             for i in range(NZ):
                 zt[i] = z[i] + hh * k3[i]
             ok = _tangent(a, b, s + hh, zt, F, J, Hs, Y, dY, piv, k4)
@@ -476,11 +352,7 @@ def track_depths_loose(a, b, z0, opts, z, info, rk4=True):
                 d2_prev = d2
         if accepted:
             for i in range(NZ):
-                z_prev[i] = z[i]
-                v_prev[i] = v_at[i]
                 z[i] = zp[i]
-            s_prev = s
-            have_prev = True
             s = s + hh
             successes += 1
             if successes >= SUCCESSES_BEFORE_INCREASE:

@@ -27,7 +27,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numba import njit
 
-from .tracker import Code
+from .system import rotation_into, rotation_partials
+from .tracker import Code, lu_factor, lu_solve
 
 CODE_SUCCESS = int(Code.SUCCESS)
 CODE_AT_INFINITY = int(Code.AT_INFINITY)
@@ -202,42 +203,11 @@ def data_polynomial(R, kinds, a, b, rows_poly, C):
 # evaluation: H, H_x (on the chart) and H_s
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _rotation(q, o, R):
-    a, b, c, d = q[o], q[o + 1], q[o + 2], q[o + 3]
-    R[0, 0] = a * a + b * b - c * c - d * d
-    R[0, 1] = 2.0 * (b * c - a * d)
-    R[0, 2] = 2.0 * (b * d + a * c)
-    R[1, 0] = 2.0 * (b * c + a * d)
-    R[1, 1] = a * a - b * b + c * c - d * d
-    R[1, 2] = 2.0 * (c * d - a * b)
-    R[2, 0] = 2.0 * (b * d - a * c)
-    R[2, 1] = 2.0 * (c * d + a * b)
-    R[2, 2] = a * a - b * b - c * c + d * d
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _rotation_partials(q, o, dR):
-    a, b, c, d = 2 * q[o], 2 * q[o + 1], 2 * q[o + 2], 2 * q[o + 3]
-    dR[0, 0, 0] = a; dR[0, 0, 1] = -d; dR[0, 0, 2] = c  # noqa: E702
-    dR[0, 1, 0] = d; dR[0, 1, 1] = a; dR[0, 1, 2] = -b  # noqa: E702
-    dR[0, 2, 0] = -c; dR[0, 2, 1] = b; dR[0, 2, 2] = a  # noqa: E702
-    dR[1, 0, 0] = b; dR[1, 0, 1] = c; dR[1, 0, 2] = d  # noqa: E702
-    dR[1, 1, 0] = c; dR[1, 1, 1] = -b; dR[1, 1, 2] = -a  # noqa: E702
-    dR[1, 2, 0] = d; dR[1, 2, 1] = a; dR[1, 2, 2] = -b  # noqa: E702
-    dR[2, 0, 0] = -c; dR[2, 0, 1] = b; dR[2, 0, 2] = a  # noqa: E702
-    dR[2, 1, 0] = b; dR[2, 1, 1] = c; dR[2, 1, 2] = d  # noqa: E702
-    dR[2, 2, 0] = -a; dR[2, 2, 1] = d; dR[2, 2, 2] = -c  # noqa: E702
-    dR[3, 0, 0] = -d; dR[3, 0, 1] = -a; dR[3, 0, 2] = b  # noqa: E702
-    dR[3, 1, 0] = a; dR[3, 1, 1] = -d; dR[3, 1, 2] = c  # noqa: E702
-    dR[3, 2, 0] = b; dR[3, 2, 1] = c; dR[3, 2, 2] = d  # noqa: E702
-
-
 @njit(cache=True, nogil=True)
 def tensor_of(x, phi, R2, R3):
     """phi ← vec(T(x)), T[i,j,k] = R2[j,i] t3[k] − t2[j] R3[k,i] (unnormalised R)."""
-    _rotation(x, 0, R2)
-    _rotation(x, 4, R3)
+    rotation_into(x[0], x[1], x[2], x[3], R2)
+    rotation_into(x[4], x[5], x[6], x[7], R3)
     for i in range(3):
         for j in range(3):
             for k in range(3):
@@ -290,8 +260,8 @@ def evaluate(Ls, x, chart, phi, F, Jx, Ju, sc):
     M3 = sc[90:99].reshape((3, 3))
     M2 = sc[99:108].reshape((3, 3))
     tensor_of(x, phi, R2, R3)
-    _rotation_partials(x, 0, dR2)
-    _rotation_partials(x, 4, dR3)
+    rotation_partials(x[0], x[1], x[2], x[3], dR2)
+    rotation_partials(x[4], x[5], x[6], x[7], dR3)
     for a in range(M):
         for i in range(3):
             for j in range(3):
@@ -392,61 +362,12 @@ def qr_solve_neg(A, tau, b, work, out):
 
 
 @njit(cache=True, nogil=True)
-def lu_factor(A, piv):
-    """In-place LU with partial pivoting; returns min|u_ii| / max|u_ii| (0: singular)."""
-    d = A.shape[0]
-    umin = np.inf
-    umax = 0.0
-    for k in range(d):
-        p = k
-        best = abs(A[k, k])
-        for r in range(k + 1, d):
-            v = abs(A[r, k])
-            if v > best:
-                best = v
-                p = r
-        piv[k] = p
-        if p != k:
-            for c in range(d):
-                t = A[k, c]
-                A[k, c] = A[p, c]
-                A[p, c] = t
-        if best == 0.0:
-            return 0.0
-        umin = min(umin, best)
-        umax = max(umax, best)
-        inv = 1.0 / A[k, k]
-        for r in range(k + 1, d):
-            f = A[r, k] * inv
-            A[r, k] = f
-            if f != 0.0:
-                for c in range(k + 1, d):
-                    A[r, c] -= f * A[k, c]
-    return umin / umax
-
-
-@njit(cache=True, nogil=True)
 def lu_solve_neg(A, piv, b, out):
-    """out ← −A⁻¹ b for an lu_factor()ed A."""
-    d = A.shape[0]
-    for i in range(d):
-        out[i] = -b[i]
-    for k in range(d):
-        p = piv[k]
-        if p != k:
-            t = out[k]
-            out[k] = out[p]
-            out[p] = t
-    for i in range(d):
-        v = out[i]
-        for j in range(i):
-            v -= A[i, j] * out[j]
-        out[i] = v
-    for i in range(d - 1, -1, -1):
-        v = out[i]
-        for j in range(i + 1, d):
-            v -= A[i, j] * out[j]
-        out[i] = v / A[i, i]
+    """out ← −A⁻¹ b for a lu_factor()ed A (tracker's LU, which numba also compiles for
+    float64 arrays)."""
+    lu_solve(A, piv, b, out)
+    for i in range(out.shape[0]):
+        out[i] = -out[i]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -930,8 +851,8 @@ def chart_of(x):
 def cameras_of(x, R2, R3, t2, t3):
     """Normal form of a real endpoint (DESIGN §8): R = R(q)/(q·q), t/(q·q), then
     (t2, t3) scaled to unit norm (its sign is chosen by cheirality)."""
-    _rotation(x, 0, R2)
-    _rotation(x, 4, R3)
+    rotation_into(x[0], x[1], x[2], x[3], R2)
+    rotation_into(x[4], x[5], x[6], x[7], R3)
     n2 = x[0] ** 2 + x[1] ** 2 + x[2] ** 2 + x[3] ** 2
     n3 = x[4] ** 2 + x[5] ** 2 + x[6] ** 2 + x[7] ** 2
     for i in range(3):

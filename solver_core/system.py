@@ -166,7 +166,7 @@ def monomial_system(exponents):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _rotation(a, b, c, d, R):
+def rotation_into(a, b, c, d, R):
     R[0, 0] = a * a + b * b - c * c - d * d
     R[0, 1] = 2.0 * (b * c - a * d)
     R[0, 2] = 2.0 * (b * d + a * c)
@@ -179,8 +179,8 @@ def _rotation(a, b, c, d, R):
 
 
 @njit(cache=True, nogil=True)
-def _rotation_partials(a, b, c, d, dR):
-    """dR[p] = ∂R/∂q_p (each linear in q)."""
+def rotation_partials(a, b, c, d, dR):
+    """dR[p] = ∂R/∂q_p (each linear in q). Real or complex, as rotation_into."""
     # ∂/∂a
     dR[0, 0, 0] = 2 * a; dR[0, 0, 1] = -2 * d; dR[0, 0, 2] = 2 * c
     dR[0, 1, 0] = 2 * d; dR[0, 1, 1] = 2 * a; dR[0, 1, 2] = -2 * b
@@ -231,8 +231,8 @@ def features(kind, E, x, phi):
     if kind == KIND_TRIFOCAL:
         R2 = np.empty((3, 3), np.complex128)
         R3 = np.empty((3, 3), np.complex128)
-        _rotation(x[0], x[1], x[2], x[3], R2)
-        _rotation(x[4], x[5], x[6], x[7], R3)
+        rotation_into(x[0], x[1], x[2], x[3], R2)
+        rotation_into(x[4], x[5], x[6], x[7], R3)
         for i in range(3):
             for j in range(3):
                 for k in range(3):
@@ -262,10 +262,10 @@ def residual_and_jacobian(kind, E, L, x, phi, F, Jx, work):
         dR3 = work[54:90].reshape((4, 3, 3))
         M3 = work[90:99].reshape((3, 3))  # Σ_k L[a,ijk] t3[k], indexed [i, j]
         M2 = work[99:108].reshape((3, 3))  # Σ_j L[a,ijk] t2[j], indexed [i, k]
-        _rotation(x[0], x[1], x[2], x[3], R2)
-        _rotation(x[4], x[5], x[6], x[7], R3)
-        _rotation_partials(x[0], x[1], x[2], x[3], dR2)
-        _rotation_partials(x[4], x[5], x[6], x[7], dR3)
+        rotation_into(x[0], x[1], x[2], x[3], R2)
+        rotation_into(x[4], x[5], x[6], x[7], R3)
+        rotation_partials(x[0], x[1], x[2], x[3], dR2)
+        rotation_partials(x[4], x[5], x[6], x[7], dR3)
         for a in range(m):
             for i in range(3):
                 for j in range(3):

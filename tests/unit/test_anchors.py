@@ -127,11 +127,16 @@ def test_depth_kernel_finite_differences_and_start():
 
 
 def test_mirror_endpoints_are_refused():
-    """An improper congruence (the points mirrored in B) is no configuration."""
-    P = np.random.default_rng(0).standard_normal((4, 3))
-    M = np.diag([1.0, 1.0, -1.0])
-    _, _, det, res = dt.procrustes(P, P @ M.T + 1.0)
-    assert det < 0 and res > 1e-3 or det < 0
+    """A mirror image fits exactly but only by an improper map: procrustes says so
+    (det −1), and a proper motion of the same points fits with det +1."""
+    rng = np.random.default_rng(0)
+    P = rng.standard_normal((4, 3))
+    _, _, det, res = dt.procrustes(P, P @ np.diag([1.0, 1.0, -1.0]).T + 1.0)
+    assert det < 0 and res < 1e-12
+    R = random_rotation(rng)
+    R_fit, t_fit, det, res = dt.procrustes(P, P @ R.T + 1.0)
+    assert det > 0 and res < 1e-12
+    assert np.abs(R_fit - R).max() < 1e-12 and np.abs(t_fit - 1.0).max() < 1e-12
 
 
 @pytest.mark.parametrize("problem", ["3PPP+1PPL", "1PPP+4PPL"])
