@@ -49,9 +49,9 @@ ROW_TOL = 1e-10
 DEFAULT_TRIES = 3  # anchors tried per sample before giving up
 NEIGHBOURS = 16  # training scenes that vote for anchors
 SELECTORS = ("mlp", "cover", "vote")
-# measured on held-out scenes (results/anchor.md): the MLP's first anchor reached the
-# truth 2.9x as often as the cover order's (3PPP+1PPL, 96 anchors: 22 % vs 7.7 %; with 3
-# tries 34 % vs 17 %); the neighbours' votes did no better than the cover order
+# measured on held-out scenes (results/anchor.md, 3PPP+1PPL, one try): the MLP's first
+# anchor reached the truth 1.5-4.8x as often as the cover order's (object 25.3 % vs
+# 6.3 %); the neighbours' votes stayed within 4 points of the cover order
 DEFAULT_SELECTOR = "mlp"
 
 
