@@ -15,13 +15,18 @@ from tests.svc.stack import ROOT, children, free_port, instance
 pytestmark = pytest.mark.integration
 
 
-def _serve(data_dir, port):
+def _env(data_dir):
     env = {k: v for k, v in os.environ.items()
            if k not in ("REDIS_URL",) and not k.startswith("TRIFOCAL_")}
     env["TRIFOCAL_DATA_DIR"] = str(data_dir)
+    return env
+
+
+def _serve(data_dir, port):
     p = subprocess.Popen([sys.executable, "-m", "solver_core.cli", "serve", "--port", str(port),
-                          "--workers", "1"], cwd=ROOT, env=env, stdin=subprocess.DEVNULL,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                          "--workers", "1"], cwd=ROOT, env=_env(data_dir),
+                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"
     end = time.monotonic() + 120
     while time.monotonic() < end:
@@ -91,3 +96,45 @@ def test_serve_refuses_a_public_address_without_api_keys(tmp_path):
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "TRIFOCAL_API_KEYS" in r.stderr
     assert not (tmp_path / "redis.sock").exists()  # refused before starting anything
+
+
+def test_one_serve_per_data_directory(tmp_path, rng):
+    """A second instance on a held directory exits at once naming the first, which keeps
+    serving; once the first is killed (-9), its lock is taken over and its jobs kept."""
+    payload, _ = instance(rng)
+    port = free_port()
+    p, url = _serve(tmp_path, port)
+    kids = children(p.pid)
+    try:
+        r = httpx.post(url + "/v1/solve", json=payload, params={"wait_s": 60}, timeout=90)
+        assert r.status_code == 200, r.text
+        job = r.json()
+        t0 = time.monotonic()
+        second = subprocess.run(
+            [sys.executable, "-m", "solver_core.cli", "serve", "--port", str(free_port()),
+             "--workers", "1"], cwd=ROOT, env=_env(tmp_path), stdin=subprocess.DEVNULL,
+            capture_output=True, text=True, timeout=60)
+        assert time.monotonic() - t0 < 15  # no Redis, no workers: it exits at once
+        assert second.returncode == 1, second
+        assert str(tmp_path) in second.stderr
+        assert f"pid {p.pid}" in second.stderr and f"port {port}" in second.stderr
+        # the first instance is untouched: its socket, its Redis, its workers
+        assert (tmp_path / "redis.sock").exists()
+        assert httpx.get(url + "/readyz", timeout=5).status_code == 200
+        assert httpx.get(url + f"/v1/jobs/{job['id']}", timeout=5).json()["status"] == "finished"
+    finally:
+        p.send_signal(signal.SIGKILL)  # no cleanup: the lock is left to the kernel
+        p.wait(10)
+        for k in kids:  # the orphaned worker (the Redis goes by itself: PDEATHSIG)
+            try:
+                if b"worker" in open(f"/proc/{k}/cmdline", "rb").read():
+                    os.kill(k, signal.SIGKILL)
+            except (OSError, ProcessLookupError):
+                pass
+    p, url = _serve(tmp_path, free_port())
+    try:
+        again = httpx.get(url + f"/v1/jobs/{job['id']}", timeout=10).json()
+        assert again["status"] == "finished"
+        assert again["result"]["solutions"] == job["result"]["solutions"]
+    finally:
+        _term(p)
