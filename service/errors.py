@@ -10,7 +10,9 @@ import logging
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from redis.exceptions import ConnectionError as RedisConnectionError
 from redis.exceptions import RedisError
+from redis.exceptions import TimeoutError as RedisTimeoutError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from solver_core.payload import InputError
@@ -137,9 +139,14 @@ def install(app: FastAPI):
 
     @app.exception_handler(RedisError)
     async def _redis(request: Request, exc: RedisError):
-        log.warning("redis unavailable: %s", exc)
-        return problem(503, "the job store (Redis) is unavailable; retry later", request,
-                       headers={"Retry-After": "5"})
+        # only an outage is a 503 (connection refused or lost, timeout, an AOF still
+        # loading): a command Redis refused is a bug here, not a reason to retry
+        if isinstance(exc, (RedisConnectionError, RedisTimeoutError)):
+            log.warning("redis unavailable on %s: %s", request.url.path, exc)
+            return problem(503, "the job store (Redis) is unavailable; retry later", request,
+                           headers={"Retry-After": "5"})
+        log.error("redis command error on %s", request.url.path, exc_info=exc)
+        return problem(500, "internal error; it has been logged", request)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException):

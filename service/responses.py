@@ -10,6 +10,10 @@ from fastapi import Response
 from .errors import PROBLEM_JSON
 from .schemas import ProblemDetails
 
+# The largest ?cursor= of a paged list (far above any stored list's length): a cursor
+# reaches Redis as an LRANGE index, which must fit in 64 signed bits.
+MAX_CURSOR = 2**31 - 1
+
 _DESCRIPTIONS = {401: "API key missing or invalid", 404: "unknown, expired or not yours",
                  409: "conflicts with the job's state", 413: "request body too large",
                  422: "invalid input (each element named in errors)",

@@ -4,7 +4,7 @@ from fastapi import APIRouter, Query, Response
 
 from ..deps import ScopeDep, SettingsDep, StoreDep
 from ..errors import ApiError
-from ..responses import error_responses, only_real, raw_json
+from ..responses import MAX_CURSOR, error_responses, only_real, raw_json
 from ..schemas import BatchCreate, BatchPublic, BatchResults
 
 router = APIRouter(prefix="/v1/batches", tags=["batches"])
@@ -50,7 +50,8 @@ def get_batch(batch_id: str, store: StoreDep, scope: ScopeDep,
 @router.get("/{batch_id}/results", operation_id="get_batch_results",
             response_model=BatchResults, responses=error_responses(401, 404, 422, 503))
 def get_batch_results(batch_id: str, store: StoreDep, scope: ScopeDep,
-                      cursor: Annotated[int, Query(ge=0)] = 0,
+                      cursor: Annotated[int, Query(ge=0, le=MAX_CURSOR,
+                                                   description="from a previous page")] = 0,
                       limit: Annotated[int, Query(ge=1, le=200)] = 20,
                       real_only: bool = False):
     """Results in input order, a page at a time; unfinished items have result null."""

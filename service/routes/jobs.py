@@ -5,7 +5,7 @@ from starlette.concurrency import run_in_threadpool
 
 from ..deps import ScopeDep, SettingsDep, StoreDep
 from ..errors import ApiError
-from ..responses import error_responses, only_real, raw_json
+from ..responses import MAX_CURSOR, error_responses, only_real, raw_json
 from ..schemas import JobPublic, SolutionsPage, SolveRequest
 from ..store import JobView, Store
 
@@ -88,7 +88,8 @@ async def cancel_job(job_id: str, store: StoreDep, scope: ScopeDep):
 @router.get("/v1/jobs/{job_id}/solutions", operation_id="list_solutions",
             response_model=SolutionsPage, responses=error_responses(401, 404, 409, 422, 503))
 def list_solutions(job_id: str, store: StoreDep, scope: ScopeDep,
-                   cursor: Annotated[int, Query(ge=0, description="from a previous page")] = 0,
+                   cursor: Annotated[int, Query(ge=0, le=MAX_CURSOR,
+                                                   description="from a previous page")] = 0,
                    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
                    real_only: bool = False):
     """The solutions of a finished job, a page at a time (real ones first)."""

@@ -437,3 +437,57 @@ def test_openapi_example_is_an_accepted_instance(client):
     r = client.post("/v1/jobs", json=example)
     assert r.status_code == 202, r.text
     assert r.json()["problem"] == "1PPP+4PPL"
+
+
+# --- numbers that reach Redis, and what a Redis error answers ----------------------------
+
+@pytest.mark.parametrize("cursor", [2**31, 2**63 - 1, 2**63, 10**30])
+def test_a_cursor_beyond_the_bound_is_a_422_naming_it(client, cursor):
+    """Schemathesis's cursor=9223372036854775807 reached LRANGE, whose refusal was
+    answered as an outage (503) while Redis was fine."""
+    bid = client.post("/v1/batches", json={"items": [EXAMPLE5]}).json()["id"]
+    jid = client.post("/v1/jobs", json=EXAMPLE5).json()["id"]
+    for path in (f"/v1/batches/{bid}/results", f"/v1/jobs/{jid}/solutions"):
+        body = _is_problem(client.get(path, params={"cursor": cursor}), 422)
+        assert _locs(body) == ["query.cursor"], body
+
+
+def test_the_largest_cursor_is_an_empty_page(client):
+    from service.responses import MAX_CURSOR
+
+    bid = client.post("/v1/batches", json={"items": [EXAMPLE5]}).json()["id"]
+    r = client.get(f"/v1/batches/{bid}/results", params={"cursor": MAX_CURSOR})
+    assert r.status_code == 200 and r.json()["items"] == [], r.text
+
+
+def test_a_redis_command_error_is_a_logged_500(client, settings, redis, caplog):
+    """A command Redis refuses (here WRONGTYPE: the batch's hash replaced by a string)
+    is an internal error with its traceback in the log, not an outage."""
+    from service.store import Keys
+
+    bid = client.post("/v1/batches", json={"items": [EXAMPLE5]}).json()["id"]
+    redis.set(Keys(settings.key_prefix).batch(bid), "not a hash")
+    with caplog.at_level("ERROR", logger="trifocal.service"):
+        r = client.get(f"/v1/batches/{bid}")
+    body = _is_problem(r, 500)
+    assert "Retry-After" not in r.headers and "logged" in body["detail"]
+    [rec] = [x for x in caplog.records if x.name == "trifocal.service"]
+    assert rec.exc_info and "WRONGTYPE" in str(rec.exc_info[1])
+
+
+def test_an_unreachable_redis_is_a_503(settings):
+    import warnings
+
+    from fastapi.testclient import TestClient
+    from redis import Redis
+
+    from service.app import create_app
+    from tests.svc.stack import free_port
+
+    down = Redis(port=free_port(), socket_connect_timeout=1)  # nothing listens there
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        with TestClient(create_app(settings, down), raise_server_exceptions=False) as c:
+            r = c.get("/v1/batches/" + "0" * 32)
+    _is_problem(r, 503)
+    assert r.headers["Retry-After"] == "5"
