@@ -31,9 +31,11 @@ async def _lifespan(app: FastAPI):
 
 
 def create_app(settings: Settings | None = None, redis: Redis | None = None,
-               aredis: aioredis.Redis | None = None) -> FastAPI:
+               aredis: aioredis.Redis | None = None, redis_pid: int | None = None) -> FastAPI:
     """The app on settings (default: the environment's). redis/aredis: the synchronous
-    client (rq) and the asynchronous one (waits), default from settings.redis_url."""
+    client (rq) and the asynchronous one (waits), default from settings.redis_url.
+    redis_pid: the process id of a Redis this app owns (trifocal serve's embedded one):
+    /healthz and /readyz fail unless that process answers."""
     settings = settings or get_settings()
     if redis is None:
         if not settings.redis_url:
@@ -42,6 +44,7 @@ def create_app(settings: Settings | None = None, redis: Redis | None = None,
     app = FastAPI(title="trifocal", version=__version__, description=DESCRIPTION,
                   separate_input_output_schemas=False, lifespan=_lifespan)
     app.state.settings = settings
+    app.state.redis_pid = redis_pid
     app.state.store = Store(redis, settings, aredis)
     errors.install(app)
     for r in (problems.router, jobs.router, batches.router, health.router):

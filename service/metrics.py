@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from rq import Worker
 from rq.registry import (
     CanceledJobRegistry,
     FailedJobRegistry,
@@ -35,9 +34,9 @@ def render(store) -> str:
     lines += [f'trifocal_jobs{{status="{s}"}} {n}' for s, n in by_status.items()]
     lines += ["# HELP trifocal_queue_length Jobs waiting for a worker.",
               "# TYPE trifocal_queue_length gauge", f"trifocal_queue_length {q.count}",
-              "# HELP trifocal_workers Live workers on the queue.",
+              "# HELP trifocal_workers Workers listening on the queue with a live heartbeat.",
               "# TYPE trifocal_workers gauge",
-              f"trifocal_workers {Worker.count(connection=r, queue=q)}"]
+              f"trifocal_workers {store.live_workers()[0]}"]
     out = {k.decode(): int(v) for k, v in r.hgetall(keys.outcomes).items()}
     lines += ["# HELP trifocal_jobs_completed_total Jobs a worker ended, by outcome.",
               "# TYPE trifocal_jobs_completed_total counter"]

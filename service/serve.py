@@ -308,7 +308,8 @@ def main(argv=None) -> int:
 
         from .app import create_app
 
-        uvicorn.run(create_app(settings), host=args.host, port=args.port,
+        app = create_app(settings, redis_pid=embedded.proc.pid if embedded else None)
+        uvicorn.run(app, host=args.host, port=args.port,
                     log_level=settings.log_level.lower())
     finally:
         sup.stop()

@@ -32,6 +32,7 @@ from rq.exceptions import InvalidJobOperation, NoSuchJobError
 from rq.job import Job, JobStatus
 from rq.results import Result
 from rq.serializers import JSONSerializer
+from rq.worker_registration import get_keys as worker_keys
 
 from .config import SOLVE_TASK, Settings
 
@@ -81,6 +82,19 @@ class Keys:
     @property
     def solve_seconds(self) -> str:
         return f"{self.prefix}:metrics:solve_seconds"
+
+
+def heartbeat_period_s(settings: Settings) -> int:
+    """The longest a live worker goes between heartbeats: an idle one beats before each
+    blocking dequeue (maintenance interval + 1 s apart, worker/main.py's worker_ttl), a
+    busy one every monitoring interval."""
+    return max(settings.worker_maintenance_interval_s + 1,
+               settings.worker_monitoring_interval_s)
+
+
+# A worker whose last heartbeat is older than its period plus this is counted dead
+# (rq keeps a killed worker's key for its TTL, worker_ttl + 60 s: 91 s by default).
+HEARTBEAT_GRACE_S = 5
 
 
 def new_id() -> str:
@@ -255,6 +269,32 @@ class Store:
             return None
         rv = view.job.return_value(refresh=True)
         return rv.get("result") if isinstance(rv, dict) else None
+
+    def live_workers(self) -> tuple[int, int]:
+        """(workers listening on the queue with a live heartbeat, workers registered on
+        it): idle or busy, last heartbeat within heartbeat_period_s + HEARTBEAT_GRACE_S."""
+        keys = list(worker_keys(queue=self.queue, connection=self.redis))
+        if not keys:
+            return 0, 0
+        with self.redis.pipeline(transaction=False) as pipe:
+            for k in keys:
+                pipe.hmget(k, "state", "last_heartbeat")
+            rows = pipe.execute()
+        window = heartbeat_period_s(self.settings) + HEARTBEAT_GRACE_S
+        now = datetime.now(timezone.utc)
+        live = 0
+        for state, beat in rows:
+            if state not in (b"idle", b"busy") or not beat:
+                continue
+            try:
+                at = datetime.fromisoformat(beat.decode().replace("Z", "+00:00"))
+            except ValueError:
+                continue
+            if at.tzinfo is None:
+                at = at.replace(tzinfo=timezone.utc)
+            if (now - at).total_seconds() <= window:
+                live += 1
+        return live, len(keys)
 
     def check_queue(self, adding: int = 1):
         if self.queue.count + adding > self.settings.max_queue:

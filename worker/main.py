@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import threading
 import time
 
 log = logging.getLogger("trifocal.worker")
@@ -59,6 +60,33 @@ class _BoundedUnsubscribe:
             self.pubsub.close()
 
 
+class _HeartbeatWhileSolving:
+    """A SimpleWorker runs the job in its own thread and sends no heartbeat meanwhile
+    (a forking worker beats while it waits for the horse): a thread beats instead, so
+    that /readyz (store.live_workers) counts a worker busy with a long solve."""
+
+    def execute_job(self, job, queue):
+        from redis.exceptions import RedisError
+        from rq.utils import now, utcformat
+
+        stop = threading.Event()
+
+        def beat():
+            while not stop.wait(self.job_monitoring_interval):
+                try:
+                    self.connection.hset(self.key, "last_heartbeat", utcformat(now()))
+                except RedisError:
+                    pass  # the job's own Redis errors are the worker's to handle
+
+        t = threading.Thread(target=beat, name="heartbeat", daemon=True)
+        t.start()
+        try:
+            return super().execute_job(job, queue)
+        finally:
+            stop.set()
+            t.join(1)
+
+
 def _worker_class(mode: str):
     """fork: a work horse per job (isolation: a crash or a stop kills only the horse;
     costs a fork per job). simple: jobs run in the worker process itself (no fork;
@@ -66,8 +94,10 @@ def _worker_class(mode: str):
     serve` respawns and rq's maintenance then retries the job)."""
     from rq import SimpleWorker, Worker
 
+    mixins = (_BoundedUnsubscribe, _HeartbeatWhileSolving) if mode == "simple" else (
+        _BoundedUnsubscribe,)
     base = SimpleWorker if mode == "simple" else Worker
-    return type(f"Trifocal{base.__name__}", (_BoundedUnsubscribe, base), {})
+    return type(f"Trifocal{base.__name__}", (*mixins, base), {})
 
 
 def build_worker(redis, settings, name=None):

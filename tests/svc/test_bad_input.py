@@ -480,11 +480,14 @@ def test_an_unreachable_redis_is_a_503(settings):
 
     from fastapi.testclient import TestClient
     from redis import Redis
+    from redis.backoff import NoBackoff
+    from redis.retry import Retry
 
     from service.app import create_app
     from tests.svc.stack import free_port
 
-    down = Redis(port=free_port(), socket_connect_timeout=1)  # nothing listens there
+    down = Redis(port=free_port(), socket_connect_timeout=1,  # nothing listens there
+                 retry=Retry(NoBackoff(), 0))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         with TestClient(create_app(settings, down), raise_server_exceptions=False) as c:

@@ -1,6 +1,7 @@
 """`trifocal serve` as a user runs it: embedded Redis (no REDIS_URL), supervised
 workers, a clean SIGTERM, and a restart that keeps every job (append-only file)."""
 
+import json
 import os
 import signal
 import subprocess
@@ -122,6 +123,18 @@ def test_one_serve_per_data_directory(tmp_path, rng):
         assert (tmp_path / "redis.sock").exists()
         assert httpx.get(url + "/readyz", timeout=5).status_code == 200
         assert httpx.get(url + f"/v1/jobs/{job['id']}", timeout=5).json()["status"] == "finished"
+        # its embedded Redis gone (the lock file names it): health says so
+        owner = json.loads((tmp_path / "serve.lock").read_text())
+        assert owner["pid"] == p.pid and owner["port"] == port and owner["redis_pid"] in kids
+        os.kill(owner["redis_pid"], signal.SIGTERM)  # a clean exit: the AOF is flushed
+        end = time.monotonic() + 20
+        while os.path.exists(f"/proc/{owner['redis_pid']}/cmdline") and \
+                b"redis" in open(f"/proc/{owner['redis_pid']}/cmdline", "rb").read():
+            assert time.monotonic() < end, "redis-server did not exit"
+            time.sleep(0.1)
+        for path in ("/healthz", "/readyz"):
+            r = httpx.get(url + path, timeout=30)
+            assert r.status_code == 503 and "embedded Redis" in r.json()["detail"], r.text
     finally:
         p.send_signal(signal.SIGKILL)  # no cleanup: the lock is left to the kernel
         p.wait(10)
