@@ -9,6 +9,25 @@ import time
 # `trifocal serve` runs this module in place of the CLI (by name: no import).
 SERVE_MODULE = "service.serve"
 
+# Exit statuses, one meaning each (README "Command line", trifocal --help).
+EXIT_OK = 0
+EXIT_INCOMPLETE = 1  # the solve or job ended without its answer; a verify failed
+EXIT_INPUT = 2  # usage error or invalid input (argparse's own code too)
+EXIT_SERVICE = 3  # the service refused the request or could not be reached
+EXIT_TIMEOUT = 4  # wait --timeout passed before the job ended
+EXIT_PIPE = 141  # stdout was closed early (| head): 128 + SIGPIPE, as cat or yes
+EXIT_CODES = f"""\
+exit status:
+  {EXIT_OK}    success (a solve: status complete, or partial for --method anchor)
+  {EXIT_INCOMPLETE}    the solve or job ended without its answer (no_solution, failed, time
+       limit, cancelled), or a verify / degrees check failed
+  {EXIT_INPUT}    usage error or invalid input (each error on stderr)
+  {EXIT_SERVICE}    submit/wait: the service refused the request or could not be reached
+  {EXIT_TIMEOUT}    wait: --timeout passed before the job ended
+  {EXIT_PIPE}  stdout was closed early (e.g. | head): the output stops, no traceback
+"""
+DEFAULT_URL = "http://127.0.0.1:8000"  # what trifocal serve listens on
+
 
 def _witness_build(args):
     from tqdm import tqdm
@@ -50,6 +69,27 @@ def _witness_verify(args):
     return 0 if out["ok"] else 1
 
 
+def _print_result(out: dict, args, job: dict | None = None):
+    """The result as --json asks (compact, or indented by --indent), else the summary
+    for people (summary.solve_summary), with the job's line when it came from the API."""
+    if args.real_only:
+        out = {**out, "solutions": [s for s in out["solutions"] if s["real"]]}
+    if args.json or args.indent is not None:
+        print(json.dumps(out, indent=args.indent, separators=None if args.indent is not None
+                         else (",", ":")))
+        return
+    from .summary import job_line, solve_summary
+
+    if job is not None:
+        print(job_line(job))
+    print(solve_summary(out))
+
+
+def _result_code(out: dict) -> int:
+    # "partial" is the anchor method's answer by design (its reached real solutions)
+    return EXIT_OK if out["status"] in ("complete", "partial") else EXIT_INCOMPLETE
+
+
 def _solve(args):
     from .payload import InputError
     from .solve import solve
@@ -60,13 +100,70 @@ def _solve(args):
         res = solve(text, method=args.method, seed=args.seed, threads=args.threads)
     except InputError as e:
         print(json.dumps({"error": "invalid input", "errors": e.errors}), file=sys.stderr)
-        return 2
+        return EXIT_INPUT
+    except OSError as e:
+        print(f"trifocal solve: {e}", file=sys.stderr)
+        return EXIT_INPUT
     out = res.to_json()
-    if args.real_only:
-        out["solutions"] = [s for s in out["solutions"] if s["real"]]
-    print(json.dumps(out, indent=None if args.compact else 1))
-    # "partial" is the anchor method's answer by design (its reached real solutions)
-    return 0 if out["status"] in ("complete", "partial") else 1
+    _print_result(out, args)
+    return _result_code(out)
+
+
+def _client_call(args, call):
+    """Run call(client) against --url; service errors become exit codes with the
+    problem's detail on stderr."""
+    from . import client as tc
+
+    try:
+        with tc.Client(args.url, api_key=args.api_key) as c:
+            return call(c)
+    except tc.InvalidInput as e:
+        print(f"trifocal {args.command}: {e}", file=sys.stderr)
+        return EXIT_INPUT
+    except tc.JobFailed as e:
+        print(f"trifocal {args.command}: {e}", file=sys.stderr)
+        return EXIT_INCOMPLETE
+    except tc.WaitTimeout as e:
+        print(f"trifocal {args.command}: {e}", file=sys.stderr)
+        return EXIT_TIMEOUT
+    except (tc.ApiError, tc.httpx.HTTPError) as e:
+        print(f"trifocal {args.command}: {args.url}: {e}", file=sys.stderr)
+        return EXIT_SERVICE
+
+
+def _submit(args):
+    from .client import load_payload
+
+    try:
+        payload = load_payload(args.file, method=args.method, seed=args.seed)
+    except (OSError, ValueError, TypeError) as e:
+        print(f"trifocal submit: {args.file}: {e}", file=sys.stderr)
+        return EXIT_INPUT
+
+    def call(c):
+        job = c.submit(payload)
+        if not args.wait:
+            if args.json:
+                print(json.dumps(job))
+            else:  # the id alone: ID=$(trifocal submit FILE)
+                print(job["id"])
+                print(f"job {job['id']} {job['status']}"
+                      + (" (an identical earlier job)" if job.get("deduplicated") else ""),
+                      file=sys.stderr)
+            return EXIT_OK
+        return _wait_and_print(c, job["id"], args)
+
+    return _client_call(args, call)
+
+
+def _wait_and_print(c, job_id, args):
+    job = c.wait(job_id, timeout=args.timeout, progress=not args.quiet)
+    _print_result(job["result"], args, job)
+    return _result_code(job["result"])
+
+
+def _wait(args):
+    return _client_call(args, lambda c: _wait_and_print(c, args.id, args))
 
 
 def _degrees(args):
@@ -206,10 +303,40 @@ def _anchors_verify(args):
     return 0 if ok and names else 1
 
 
+def _payload_args(p, methods):
+    p.add_argument("--method", choices=methods, default=None,
+                   help="overrides options.method (anchor: a few real paths, partial answer)")
+    p.add_argument("--seed", type=int, default=None, help="overrides options.seed")
+
+
+def _output_args(p):
+    p.add_argument("--json", action="store_true",
+                   help="print the full result as JSON (compact; see --indent)")
+    p.add_argument("--indent", type=int, default=None, metavar="N",
+                   help="JSON indented by N spaces (implies --json)")
+    p.add_argument("--compact", action="store_true", dest="json",
+                   help="same as --json (one-line JSON)")
+    p.add_argument("--real-only", action="store_true",
+                   help="JSON: leave out the complex solutions (the counts stay)")
+
+
+def _service_args(p):
+    p.add_argument("--url", default=DEFAULT_URL, help=f"the API (default {DEFAULT_URL})")
+    p.add_argument("--api-key", default=None,
+                   help="bearer key, when the service has TRIFOCAL_API_KEYS")
+
+
+def _wait_args(p):
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help="give up after S seconds (exit 4; the job goes on)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def build_parser():
     from .payload import ANCHOR_PROBLEMS, METHODS
 
-    p = argparse.ArgumentParser(prog="trifocal", description=__doc__)
+    p = argparse.ArgumentParser(prog="trifocal", description=__doc__, epilog=EXIT_CODES,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("serve", add_help=False,
                    help="the HTTP API and workers (embedded Redis without REDIS_URL); "
@@ -228,15 +355,33 @@ def build_parser():
     v.add_argument("--threads", type=int, default=None)
     v.set_defaults(func=_witness_verify)
 
-    s = sub.add_parser("solve", help="solve one payload (JSON file) and print the result")
+    s = sub.add_parser("solve", help="solve one payload (JSON file) here and print a summary "
+                                     "(--json: the full result)", epilog=EXIT_CODES,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     s.add_argument("file")
-    s.add_argument("--method", choices=METHODS, default=None,
-                   help="overrides options.method (anchor: a few real paths, partial answer)")
-    s.add_argument("--seed", type=int, default=None, help="overrides options.seed")
-    s.add_argument("--real-only", action="store_true", help="print real solutions only")
-    s.add_argument("--compact", action="store_true", help="one-line JSON")
+    _payload_args(s, METHODS)
+    _output_args(s)
     s.add_argument("--threads", type=int, default=None)
     s.set_defaults(func=_solve)
+
+    su = sub.add_parser("submit", help="queue one payload (JSON file) on a running service; "
+                                       "prints the job id (--wait: the result)",
+                        epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    su.add_argument("file")
+    _payload_args(su, METHODS)
+    _service_args(su)
+    su.add_argument("--wait", action="store_true", help="wait for it and print the result")
+    _wait_args(su)
+    _output_args(su)
+    su.set_defaults(func=_submit)
+
+    wa = sub.add_parser("wait", help="wait for a job of the service and print its result",
+                        epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    wa.add_argument("id", help="job id (trifocal submit prints it)")
+    _service_args(wa)
+    _wait_args(wa)
+    _output_args(wa)
+    wa.set_defaults(func=_wait)
 
     st = sub.add_parser("starts", help="start systems of the optimal solvers")
     stsub = st.add_subparsers(dest="action", required=True)
@@ -304,7 +449,16 @@ def main(argv=None):
         from .witness_set import DEFAULT_SEED
 
         args.seed = DEFAULT_SEED
-    return args.func(args)
+    try:
+        code = args.func(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at exit
+        return code
+    except BrokenPipeError:
+        # the reader has gone (| head): stop quietly; stdout goes to /dev/null so the
+        # interpreter's own flush at exit does not complain either
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_PIPE
 
 
 if __name__ == "__main__":
