@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
+import os
 import re
 import secrets
+import signal
 import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -171,16 +173,78 @@ class JobView:
         }
 
 
+# An absolute file path (two or more components): what a failure message must not show.
+_PATH = re.compile(r"(?:[A-Za-z]:)?(?:[/\\][\w.+@~-]+){2,}[/\\]?")
+_MAX_MESSAGE = 300
+
+
+def scrub_paths(text: str) -> str:
+    return _PATH.sub("<path>", text)
+
+
+def exception_words(exc_or_name, message: str | None = None) -> str:
+    """"Type: message" of an exception (or of its name and message), paths left out and
+    the message cut at 300 characters: what a failed job tells its user (the
+    traceback stays in the worker log)."""
+    if isinstance(exc_or_name, BaseException):
+        name, message = type(exc_or_name).__name__, str(exc_or_name)
+    else:
+        name = str(exc_or_name).rsplit(".", 1)[-1]
+    msg = " ".join(scrub_paths(message or "").split())
+    if len(msg) > _MAX_MESSAGE:
+        msg = msg[:_MAX_MESSAGE - 3] + "..."
+    return f"{name}: {msg}" if msg else name
+
+
+def _last_exception(exc_info: str) -> str:
+    """The exception of a formatted traceback (its last unindented line and what
+    follows), in exception_words."""
+    lines = exc_info.rstrip().splitlines()
+    for i in range(len(lines) - 1, -1, -1):
+        if lines[i] and not lines[i][0].isspace():
+            name, _, msg = lines[i].partition(":")
+            rest = " ".join(x.strip() for x in lines[i + 1:])
+            return exception_words(name.strip(), f"{msg.strip()} {rest}".strip())
+    return "unknown error"
+
+
+def _death(exc_info: str) -> str | None:
+    """How the worker died, from rq's record of it; None when it did not."""
+    m = re.search(r"waitpid returned (\d+)", exc_info)
+    if m:
+        status = int(m.group(1))
+        if os.WIFSIGNALED(status):
+            sig = os.WTERMSIG(status)
+            try:
+                name = signal.Signals(sig).name
+            except ValueError:
+                name = f"signal {sig}"
+            hint = ": kill -9, or the system ran out of memory" if sig == signal.SIGKILL else ""
+            return f"its process was killed by signal {sig} ({name}{hint})"
+        return (f"its process exited with status {os.WEXITSTATUS(status)}; the worker log "
+                "has the traceback")
+    if "AbandonedJobError" in exc_info:
+        return ("its worker stopped sending heartbeats: it was killed, or lost its Redis "
+                "connection")
+    return None
+
+
 def _failure_reason(job: Job, attempts: int) -> str:
-    """Why rq failed a job, without tracebacks or paths (they stay in the worker log)."""
+    """Why rq failed a job, in words a user can act on: how the worker died, or the
+    exception's type and message; never a traceback or a path (they stay in the worker
+    log)."""
     exc = job.exc_info or ""
-    if "AbandonedJobError" in exc or "Work-horse terminated" in exc:
-        return f"the worker died while solving (attempts: {attempts}, no retries left)"
     if "JobTimeoutException" in exc:
-        return "time limit: the worker killed the job after its time limit"
-    last = exc.strip().splitlines()[-1] if exc.strip() else ""
-    name = last.split(":", 1)[0].rsplit(".", 1)[-1] if last else "unknown"
-    return f"internal error in the solver ({name}); reported in the worker log"
+        return ("time limit: the worker killed the job after its time limit (plus a "
+                f"{JOB_TIMEOUT_MARGIN_S} s margin)")
+    died = _death(exc)
+    if died is not None:
+        tries = "attempt" if attempts == 1 else "attempts"
+        return (f"the worker died while solving: {died} ({attempts} {tries}, no retries "
+                "left)")
+    if not exc.strip():
+        return "failed without a recorded reason; see the worker log"
+    return f"internal error: {_last_exception(exc)}; the worker log has the traceback"
 
 
 def _api_status(s: JobStatus | None, meta: dict) -> str:

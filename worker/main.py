@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import threading
 import time
 
@@ -21,11 +22,13 @@ def warm() -> dict:
     from solver_core.witness_set import load_witness_set
 
     t0 = time.perf_counter()
-    load_witness_set()
     names = [p.name for p in PROBLEMS if has_start_system(p.name)]
+    log.info("loading the witness set and %d start systems", len(names))
+    load_witness_set()
     for name in names:
         load_start_system(name)
     t1 = time.perf_counter()
+    log.info("loaded in %.1f s; warming up (compiling the kernels with one solve)", t1 - t0)
     # the job's own path once (validation, settings, optimal solve, output): every forked
     # horse starts from this process, so nothing it does first is paid again per job
     from solver_core.settings import get_settings
@@ -42,7 +45,8 @@ def warm() -> dict:
     t2 = time.perf_counter()
     info = {"start_systems": len(names), "load_s": round(t1 - t0, 2),
             "warm_solve_s": round(t2 - t1, 2), "warm_status": res.status}
-    log.info("warmed: %s", info)
+    log.info("warm in %.1f s (load %.1f s, first solve %.1f s): %s", t2 - t0, t1 - t0,
+             t2 - t1, info)
     return info
 
 
@@ -58,6 +62,33 @@ class _BoundedUnsubscribe:
                 self.pubsub_thread.stop()
             self.pubsub_thread.join(timeout=1)
             self.pubsub.close()
+
+
+class _CountAttempts:
+    """Counts each start of a job (store.Keys.attempts) in the worker itself, before it
+    forks: a horse that dies before the job function runs has still been an attempt."""
+
+    trifocal_settings = None  # set by build_worker
+
+    def execute_job(self, job, queue):
+        from service.store import Keys
+
+        s = self.trifocal_settings
+        key = Keys(s.key_prefix).attempts(job.id)
+        with self.connection.pipeline() as pipe:
+            pipe.incr(key)
+            pipe.expire(key, s.result_ttl_s)
+            pipe.execute()
+        return super().execute_job(job, queue)
+
+    def perform_job(self, job, queue, execution):
+        # rq's horse exits with status 1 and no word when its own bookkeeping raises (a
+        # lost Redis): the worker log keeps the traceback
+        try:
+            return super().perform_job(job, queue, execution)
+        except BaseException:
+            log.exception("job %s: the work horse failed outside the job", job.id)
+            raise
 
 
 class _HeartbeatWhileSolving:
@@ -94,8 +125,9 @@ def _worker_class(mode: str):
     serve` respawns and rq's maintenance then retries the job)."""
     from rq import SimpleWorker, Worker
 
-    mixins = (_BoundedUnsubscribe, _HeartbeatWhileSolving) if mode == "simple" else (
-        _BoundedUnsubscribe,)
+    mixins = (_BoundedUnsubscribe, _CountAttempts)
+    if mode == "simple":
+        mixins += (_HeartbeatWhileSolving,)
     base = SimpleWorker if mode == "simple" else Worker
     return type(f"Trifocal{base.__name__}", (*mixins, base), {})
 
@@ -105,13 +137,15 @@ def build_worker(redis, settings, name=None):
     from rq.serializers import JSONSerializer
 
     q = Queue(settings.queue, connection=redis, serializer=JSONSerializer)
-    return _worker_class(settings.worker_mode)(
+    w = _worker_class(settings.worker_mode)(
         [q], connection=redis, serializer=JSONSerializer, name=name,
         job_monitoring_interval=settings.worker_monitoring_interval_s,
         maintenance_interval=settings.worker_maintenance_interval_s,
         # rq blocks on the queue for worker_ttl - 15 s between maintenance passes:
         # this keeps an idle worker's passes maintenance_interval apart
         worker_ttl=settings.worker_maintenance_interval_s + 16)
+    w.trifocal_settings = settings
+    return w
 
 
 def main(argv=None) -> int:
@@ -131,6 +165,8 @@ def main(argv=None) -> int:
         ap.error("REDIS_URL is not set")
     if not args.no_warm:
         warm()
+    log.info("worker pid %d listening on queue %r (%s mode)", os.getpid(), settings.queue,
+             settings.worker_mode)
     from redis.exceptions import ConnectionError, TimeoutError
 
     delay = 1.0

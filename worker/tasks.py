@@ -8,7 +8,7 @@ import time
 from rq import get_current_job
 
 from service.metrics import bucket
-from service.store import Keys
+from service.store import Keys, exception_words
 from solver_core.payload import InputError, parse_payload
 from solver_core.settings import get_settings
 from solver_core.solve import solve
@@ -42,21 +42,25 @@ def _record(job, outcome: str, seconds: float | None):
         pipe.execute()
 
 
+def _failed(job, reason: str, outcome: str) -> dict:
+    """End the job as failed with reason (meta["error"]) and no result, unretried."""
+    if job is not None:
+        job.meta["error"] = reason
+    _progress(job, "done")
+    _record(job, outcome, None)
+    return {"result": None}
+
+
 def solve_job(payload: dict) -> dict:
     """Solve one validated payload; returns {"result": pinned solve JSON}.
 
-    A solve that ends at its time limit (or on input the API should have refused) is a
-    failed job with the reason in meta["error"] (not an exception: rq would retry it,
-    and retries are for dead workers). The partial result is kept.
+    A solve that ends at its time limit, on input the API should have refused, or with
+    an exception of the solver is a failed job with the reason in meta["error"] (not an
+    exception: rq would retry it, and retries are for dead workers); the traceback goes
+    to the worker log. The partial result of a time limit is kept.
     """
     job = get_current_job()
-    if job is not None:
-        s = get_settings()
-        key = Keys(s.key_prefix).attempts(job.id)
-        with job.connection.pipeline() as pipe:
-            pipe.incr(key)
-            pipe.expire(key, s.result_ttl_s)
-            pipe.execute()
+    if job is not None:  # (the worker counted this attempt before forking: worker/main.py)
         job.meta.pop("error", None)
     _progress(job, "solving")
     t0 = time.perf_counter()
@@ -65,11 +69,11 @@ def solve_job(payload: dict) -> dict:
         # solve() refuses what this worker cannot do (an anchor set not stored here)
         res = solve(inst, threads=get_settings().threads)
     except InputError as e:
-        if job is not None:
-            job.meta["error"] = f"invalid input: {e}"
-        _progress(job, "done")
-        _record(job, "invalid", None)
-        return {"result": None}
+        return _failed(job, f"invalid input: {e}", "invalid")
+    except Exception as e:
+        # a bug, not a dead worker: rerunning the same solve would fail the same way
+        log.exception("job %s: the solver raised", job.id if job is not None else "-")
+        return _failed(job, f"internal error in the solver: {exception_words(e)}", "error")
     out = res.to_json()
     seconds = time.perf_counter() - t0
     if job is not None:

@@ -339,3 +339,62 @@ def test_waiting_clients_hold_no_thread(client, rng):
     assert [r.status_code for r in rs] == [202] * 6, [r.text for r in rs]
     assert len({r.json()["id"] for r in rs}) == 6
     assert elapsed < 2.5, f"{elapsed:.2f} s: the waits held threads"
+
+
+def _worker_log(tmp_path):
+    """The worker log of burst()'s horses, in a file (they are forked: the test
+    process's log capture does not see them)."""
+    import logging
+
+    path = tmp_path / "worker.log"
+    handler = logging.FileHandler(path)
+    handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
+    logger = logging.getLogger("trifocal.worker")
+    logger.addHandler(handler)
+    return path, lambda: logger.removeHandler(handler)
+
+
+def test_a_solver_exception_fails_the_job_saying_why(client, settings, redis, rng, tmp_path,
+                                                     monkeypatch):
+    """Type and message, no path, no retry (the same solve would fail again); the
+    traceback is in the worker log."""
+    import worker.tasks
+
+    def broken(*a, **k):
+        raise ValueError("cannot read /opt/trifocal/data/start_systems/x.npz: truncated")
+
+    monkeypatch.setattr(worker.tasks, "solve", broken)
+    job = client.post("/v1/jobs", json=_instance(rng)[0]).json()
+    path, done = _worker_log(tmp_path)
+    try:
+        burst(settings, redis)
+    finally:
+        done()
+    j = client.get(f"/v1/jobs/{job['id']}").json()
+    assert j["status"] == "failed" and j["attempts"] == 1, j
+    assert j["error"] == ("internal error in the solver: ValueError: cannot read <path>: "
+                          "truncated"), j["error"]
+    assert j["ended_at"] and j["progress"]["stage"] == "done"
+    log = path.read_text()
+    assert "Traceback" in log and "ValueError: cannot read /opt/trifocal" in log, log
+
+
+def test_a_worker_death_says_how_and_counts_the_attempts(client, settings, redis, rng,
+                                                         monkeypatch):
+    """Each attempt's horse is killed (-9) mid-solve: retried, then failed saying so,
+    with every attempt counted (the message said 'attempts: 0, no retries left')."""
+    import os
+    import signal
+
+    import worker.tasks
+
+    settings.retries = 1
+    monkeypatch.setattr(worker.tasks, "solve",
+                        lambda *a, **k: os.kill(os.getpid(), signal.SIGKILL))
+    job = client.post("/v1/jobs", json=_instance(rng)[0]).json()
+    burst(settings, redis)
+    j = client.get(f"/v1/jobs/{job['id']}").json()
+    assert j["status"] == "failed" and j["attempts"] == 2 and j["retries_left"] == 0, j
+    assert j["error"] == ("the worker died while solving: its process was killed by signal 9 "
+                          "(SIGKILL: kill -9, or the system ran out of memory) (2 attempts, "
+                          "no retries left)"), j["error"]

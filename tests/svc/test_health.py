@@ -111,7 +111,9 @@ def test_a_simple_worker_beats_while_it_solves(settings, redis, monkeypatch):
             seen.append(redis.hget(w.key, "last_heartbeat").decode())
 
         monkeypatch.setattr(SimpleWorker, "execute_job", slow_job)
-        w.execute_job(None, None)
+        from types import SimpleNamespace
+
+        w.execute_job(SimpleNamespace(id="0" * 32), None)
         from rq.utils import utcparse
 
         assert (now() - utcparse(seen[0])).total_seconds() < 2

@@ -3,6 +3,7 @@ and jobs that survive the death of their work horse or of the whole worker."""
 
 import json
 import os
+import re
 import signal
 import subprocess
 import time
@@ -44,8 +45,9 @@ def _stop(proc):
 def live_worker(settings):
     procs = []
 
-    def start():
-        p = worker_process(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    def start(log=None):
+        out = open(log, "wb") if log else subprocess.DEVNULL
+        p = worker_process(stdout=out, stderr=subprocess.STDOUT if log else out)
         procs.append(p)
         return p
 
@@ -54,10 +56,11 @@ def live_worker(settings):
         _stop(p)
 
 
-def test_end_to_end_example5(client, live_worker, example5):
+def test_end_to_end_example5(client, live_worker, example5, tmp_path):
     """POST Example 5, poll, 160 solutions (18 real) from a live worker process: the
-    worked example of openapi/API.md (its committed result, tracker noise aside)."""
-    w = live_worker()
+    worked example of openapi/API.md (its committed result, tracker noise aside). Its
+    log says when it loads, warms up and listens, and how long that took."""
+    w = live_worker(tmp_path / "worker.log")
     job = client.post("/v1/jobs", json=example5).json()
     done = _wait(client, job["id"], lambda j: j["status"] in ("finished", "failed"), 120)
     assert done["status"] == "finished", done
@@ -68,6 +71,11 @@ def test_end_to_end_example5(client, live_worker, example5):
         f"{RESULT_FILE} is not what the worker returns: run `python -m worker.example`"
     assert client.get("/readyz").status_code == 200
     assert w.poll() is None
+    log = (tmp_path / "worker.log").read_text()
+    for line in (r"loading the witness set and \d+ start systems", r"loaded in [\d.]+ s",
+                 r"warm in [\d.]+ s \(load [\d.]+ s, first solve [\d.]+ s\)",
+                 rf"worker pid {w.pid} listening on queue"):
+        assert re.search(line, log), (line, log)
 
 
 def test_killed_work_horse_is_retried(client, live_worker, example5):
