@@ -34,6 +34,7 @@ from rq.exceptions import InvalidJobOperation, NoSuchJobError
 from rq.job import Job, JobStatus
 from rq.results import Result
 from rq.serializers import JSONSerializer
+from rq.utils import utcformat
 from rq.worker_registration import get_keys as worker_keys
 
 from .config import SOLVE_TASK, Settings
@@ -247,6 +248,16 @@ def _failure_reason(job: Job, attempts: int) -> str:
     return f"internal error: {_last_exception(exc)}; the worker log has the traceback"
 
 
+def mark_cancelled(job: Job, pipeline=None):
+    """Record a cancelled job's end: ended_at now and the final stage "cancelled"
+    (rq sets neither when it cancels or stops a job)."""
+    job.ended_at = datetime.now(timezone.utc)
+    job.meta["progress"] = {"stage": "cancelled"}
+    conn = pipeline if pipeline is not None else job.connection
+    conn.hset(job.key, mapping={"ended_at": utcformat(job.ended_at),
+                                "meta": job.serializer.dumps(job.meta)})
+
+
 def _api_status(s: JobStatus | None, meta: dict) -> str:
     """The API status of an rq status (a finished solve can carry a failure)."""
     if s == JobStatus.STARTED:
@@ -452,12 +463,16 @@ class Store:
         return out
 
     def cancel(self, view: JobView) -> str:
-        """Cancel a queued or running job; returns its status afterwards."""
+        """Cancel a queued or running job; returns its status before. A queued job ends
+        here (ended_at, stage "cancelled"); a running one is stopped by its worker,
+        which records the same (worker/main.py)."""
         if view.status == "queued":
             try:
                 view.job.cancel()
             except InvalidJobOperation:
                 pass
+            else:
+                mark_cancelled(view.job)
         elif view.status == "running":
             try:
                 send_stop_job_command(self.redis, view.id, serializer=JSONSerializer)

@@ -81,6 +81,22 @@ class _CountAttempts:
             pipe.execute()
         return super().execute_job(job, queue)
 
+    def handle_job_failure(self, job, queue, started_job_registry=None, exc_string="",
+                           execution=None):
+        # a job stopped on request (DELETE of a running job): its horse was killed
+        # mid-solve, so the worker records the end (rq marks it stopped, nothing more)
+        if getattr(self, "_stopped_job_id", None) == job.id:
+            from service.store import mark_cancelled
+
+            try:
+                job.refresh()  # the horse's meta (progress), not the dequeued copy
+            except Exception:  # the job hash gone: rq's own handling reports it
+                pass
+            mark_cancelled(job)
+            log.info("job %s cancelled while running", job.id)
+        return super().handle_job_failure(job, queue, started_job_registry, exc_string,
+                                          execution)
+
     def perform_job(self, job, queue, execution):
         # rq's horse exits with status 1 and no word when its own bookkeeping raises (a
         # lost Redis): the worker log keeps the traceback

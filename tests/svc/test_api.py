@@ -113,7 +113,11 @@ def test_cancelled_job_is_replaced_on_resubmit(client, settings, redis, example5
     job = client.post("/v1/jobs", json=example5).json()
     r = client.delete(f"/v1/jobs/{job['id']}")
     assert r.status_code == 200 and r.json()["status"] == "cancelled"
-    assert client.get(f"/v1/jobs/{job['id']}").json()["status"] == "cancelled"
+    got = client.get(f"/v1/jobs/{job['id']}").json()
+    assert got["status"] == "cancelled" and got["progress"] == {"stage": "cancelled"}
+    assert got["ended_at"] and got["ended_at"] >= got["created_at"] and r.json()["ended_at"]
+    again = client.delete(f"/v1/jobs/{job['id']}")  # a no-op: the end stays as it was
+    assert again.status_code == 200 and again.json()["ended_at"] == got["ended_at"]
     new = client.post("/v1/jobs", json=example5).json()
     assert new["id"] != job["id"] and new["status"] == "queued"
     client.delete(f"/v1/jobs/{new['id']}")

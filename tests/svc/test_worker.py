@@ -100,6 +100,25 @@ def test_killed_work_horse_is_retried(client, live_worker, example5):
     assert w.poll() is None  # the worker itself survived
 
 
+def test_cancel_stops_a_running_solve(client, live_worker, example5):
+    """DELETE of a running job: its horse is stopped, the job ends cancelled with its
+    end time and final stage, and the worker solves on."""
+    w = live_worker()
+    payload = dict(example5, options={"method": "witness", "seed": 13})
+    job = client.post("/v1/jobs", json=payload).json()
+    _wait(client, job["id"], lambda j: j["status"] == "running", 120)
+    r = client.delete(f"/v1/jobs/{job['id']}")
+    assert r.status_code == 200, r.text
+    done = _wait(client, job["id"], lambda j: j["status"] != "running", 30)
+    assert done["status"] == "cancelled", done
+    assert done["ended_at"] and done["ended_at"] >= done["started_at"], done
+    assert done["progress"]["stage"] == "cancelled", done
+    nxt = client.post("/v1/jobs", json=example5).json()
+    assert _wait(client, nxt["id"], lambda j: j["status"] in ("finished", "failed"),
+                 120)["status"] == "finished"
+    assert w.poll() is None
+
+
 @pytest.mark.faults
 def test_killed_worker_job_runs_on_another(client, live_worker, example5, settings):
     """kill -9 of a worker and its horse: the job stays 'running' until its heartbeat
