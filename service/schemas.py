@@ -120,7 +120,7 @@ class BatchCreate(BaseModel):
 
 
 class Progress(BaseModel):
-    stage: str = Field(description="queued, solving or done")
+    stage: str = Field(description="queued, solving, done or cancelled")
     paths: int | None = None
 
 
