@@ -15,6 +15,7 @@ EXIT_INCOMPLETE = 1  # the solve or job ended without its answer; a verify faile
 EXIT_INPUT = 2  # usage error or invalid input (argparse's own code too)
 EXIT_SERVICE = 3  # the service refused the request or could not be reached
 EXIT_TIMEOUT = 4  # wait --timeout passed before the job ended
+EXIT_UNAVAILABLE = 5  # an optional extra is missing (trifocal plot without matplotlib)
 EXIT_PIPE = 141  # stdout was closed early (| head): 128 + SIGPIPE, as cat or yes
 EXIT_CODES = f"""\
 exit status:
@@ -24,6 +25,7 @@ exit status:
   {EXIT_INPUT}    usage error or invalid input (each error on stderr)
   {EXIT_SERVICE}    submit/wait: the service refused the request or could not be reached
   {EXIT_TIMEOUT}    wait: --timeout passed before the job ended
+  {EXIT_UNAVAILABLE}    plot: matplotlib is not installed (pip install 'trifocal[plot]')
   {EXIT_PIPE}  stdout was closed early (e.g. | head): the output stops, no traceback
 """
 DEFAULT_URL = "http://127.0.0.1:8000"  # what trifocal serve listens on
@@ -164,6 +166,56 @@ def _wait_and_print(c, job_id, args):
 
 def _wait(args):
     return _client_call(args, lambda c: _wait_and_print(c, args.id, args))
+
+
+def _read_json(path):
+    with open(path, "rb") as f:
+        return json.loads(f.read())
+
+
+def _plot(args):
+    """FILE: a result (trifocal solve --json), a job of the API (its result), an
+    estimation result, or a payload, which is solved here first."""
+    from . import plot
+
+    try:
+        doc = _read_json(args.file)
+        payload = _read_json(args.input) if args.input else None
+        size = _parse_size(args.size) if args.size else None
+    except (OSError, ValueError) as e:
+        print(f"trifocal plot: {e}", file=sys.stderr)
+        return EXIT_INPUT
+    if not plot.available():  # before a solve that would be wasted
+        print("trifocal plot: pictures need matplotlib: pip install 'trifocal[plot]'",
+              file=sys.stderr)
+        return EXIT_UNAVAILABLE
+    if isinstance(doc, dict) and "correspondences" in doc:  # a payload: solve it here
+        from .payload import InputError
+        from .solve import solve
+
+        try:
+            doc, payload = solve(doc, method=args.method).to_json(), payload or doc
+        except InputError as e:
+            print(json.dumps({"error": "invalid input", "errors": e.errors}), file=sys.stderr)
+            return EXIT_INPUT
+    elif isinstance(doc, dict) and isinstance(doc.get("result"), dict):
+        doc = doc["result"]  # GET /v1/jobs/{id}
+    try:
+        png = plot.render(doc, payload, solution=args.solution, size=size)
+    except plot.PlotError as e:
+        print(f"trifocal plot: {e}", file=sys.stderr)
+        return EXIT_INPUT
+    with open(args.out, "wb") as f:
+        f.write(png)
+    print(f"wrote {args.out}", file=sys.stderr)
+    return EXIT_OK
+
+
+def _parse_size(text):
+    w, sep, h = text.lower().partition("x")
+    if not sep:
+        raise ValueError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 1200x900")
+    return int(w), int(h)
 
 
 def _degrees(args):
@@ -382,6 +434,22 @@ def build_parser():
     _wait_args(wa)
     _output_args(wa)
     wa.set_defaults(func=_wait)
+
+    pl = sub.add_parser("plot", help="draw a result's cameras, points and lines as a PNG "
+                                     "(needs trifocal[plot])",
+                        epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    pl.add_argument("file", help="a result (trifocal solve --json), a job of the API, an "
+                                 "estimation result, or a payload (solved here first)")
+    pl.add_argument("-o", "--out", required=True, help="the PNG to write")
+    pl.add_argument("--input", default=None, metavar="PAYLOAD",
+                    help="the payload (or estimation input) the result answers: its points "
+                         "and lines are triangulated and drawn")
+    pl.add_argument("--solution", type=int, default=None, metavar="K",
+                    help="only the K-th real solution (numbered as in the summary)")
+    pl.add_argument("--size", default=None, metavar="WxH", help="pixels (default: by panels)")
+    pl.add_argument("--method", choices=METHODS, default=None,
+                    help="when FILE is a payload: overrides options.method")
+    pl.set_defaults(func=_plot)
 
     st = sub.add_parser("starts", help="start systems of the optimal solvers")
     stsub = st.add_subparsers(dest="action", required=True)
