@@ -6,6 +6,7 @@ No handler ever puts a traceback, an internal path or a Redis address in a respo
 from __future__ import annotations
 
 import logging
+import re
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -116,6 +117,31 @@ def _body_read_error(cause: BaseException, request: Request):
     return problem(422, f"body: {msg}", request, [{"loc": "body", "msg": msg}])
 
 
+_ORDER = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
+
+
+def allowed_methods(app: FastAPI, path: str) -> list[str]:
+    """Every method of the documented resource at path (GET brings HEAD), from the
+    OpenAPI paths: Starlette's 405 names only the first route that matched the path, so
+    GET /v1/jobs/{id} hid its DELETE."""
+    table = getattr(app.state, "methods_by_path", None)
+    if table is None:
+        table = []
+        for template, ops in app.openapi().get("paths", {}).items():
+            pattern = re.compile("^" + re.sub(r"\\\{[^/]+?\\\}", "[^/]+",
+                                              re.escape(template)) + "$")
+            methods = {m.upper() for m in ops if m.upper() in _ORDER}
+            if "GET" in methods:
+                methods.add("HEAD")
+            table.append((pattern, methods))
+        app.state.methods_by_path = table
+    found = set()
+    for pattern, methods in table:
+        if pattern.match(path):
+            found |= methods
+    return [m for m in _ORDER if m in found]
+
+
 def install(app: FastAPI):
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError):
@@ -154,7 +180,14 @@ def install(app: FastAPI):
             mapped = _body_read_error(exc.__cause__, request)
             if mapped is not None:
                 return mapped
-        return problem(exc.status_code, str(exc.detail), request, headers=exc.headers)
+        headers = exc.headers
+        if exc.status_code == 405:
+            allowed = allowed_methods(request.app, request.url.path)
+            if allowed:
+                headers = {**(headers or {}), "Allow": ", ".join(allowed)}
+                return problem(405, f"{request.method} is not allowed here; the resource "
+                                    f"allows {', '.join(allowed)}", request, headers=headers)
+        return problem(exc.status_code, str(exc.detail), request, headers=headers)
 
     @app.exception_handler(Exception)
     async def _internal(request: Request, exc: Exception):

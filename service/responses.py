@@ -16,6 +16,7 @@ MAX_CURSOR = 2**31 - 1
 
 _DESCRIPTIONS = {401: "API key missing or invalid", 404: "unknown, expired or not yours",
                  409: "conflicts with the job's state", 413: "request body too large",
+                 415: "the body is not JSON (Content-Type: application/json)",
                  422: "invalid input (each element named in errors)",
                  429: "queue full (Retry-After)", 503: "Redis unavailable (Retry-After)"}
 

@@ -33,6 +33,7 @@ __all__ = [
     "InputError",
     "Instance",
     "anchor_method_errors",
+    "option_override_errors",
     "parse_payload",
     "parse_payload_json",
 ]
@@ -439,6 +440,16 @@ def _options(obj, errs: list, settings: Settings) -> dict:
         else:
             out["anchor_tries"] = int(a)
     return out
+
+
+def option_override_errors(settings: Settings | None = None, **overrides) -> list:
+    """[{"loc", "msg"}] for options given as keyword arguments (solve(payload,
+    method=..., seed=...)), checked as the payload's options are, with the same
+    messages; loc is the argument's name. None means not given."""
+    given = {k: v for k, v in overrides.items() if v is not None}
+    errs: list = []
+    _options(given, errs, settings or get_settings())
+    return [{**e, "loc": e["loc"].removeprefix("options.")} for e in errs]
 
 
 def anchor_method_errors(problem_name: str) -> list:

@@ -399,17 +399,22 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
 def solve(payload, *, method=None, seed=None, witness_set=None, threads=None):
     """Solve a payload (dict, JSON text or Instance); returns a SolveResult.
 
-    method/seed override the payload's options. The one entry point used by the CLI
-    and the worker. Raises payload.InputError for invalid input.
+    method/seed override the payload's options, validated as options are (an unknown
+    method is an InputError at loc "method", not a silent default). The one entry point
+    used by the CLI and the worker. Raises payload.InputError for invalid input.
     """
     from .payload import (
         InputError,
         Instance,
         anchor_method_errors,
+        option_override_errors,
         parse_payload,
         parse_payload_json,
     )
 
+    errs = option_override_errors(method=method, seed=seed)
+    if errs:
+        raise InputError(errs)
     if isinstance(payload, Instance):
         inst = payload
     elif isinstance(payload, (str, bytes)):

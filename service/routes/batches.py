@@ -18,7 +18,7 @@ def _get(store, bid, scope):
 
 
 @router.post("", operation_id="create_batch", status_code=202, response_model=BatchPublic,
-             responses=error_responses(401, 413, 422, 429, 503))
+             responses=error_responses(401, 413, 415, 422, 429, 503))
 def create_batch(body: BatchCreate, store: StoreDep, settings: SettingsDep, scope: ScopeDep,
                  response: Response):
     """Queue many instances; job ids come back in input order. Identical items share

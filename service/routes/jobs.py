@@ -42,7 +42,7 @@ def _get(store: Store, job_id: str, scope: str) -> JobView:
 
 @router.post("/v1/jobs", operation_id="create_job", status_code=202, response_model=JobPublic,
              responses={200: {"model": JobPublic, "description": "an identical job exists"},
-                        **error_responses(401, 413, 422, 429, 503)})
+                        **error_responses(401, 413, 415, 422, 429, 503)})
 async def create_job(body: SolveRequest, store: StoreDep, settings: SettingsDep,
                      scope: ScopeDep, response: Response):
     """Queue one instance. An identical earlier job (same data and options) that is
@@ -119,7 +119,7 @@ def _solve_answer(store: Store, job_id: str, scope: str, dedup: bool, real_only:
 
 @router.post("/v1/solve", operation_id="solve", response_model=JobPublic,
              responses={202: {"model": JobPublic, "description": "not finished in time"},
-                        **error_responses(401, 404, 413, 422, 429, 503)})
+                        **error_responses(401, 404, 413, 415, 422, 429, 503)})
 async def solve(body: SolveRequest, store: StoreDep, settings: SettingsDep, scope: ScopeDep,
                 response: Response,
                 wait_s: Annotated[float | None, Query(ge=0, description="default 10 s")] = None,

@@ -285,11 +285,41 @@ def test_time_limit_above_server_maximum(client, settings, example5):
     assert body["errors"][0]["msg"] == "out of range: need 0 < time_limit_s <= 30"
 
 
-@pytest.mark.parametrize("path", ["/v1/jobs", "/v1/solve"])
+@pytest.mark.parametrize("path", ["/v1/jobs", "/v1/solve", "/v1/batches"])
 def test_wrong_method_and_media(client, path):
-    _is_problem(client.put(path, json={}), 405)
+    r = client.put(path, json={})
+    _is_problem(r, 405)
+    assert r.headers["allow"] == "POST"
     r = client.post(path, content=json.dumps({"x": 1}), headers={"content-type": "text/plain"})
-    assert r.status_code in (415, 422)
+    body = _is_problem(r, 415)
+    assert "Content-Type: text/plain" in body["detail"] and "application/json" in body["detail"]
+    assert body["errors"][0]["loc"] == "header.content-type"
+
+
+@pytest.mark.parametrize("ctype,status", [
+    (None, 415), ("application/x-www-form-urlencoded", 415), ("multipart/form-data", 415),
+    ("", 415), ("application/json; charset=utf-8", 422), ("application/problem+json", 422),
+    ("APPLICATION/JSON", 422)])
+def test_only_json_bodies(client, ctype, status):
+    """A JSON type reaches the validator (422: the body is not a solve request); any
+    other, or none, is a 415 that says which type it got."""
+    headers = {} if ctype is None else {"content-type": ctype}
+    body = _is_problem(client.post("/v1/jobs", content=b'{"x": 1}', headers=headers), status)
+    if status == 415:
+        shown = "none given" if ctype is None else (ctype or "an empty one")
+        assert body["detail"].endswith(f"Content-Type: {shown}"), body
+
+
+@pytest.mark.parametrize("path", ["/v1/jobs/" + "0" * 32, "/v1/batches/" + "0" * 32])
+@pytest.mark.parametrize("method", ["OPTIONS", "PUT", "PATCH", "POST"])
+def test_a_405_lists_every_method_of_the_resource(client, path, method):
+    """Starlette named only the first route matching the path (Allow: GET, though the
+    resource has DELETE too)."""
+    r = client.request(method, path)
+    _is_problem(r, 405)
+    assert r.headers["allow"] == "GET, HEAD, DELETE"
+    assert client.request("GET", path + "/results" if "batches" in path else
+                          path + "/solutions").status_code == 404  # the rest still routes
 
 
 def test_concurrent_identical_submissions_share_one_job(client, rng):
