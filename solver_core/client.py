@@ -283,6 +283,14 @@ class _Ops:
         r = yield _Request("DELETE", f"/v1/jobs/{_job_id(job)}")
         return r.json()
 
+    def _plot(self, job, solution, size):
+        params = {} if solution is None else {"solution": solution}
+        if size is not None:
+            params.update(width=int(size[0]), height=int(size[1]))
+        r = yield _Request("GET", f"/v1/jobs/{_job_id(job)}/plot.png", params=params,
+                           timeout=120.0)
+        return r.content
+
     def _solutions(self, job, real_only, page_size):
         cursor = "0"
         while cursor is not None:
@@ -422,6 +430,12 @@ class Client(_Ops):
         """A finished job's solutions (real ones first), fetched a page at a time."""
         return self._drive(self._solutions(job, real_only, page_size))
 
+    def plot(self, job: dict | str, *, solution: int | None = None,
+             size: tuple[int, int] | None = None) -> bytes:
+        """PNG of a finished job's real configurations (GET /v1/jobs/{id}/plot.png; the
+        K-th alone with solution=K); NotAvailable when the server has no matplotlib."""
+        return _run_sync(self, self._plot(job, solution, size))
+
     def batch(self, payloads: Iterable[dict | str | os.PathLike], **options) -> dict:
         """Queue many instances: the batch (id, size, counts, job_ids in input order)."""
         return _run_sync(self, self._batch(payloads, options))
@@ -531,6 +545,10 @@ class AsyncClient(_Ops):
     def solutions(self, job, *, real_only: bool = False,
                   page_size: int = SOLUTIONS_PAGE) -> AsyncIterator[dict]:
         return self._drive(self._solutions(job, real_only, page_size))
+
+    async def plot(self, job, *, solution: int | None = None,
+                   size: tuple[int, int] | None = None) -> bytes:
+        return await self._run(self._plot(job, solution, size))
 
     async def batch(self, payloads, **options) -> dict:
         return await self._run(self._batch(payloads, options))

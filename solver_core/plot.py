@@ -18,7 +18,7 @@ import numpy as np
 DPI = 100
 PANEL_PX = (420, 380)  # one solution's panel in the default size
 SINGLE_PX = (900, 700)  # a picture of one configuration
-MAX_PX = 6000  # each side: larger requests are refused (memory)
+MAX_PX = 4000  # each side: larger requests are refused (memory)
 VIEW_COLOURS = ("tab:blue", "tab:orange", "tab:purple")
 INLIER, OUTLIER = "tab:green", "tab:red"
 FOV_HALF = 0.4  # frustum half-width in normalised coordinates (about 44 degrees)
@@ -203,16 +203,27 @@ def _png(fig, canvas_cls) -> bytes:
     return buf.getvalue()
 
 
-def _size(size, n_panels):
-    if size is not None:
-        w, h = int(size[0]), int(size[1])
-        if not (16 <= w <= MAX_PX and 16 <= h <= MAX_PX):
-            raise PlotError(f"size {w}x{h}: each side between 16 and {MAX_PX} pixels")
-        return w, h
-    if n_panels == 1:
+def default_size(result: dict, solution: int | None = None) -> tuple[int, int]:
+    """(width, height) in pixels of render(result)'s picture when no size is given."""
+    if solution is not None or kind_of(result) == "estimation":
+        return SINGLE_PX
+    return _default_size(sum(1 for s in result["solutions"] if s.get("real")))
+
+
+def _default_size(n_panels):
+    if n_panels <= 1:
         return SINGLE_PX
     cols, rows = _grid(n_panels)
     return cols * PANEL_PX[0], rows * PANEL_PX[1] + 40
+
+
+def _size(size, n_panels):
+    if size is None:
+        return _default_size(n_panels)
+    w, h = int(size[0]), int(size[1])
+    if not (16 <= w <= MAX_PX and 16 <= h <= MAX_PX):
+        raise PlotError(f"size {w}x{h}: each side between 16 and {MAX_PX} pixels")
+    return w, h
 
 
 def _grid(n):

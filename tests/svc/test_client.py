@@ -162,6 +162,38 @@ def test_cli_exit_codes_against_the_service(stack, tmp_path, capsys):
     assert "127.0.0.1" in capsys.readouterr().err
 
 
+@pytest.mark.integration
+def test_plot_png_of_the_18_real_configurations(stack, solved):
+    from solver_core import plot
+    from tests.unit.test_plot import decode
+
+    job_id = solved[0]["id"]
+    with tc.Client(stack.url) as c:
+        img = decode(c.plot(job_id))
+        assert img.shape == (4 * plot.PANEL_PX[1] + 40, 5 * plot.PANEL_PX[0], 3)  # 18 panels
+        assert decode(c.plot(job_id, solution=2)).shape == (*plot.SINGLE_PX[::-1], 3)
+        assert decode(c.plot(job_id, size=(640, 480))).shape == (480, 640, 3)
+        r = c.http.get(f"/v1/jobs/{job_id}/plot.png", params={"width": 300})
+        assert r.headers["content-type"] == "image/png"
+        assert decode(r.content).shape == (4 * plot.PANEL_PX[1] + 40, 300, 3)
+        with pytest.raises(tc.InvalidInput) as e:
+            c.plot(job_id, solution=19)
+        assert "18 real" in e.value.detail
+        with pytest.raises(tc.NotFound):
+            c.plot("0" * 32)
+
+
+@pytest.mark.redis
+def test_plot_png_is_501_without_matplotlib(client, monkeypatch):
+    from solver_core import plot
+
+    monkeypatch.setattr(plot, "available", lambda: False)
+    r = client.get("/v1/jobs/" + "0" * 32 + "/plot.png")
+    assert r.status_code == 501
+    assert r.headers["content-type"] == "application/problem+json"
+    assert r.json()["status"] == 501 and "trifocal[plot]" in r.json()["detail"]
+
+
 # -- estimate: the pinned interface, answered by a transport
 
 def estimation_transport(seen):
