@@ -12,7 +12,7 @@ from solver_core import __version__
 
 from . import errors
 from .config import Settings, get_settings
-from .middleware import BodyLimit
+from .middleware import BodyLimit, JsonBody
 from .routes import batches, health, jobs, plots, problems
 from .store import Store, redis_from_url
 
@@ -49,6 +49,7 @@ def create_app(settings: Settings | None = None, redis: Redis | None = None,
     errors.install(app)
     for r in (problems.router, jobs.router, plots.router, batches.router, health.router):
         app.include_router(r)
+    app.add_middleware(JsonBody)
     app.add_middleware(BodyLimit, settings=settings)
     _optional_auth_in_spec(app)
     return app
