@@ -10,7 +10,7 @@ best real solution under Gaussian image noise. Prints JSON lines; --resume skips
 problems already in --out; --markdown writes the summary table.
 
   python bench/solve.py --problems 1PPP+4PPL --scenes 20 --out results/solve.jsonl
-  python bench/solve.py --markdown results/solve.md --out results/solve.jsonl
+  python bench/solve.py --markdown results/solve.md --out results/solve.jsonl --plots
 """
 
 import argparse
@@ -33,6 +33,7 @@ from solver_core.solve import solve_canonical  # noqa: E402
 from solver_core.tolerances import DISTINCT_TOL  # noqa: E402
 
 NOISE_PX = 0.5
+PLOTS_FILE = "results/solve_real_counts.png"
 FOCAL_PX = 1000.0
 
 
@@ -167,7 +168,21 @@ def bench_problem(name, scenes, witness_scenes, threads, noise, noise_scenes=Non
     return out
 
 
-def markdown(results):
+def real_counts(results):
+    """{problem: [n_real of each noiseless scene]} in the results' order."""
+    return {r["problem"]: [row["n_real"] for row in r["rows"]] for r in results}
+
+
+def write_plots(results, path):
+    """The per-problem histograms of real-solution counts (solver_core.plot) as a PNG."""
+    from solver_core.plot import real_count_histograms
+
+    with open(path, "wb") as f:
+        f.write(real_count_histograms(real_counts(results)))
+
+
+def markdown(results, plots=None):
+    """results/solve.md; plots: the histogram PNG's path relative to the file, linked."""
     rows = [row for r in results for row in r["rows"]]
     n = len(rows)
     alone = sum(row["method"] == "optimal" and row["status"] == "complete" for row in rows)
@@ -217,6 +232,9 @@ def markdown(results):
     commands = sorted({r["command"] for r in results if r.get("command")})
     lines.append(f"- Code: commit {', '.join(commits)}; commands: "
                  + "; ".join(f"`{c}`" for c in commands) + ".")
+    if plots:
+        lines.append(f"- Real solutions per instance, per problem: [{os.path.basename(plots)}]"
+                     f"({plots}) (histograms of the table's real-histogram column).")
     lines.append("")
     if bad:
         lines += ["Instances not complete (problem, seed, status, found, method):", ""]
@@ -255,6 +273,9 @@ def main():
     ap.add_argument("--out", default=None, help="JSON lines file (appended)")
     ap.add_argument("--resume", action="store_true", help="skip problems already in --out")
     ap.add_argument("--markdown", default=None, help="write the summary of --out here")
+    ap.add_argument("--plots", nargs="?", const=PLOTS_FILE, default=None, metavar="PNG",
+                    help=f"write per-problem histograms of real-solution counts (default "
+                         f"{PLOTS_FILE}; needs trifocal[plot]) and link them from --markdown")
     args = ap.parse_args()
     done = {}
     if args.out and os.path.exists(args.out):
@@ -277,10 +298,14 @@ def main():
                 with open(args.out, "a") as f:
                     f.write(json.dumps(r) + "\n")
             done[name] = r
+    order = [done[n] for n in (p.name for p in PROBLEMS) if n in done]
+    if args.plots:
+        write_plots(order, args.plots)
     if args.markdown:
-        order = [p.name for p in PROBLEMS if p.name in done]
+        link = (os.path.relpath(args.plots, os.path.dirname(os.path.abspath(args.markdown)))
+                if args.plots else None)
         with open(args.markdown, "w") as f:
-            f.write(markdown([done[n] for n in order]))
+            f.write(markdown(order, plots=link))
 
 
 if __name__ == "__main__":

@@ -312,11 +312,13 @@ def render_estimation(result, payload=None, *, size=None) -> bytes:
 def real_count_histograms(rows_by_problem: dict[str, list[int]], size=None) -> bytes:
     """One small histogram per problem of its instances' real-solution counts."""
     Figure, Canvas = require_matplotlib()
+    from matplotlib.ticker import MaxNLocator
+
     names = list(rows_by_problem)
     n = max(len(names), 1)
     cols = min(6, n)
     rows = math.ceil(n / cols)
-    w, h = size or (cols * 260, rows * 190 + 50)
+    w, h = size or (cols * 260, rows * 190 + 90)
     fig = Figure(figsize=(w / DPI, h / DPI), dpi=DPI)
     for i, name in enumerate(names):
         ax = fig.add_subplot(rows, cols, i + 1)
@@ -328,7 +330,9 @@ def real_count_histograms(rows_by_problem: dict[str, list[int]], size=None) -> b
             ax.hist(counts, bins=edges, color="tab:blue")
         ax.set_title(name, fontsize=8)
         ax.tick_params(labelsize=6)
-    fig.suptitle("real solutions per instance (results/solve.jsonl)", fontsize=11)
-    fig.subplots_adjust(left=0.03, right=0.99, bottom=0.04, top=1 - 45 / h,
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+    fig.suptitle("instances (y) by number of real solutions (x), per problem",
+                 fontsize=11, y=1 - 12 / h, va="top")
+    fig.subplots_adjust(left=0.03, right=0.99, bottom=30 / h, top=1 - 70 / h,
                         wspace=0.3, hspace=0.6)
     return _png(fig, Canvas)

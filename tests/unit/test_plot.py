@@ -154,3 +154,15 @@ def test_without_matplotlib_a_clear_error(monkeypatch, tmp_path, capsys):
     assert cli.main(["plot", str(f), "-o", str(tmp_path / "x.png")]) == cli.EXIT_UNAVAILABLE
     assert "trifocal[plot]" in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()
+
+
+def test_real_count_histograms_of_the_solve_benchmark():
+    rows = [json.loads(line) for line in
+            (ROOT / "results" / "solve.jsonl").read_text().splitlines()]
+    counts = {r["problem"]: [x["n_real"] for x in r["rows"]] for r in rows}
+    img = decode(plot.real_count_histograms(counts))
+    n_rows = -(-len(counts) // 6)
+    assert img.shape == (n_rows * 190 + 90, 6 * 260, 3)
+    assert colour_pixels(img, (31, 119, 180)) > 1000  # the bars
+    assert decode(plot.real_count_histograms({"a": [2, 4, 4]}, size=(300, 200))).shape == \
+        (200, 300, 3)
