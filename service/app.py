@@ -10,7 +10,7 @@ from redis import Redis
 
 from solver_core import __version__
 
-from . import errors
+from . import docs_assets, errors
 from .config import Settings, get_settings
 from .middleware import BodyLimit, JsonBody
 from .routes import batches, health, jobs, plots, problems
@@ -47,6 +47,7 @@ def create_app(settings: Settings | None = None, redis: Redis | None = None,
     app.state.redis_pid = redis_pid
     app.state.store = Store(redis, settings, aredis)
     errors.install(app)
+    docs_assets.install(app)
     for r in (problems.router, jobs.router, plots.router, batches.router, health.router):
         app.include_router(r)
     app.add_middleware(JsonBody)
