@@ -185,15 +185,19 @@ class _Item:
 
 
 class _Progress:
-    """A tqdm bar for a job's `progress` field: paths done of total when the job
-    reports them (done/total or paths_done/paths_total, eta_s), else its stage."""
+    """A tqdm bar on stderr for a job's `progress` field: paths done of total when the
+    job reports them (paths_done/paths_total, or done/total; eta_s), else its status,
+    stage and elapsed time."""
+
+    STAGE_ONLY = "{desc}: {elapsed}{postfix}"
 
     def __init__(self, enabled: bool, desc: str):
         self.bar = None
         if enabled:
             from tqdm import tqdm
 
-            self.bar = tqdm(desc=desc, unit=" paths", total=None, leave=False)
+            self.bar = tqdm(desc=desc, unit=" paths", total=None, leave=False,
+                            bar_format=self.STAGE_ONLY)
 
     def update(self, job: dict):
         if self.bar is None:
@@ -203,6 +207,7 @@ class _Progress:
         total = p.get("paths_total", p.get("total"))
         if isinstance(total, int) and total > 0 and self.bar.total != total:
             self.bar.total = total
+            self.bar.bar_format = None  # a real bar from now on
         if isinstance(done, int) and done >= self.bar.n:
             self.bar.update(done - self.bar.n)
         post = {"status": job.get("status")}
