@@ -194,6 +194,67 @@ def test_plot_png_is_501_without_matplotlib(client, monkeypatch):
     assert r.json()["status"] == 501 and "trifocal[plot]" in r.json()["detail"]
 
 
+def readme_blocks(section="## First ten minutes"):
+    """(language, code) of each fenced block in a README section, in order."""
+    import re
+
+    text = (ROOT / "README.md").read_text()
+    body = text[text.index(section):]
+    body = body[:body.index("\n## ", 1)]
+    return re.findall(r"```(\w+)\n(.*?)```", body, re.S)
+
+
+@pytest.mark.integration
+def test_readme_first_ten_minutes_as_written(stack, solved, tmp_path):
+    """The section's commands, run as a user would in a second terminal (the stack
+    stands in for ./scripts/run): only the address, the venv's and the example's paths
+    are rewritten, and --url is added to the CLI's service calls."""
+    import os
+    import re
+    import shutil
+    import subprocess
+    import sys
+
+    from tests.unit.test_plot import decode
+
+    if shutil.which("curl") is None:
+        pytest.skip("no curl on this machine")
+    blocks = readme_blocks()
+    assert [lang for lang, _ in blocks] == ["bash", "bash", "python", "bash", "bash"]
+    host = stack.url.removeprefix("http://")
+    venv = os.path.dirname(sys.executable) + "/"
+    example = str(ROOT / "examples" / "example5.json")
+
+    def rewrite(code):
+        code = code.replace("http://127.0.0.1:8000", stack.url).replace("localhost:8000", host)
+        code = code.replace(".venv/bin/", venv).replace("examples/example5.json", example)
+        return re.sub(r"(trifocal (?:submit|wait) [^#\n]*?)(\s+#|$)",
+                      rf"\1 --url {stack.url}\2", code, flags=re.M)
+
+    # python: the client block
+    out = subprocess.run([sys.executable, "-c", rewrite(blocks[2][1])], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["complete", "160", "18"]
+    # bash: curl, CLI and picture blocks in one shell (ID carries over); each command
+    # reports its status, and each cams.png is kept under a number
+    script = ["set -o pipefail"]
+    for k, (_, code) in enumerate(blocks[1:2] + blocks[3:]):
+        for i, cmd in enumerate(re.split(r"(?<!\\)\n", rewrite(code).strip())):
+            script += [cmd, f'rc=$?; echo; echo "@@ {k}.{i} $rc"',  # curl ends with no newline
+                       f'[ -f cams.png ] && mv cams.png cams_{k}{i}.png; true']
+    out = subprocess.run(["bash", "-c", "\n".join(script)], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=300)
+    codes = re.findall(r"^@@ (\S+) (\d+)$", out.stdout, re.M)
+    assert len(codes) == 8 and all(c == "0" for _, c in codes), (codes, out.stderr[-2000:])
+    assert re.search(r'"status": "finished"', out.stdout)
+    assert out.stdout.count("solutions  160 (18 real, 142 complex)") == 3  # submit, wait, solve
+    pngs = sorted(tmp_path.glob("cams_*.png"))
+    assert len(pngs) == 2  # the service's and trifocal plot's
+    for png in pngs:
+        assert decode(png.read_bytes()).shape == (4 * 380 + 40, 5 * 420, 3)  # 18 panels
+
+
 # -- estimate: the pinned interface, answered by a transport
 
 def estimation_transport(seen):
