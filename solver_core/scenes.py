@@ -47,10 +47,13 @@ __all__ = [
     "MIN_DEPTH",
     "MIN_SEGMENT_PX",
     "PointModel",
+    "RobustInstance",
     "SHIFTED_FAMILIES",
     "SceneSamplingError",
     "ThreeViewScene",
     "describe",
+    "pose_errors_deg",
+    "robust_instance",
     "sample_scene",
     "scene_rng",
     "scenes",
@@ -521,3 +524,68 @@ def scenes(family: str, seed: int, count: int, start: int = 0) -> list[ThreeView
     """Scenes start..start+count-1 of family with seed: scene i is
     sample_scene(family, scene_rng(seed, family, i)), the same wherever it is drawn."""
     return [sample_scene(family, scene_rng(seed, family, i)) for i in range(start, start + count)]
+
+
+# ----------------------------------------------------------------------------------
+# robust estimation instances (tests and bench/estimate.py)
+
+
+@dataclass(frozen=True, eq=False)
+class RobustInstance:
+    """An estimation request drawn from a scene: `request` is the JSON body (points as
+    pixel tracks, lines as segments), `outlier_points` / `outlier_lines` mark the
+    tracks that were replaced by wrong matches, `scene` holds the truth."""
+
+    scene: ThreeViewScene
+    request: dict
+    outlier_points: np.ndarray
+    outlier_lines: np.ndarray
+    noise_px: float
+    outlier_fraction: float
+
+
+def robust_instance(family: str, seed: int, index: int, n_points: int, n_lines: int,
+                    noise_px: float = 1.0, outlier_fraction: float = 0.0,
+                    options: dict | None = None) -> RobustInstance:
+    """Scene `index` of `family` (scene_rng(seed, family, index, "robust")) with n_points
+    point and n_lines segment tracks, N(0, noise_px²) pixel noise per coordinate, and
+    round(outlier_fraction × count) tracks of each kind made wrong matches: a wrong
+    match keeps its view A and takes the views B and C of another random 3D feature of
+    the scene (what a matcher confusing similar features gives), so each of its views
+    is a plausible image feature."""
+    rng = scene_rng(seed, family, index, "robust")
+    sc = sample_scene(family, rng)
+    X = sc.sample_points(n_points, rng) if n_points else np.zeros((0, 3))
+    S = sc.sample_segments(n_lines, rng) if n_lines else np.zeros((0, 2, 3))
+    px = sc.project_points(X, rng, noise_px) if n_points else np.zeros((0, 3, 2))
+    sg = sc.project_segments(S, rng, noise_px) if n_lines else np.zeros((0, 3, 2, 2))
+    out_p = np.zeros(n_points, bool)
+    out_l = np.zeros(n_lines, bool)
+    k_p = int(round(outlier_fraction * n_points))
+    k_l = int(round(outlier_fraction * n_lines))
+    if k_p:
+        out_p[rng.choice(n_points, k_p, replace=False)] = True
+        Xw = sc.sample_points(k_p, rng)
+        px[out_p, 1:] = sc.project_points(Xw, rng, noise_px)[:, 1:]
+    if k_l:
+        out_l[rng.choice(n_lines, k_l, replace=False)] = True
+        Sw = sc.sample_segments(k_l, rng)
+        sg[out_l, 1:] = sc.project_segments(Sw, rng, noise_px)[:, 1:]
+    request = {"points": px.tolist(), "lines": sg.reshape(n_lines, 3, 4).tolist(),
+               "intrinsics": sc.K.tolist(), "options": dict(options or {})}
+    return RobustInstance(sc, request, out_p, out_l, float(noise_px), float(outlier_fraction))
+
+
+def pose_errors_deg(cams, scene: ThreeViewScene) -> dict:
+    """Rotation and translation-direction errors (degrees) of estimated cameras
+    (3, 3, 4), A = [I|0], against the scene's: for B and C, and the largest of them."""
+    out = {}
+    for name, v in (("B", 1), ("C", 2)):
+        R, t = cams[v][:, :3], cams[v][:, 3]
+        Rt, tt = scene.rotations[v], scene.translations[v]
+        c = np.clip((np.trace(R.T @ Rt) - 1) / 2, -1.0, 1.0)
+        out[f"rotation_{name}"] = float(np.degrees(np.arccos(c)))
+        ct = np.clip(t @ tt / (np.linalg.norm(t) * np.linalg.norm(tt)), -1.0, 1.0)
+        out[f"translation_{name}"] = float(np.degrees(np.arccos(ct)))
+    out["max"] = max(out.values())
+    return out

@@ -1,0 +1,510 @@
+"""Robust estimation of three calibrated cameras from many noisy point and line tracks
+with outliers: LO-RANSAC over the anchor problems' minimal samples, MSAC scoring, and
+a final robust refinement (solver_core.refine).
+
+The loop (one process, one thread, seeded: the same request and seed give the same
+answer unless the time limit cuts it short):
+
+1. Samples. Each batch of BATCH samples is drawn for one of the request's problems
+   (round robin over options.problems, by default the first applicable of
+   estimation_input.PREFERENCE: 3PPP+1PPL for points, 3PPP+1LLL with 3 points and a
+   line, then 1PPP+4LLL, then 5LLL+1PLL). Tracks within a sample are distinct.
+2. Minimal solves. solver "anchor" (and "auto"): one real path per anchor tried
+   (options.anchor_tries, default 1: per correct solution the cheapest,
+   results/anchor.md), all samples of a batch in one kernel call; a configuration is
+   kept only when every stacked row vanishes, the tight check passes and the sample's
+   points are in front of the cameras (the kernels check cheirality before anything
+   is scored). solver "optimal": the problem's complete solver, every real solution
+   with its points in front. Fallback rule of "auto": when fewer than FALLBACK_RATE of
+   the last FALLBACK_WINDOW anchor samples returned any configuration, the next batch
+   also solves one sample with the optimal solver (and the window restarts).
+3. Scoring: MSAC, Σ min(e², τ_s²) over all tracks, e² the track's squared pixel error
+   (solver_core.scoring: the worst of its three views; behind a camera: +inf), at the
+   sampling threshold τ_s = SAMPLE_THRESHOLD_FACTOR × threshold_px. A minimal model
+   from noisy tracks is off by a few pixels on the other tracks (4 tracks, 3 views:
+   1 px of noise moves it by degrees), so at τ itself a near-correct model scores like
+   a chance fit; measured with 1 px noise, 200 points, 400 samples, the share of
+   samples whose model local optimisation turns into the true pose rose from 4 % to
+   15 % (forward, sideways) and from 16 % to 26 % (object) at 2τ.
+4. Local optimisation: every new best model is refined (robust least squares, loss
+   scale τ, LO_NFEV evaluations) on its inliers at τ_s and rescored; kept when its
+   score is lower, repeated while that adds inliers (at most LO_ROUNDS).
+5. Stopping, as PoseLib's RANSAC: after at least min_iterations samples, once
+   k = log(1 − success_prob) / log(1 − q) samples have been drawn, or at
+   max_iterations, or at the time limit. q is the chance that one sample gives the
+   model: the mean over the problems drawn of ŝ Π ε^m, ε the best model's inlier
+   fraction of points and lines, m the sample's tracks of each kind, and ŝ the
+   minimal solver's success rate on all-inlier samples, estimated as it runs: among
+   the samples whose tracks are all inliers of the best model, those whose model had
+   at least HIT_SHARE of its inliers, with a Beta prior of mean 0.2 (SUCCESS_PRIOR).
+   (Measured as above: a model with ≥ 30 % of the best model's inliers became the
+   true pose under local optimisation in 65-86 % of cases, and these hits were as
+   frequent as the samples that did: 34 / 24 %, 10.5 / 11 %, 11 / 15 %.)
+6. Final refinement: one robust least squares (loss scale τ, REFINE_NFEV evaluations)
+   over the best model's inliers at τ_s, a fixed set, so that its initial and final
+   costs compare (the final is never higher: refine's guarantee). The reported
+   inliers and score are at τ = threshold_px, from the final cameras.
+BLAS runs on one thread inside (threadpoolctl): the refinement's small SVDs ran 15×
+slower when OpenBLAS threads competed for two busy cores.
+
+Output cameras are in the user's view order: A = [I|0], B = [R_B | t_B] with
+|t_B| = 1 (the scale of the reconstruction), C = [R_C | t_C].
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import __version__
+from .estimation_input import (
+    ESTIMATION_PROBLEMS,
+    EstimationInput,
+    applicable_problems,
+    parse_estimation,
+    parse_estimation_json,
+)
+from .refine import Tracks, normal_form, optimal_structure, refine, residuals_of
+from .scoring import errors as track_errors
+
+__all__ = ["EstimationResult", "estimate", "estimate_request"]
+
+BATCH = 32
+SAMPLE_THRESHOLD_FACTOR = 2.0
+HIT_SHARE = 0.3
+FALLBACK_WINDOW = 256
+FALLBACK_RATE = 0.02
+LO_NFEV = 20
+LO_ROUNDS = 2
+REFINE_NFEV = 200
+SUCCESS_PRIOR = (1.0, 4.0)  # Beta(a, b) pseudo counts of hits and misses: mean 0.2
+
+
+@dataclass
+class EstimationResult:
+    status: str  # "ok" (a model) | "no_model"
+    cameras: np.ndarray | None  # (3, 3, 4)
+    inliers_points: np.ndarray
+    inliers_lines: np.ndarray
+    score: float
+    iterations: int
+    samples: dict
+    refinement: dict | None
+    rms_px: list | None
+    stats: dict
+    versions: dict
+    stopped: str  # "converged" | "max_iterations" | "time_limit" | "no_model"
+    warnings: list = field(default_factory=list)
+
+    @property
+    def n_inliers(self):
+        return {"points": int(self.inliers_points.sum()), "lines": int(self.inliers_lines.sum())}
+
+    def to_dict(self):
+        cams = None if self.cameras is None else [np.round(P, 15).tolist()
+                                                  for P in self.cameras]
+        return {
+            "status": self.status,
+            "cameras": cams,
+            "inliers": {"points": self.inliers_points.tolist(),
+                        "lines": self.inliers_lines.tolist()},
+            "n_inliers": self.n_inliers,
+            "score": self.score,
+            "iterations": self.iterations,
+            "samples": self.samples,
+            "refinement": self.refinement,
+            "rms_px": self.rms_px,
+            "stopped": self.stopped,
+            "warnings": self.warnings,
+            "stats": self.stats,
+            "versions": self.versions,
+        }
+
+
+# ----------------------------------------------------------------------------------
+# data
+
+
+@dataclass
+class _Data:
+    K: np.ndarray
+    px: np.ndarray  # (N, 3, 2)
+    x: np.ndarray  # (N, 3, 3) calibrated, z = 1
+    seg: np.ndarray  # (M, 3, 2, 2)
+    l: np.ndarray  # (M, 3, 3) calibrated, unit
+
+    @classmethod
+    def of(cls, inp: EstimationInput):
+        Kinv = np.linalg.inv(inp.K)
+        h = np.concatenate([inp.points, np.ones(inp.points.shape[:2] + (1,))], axis=-1)
+        x = np.einsum("vij,nvj->nvi", Kinv, h)
+        x = x / x[..., 2:3]
+        l = np.einsum("vji,mvj->mvi", inp.K, inp.lines)  # K^T l
+        l = l / np.linalg.norm(l, axis=-1, keepdims=True)
+        return cls(np.ascontiguousarray(inp.K), np.ascontiguousarray(inp.points),
+                   np.ascontiguousarray(x), np.ascontiguousarray(inp.segments),
+                   np.ascontiguousarray(l))
+
+    @property
+    def tracks(self):
+        return Tracks(self.K, self.px, self.x, self.seg, self.l)
+
+
+def _draw(rng, n, m, count):
+    """(count, m) indices into range(n), distinct within each row."""
+    if m == 0:
+        return np.zeros((count, 0), np.int64)
+    idx = rng.integers(0, n, (count, m))
+    while True:
+        s = np.sort(idx, axis=1)
+        dup = np.any(s[:, 1:] == s[:, :-1], axis=1) if m > 1 else np.zeros(count, bool)
+        if not dup.any():
+            return idx
+        idx[dup] = rng.integers(0, n, (int(dup.sum()), m))
+
+
+def _cams_from(R2, t2, R3, t3):
+    H = len(R2)
+    P = np.zeros((H, 3, 3, 4))
+    P[:, 0, :, :3] = np.eye(3)
+    P[:, 1, :, :3], P[:, 1, :, 3] = R2, t2
+    P[:, 2, :, :3], P[:, 2, :, 3] = R3, t3
+    return P
+
+
+# ----------------------------------------------------------------------------------
+# minimal solvers on samples
+
+
+def _anchor_models(problem, data, ip, il, tries):
+    """Hypotheses (H, 3, 3, 4) and their sample index (H,), one per sample at most."""
+    from .anchors import LAYOUTS, load_anchor_set, normalise, solve_normalised
+
+    aset = load_anchor_set(problem)
+    lay = LAYOUTS[problem]
+    pts = data.x[ip] if lay.n_points else np.zeros((len(ip), 0, 3, 3))
+    lns = data.l[il] if lay.n_lines else np.zeros((len(il), 0, 3, 3))
+    nd, Q, perm = normalise(lay, pts, lns)
+    sols = solve_normalised(aset, nd, Q, perm, tries=tries)
+    ok = np.flatnonzero(sols.ok)
+    cams = _cams_from(sols.R2[ok], sols.t2[ok], sols.R3[ok], sols.t3[ok])
+    if not lay.n_points:  # no point to fix the sign of t: score both (scoring's cheirality)
+        mirror = cams.copy()
+        mirror[:, :, :, 3] *= -1
+        cams, ok = np.concatenate([cams, mirror]), np.concatenate([ok, ok])
+    return cams, ok
+
+
+def _canonical_sample(problem, x, l):
+    """A sample's tracks as the problem's canonical (kind, views) correspondences."""
+    n_p, n_l = ESTIMATION_PROBLEMS[problem]
+    corr = []
+    for i in range(n_p):
+        if problem in ("3PPP+1PPL",) and i == n_p - 1 or problem == "1PPP+4PPL" and i > 0:
+            # a line through the third view's point: the horizontal one
+            corr.append(("PPL", (x[i, 0], x[i, 1], np.cross(x[i, 2], [1.0, 0.0, 0.0]))))
+        else:
+            corr.append(("PPP", tuple(x[i])))
+    for i in range(n_l):
+        if problem == "5LLL+1PLL" and i == n_l - 1:
+            a, b, c = l[i, 0]
+            corr.append(("PLL", (np.array([-a * c, -b * c, a * a + b * b]), l[i, 1], l[i, 2])))
+        else:
+            corr.append(("LLL", tuple(l[i])))
+    return corr
+
+
+def _optimal_models(problem, data, ip, il, seed, deadline):
+    """Every real solution with its sample's points in front, of each sample."""
+    from .problems import REGISTRY
+    from .solve import solve_canonical
+
+    cams, owner = [], []
+    for s in range(len(ip)):
+        left = deadline - time.monotonic()
+        if left <= 0:
+            break
+        corr = _canonical_sample(problem, data.x[ip[s]], data.l[il[s]])
+        res = solve_canonical(REGISTRY[problem], corr, seed=seed + s, method="optimal",
+                              time_limit_s=left, real_only=True)
+        for sol in res.solutions:
+            if sol.real and sol.cheiral is not False:
+                c = _cams_from(sol.R2[None], sol.t2[None], sol.R3[None], sol.t3[None])[0]
+                cams.append(c)
+                owner.append(s)
+                if sol.cheiral is None:  # no point decides the sign of t: score both
+                    c = c.copy()
+                    c[:, :, 3] *= -1
+                    cams.append(c)
+                    owner.append(s)
+    if not cams:
+        return np.zeros((0, 3, 3, 4)), np.zeros(0, np.int64)
+    return np.array(cams), np.array(owner, np.int64)
+
+
+# ----------------------------------------------------------------------------------
+# RANSAC
+
+
+class _Best:
+    def __init__(self, n_features):
+        self.score = math.inf
+        self.cams = None
+        self.inliers = np.zeros(n_features, bool)
+
+
+def _msac(E, tau2):
+    return np.minimum(E, tau2).sum(axis=1)
+
+
+def _local_optimisation(cams, data, tau, loss, nfev, rounds, scale):
+    """(cams, score, errors, refinement) after refining on the inliers within tau
+    (loss scale `scale`) while that lowers the MSAC score at tau."""
+    tau2 = tau * tau
+    E = track_errors(cams[None], data.K, data.x, data.px, data.l, data.seg)[0]
+    score = float(np.minimum(E, tau2).sum())
+    first = None
+    for _ in range(rounds):
+        inl = E < tau2
+        N = len(data.x)
+        if inl.sum() < 6:
+            break
+        r = refine(cams, data.tracks.subset(inl[:N], inl[N:]), loss=loss, scale=scale,
+                   max_nfev=nfev)
+        first = first or r
+        E2 = track_errors(r.cams[None], data.K, data.x, data.px, data.l, data.seg)[0]
+        s2 = float(np.minimum(E2, tau2).sum())
+        if not s2 < score:
+            break
+        grew = (E2 < tau2).sum() > inl.sum()
+        cams, E, score = r.cams, E2, s2
+        if not grew:
+            break
+    return cams, score, E, first
+
+
+def _iterations_needed(best, data, problems, success, prob):
+    N = len(data.x)
+    if best.cams is None:
+        return math.inf
+    eps_p = best.inliers[:N].mean() if N else 1.0
+    eps_l = best.inliers[N:].mean() if len(data.l) else 1.0
+    q = 0.0
+    for p in problems:
+        mp, ml = ESTIMATION_PROBLEMS[p]
+        hits, trials = success[p]
+        s = (hits + SUCCESS_PRIOR[0]) / (trials + SUCCESS_PRIOR[0] + SUCCESS_PRIOR[1])
+        q += s * eps_p ** mp * eps_l ** ml
+    q /= len(problems)
+    if q <= 0:
+        return math.inf
+    if q >= 1:
+        return 0
+    return math.log(1 - prob) / math.log1p(-q)
+
+
+def run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        return _run_ransac(inp, progress)
+
+
+def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
+    t0 = time.perf_counter()
+    opt = inp.options
+    deadline = time.monotonic() + opt["time_limit_s"]
+    data = _Data.of(inp)
+    N, M = len(data.x), len(data.l)
+    tau = float(opt["threshold_px"])
+    tau2 = tau * tau
+    tau_s = SAMPLE_THRESHOLD_FACTOR * tau
+    tau_s2 = tau_s * tau_s
+    rng = np.random.default_rng(opt["seed"])
+    problems = opt["problems"] or applicable_problems(N, M)[:1]
+    solver = opt["solver"]
+    samples = {p: 0 for p in problems}
+    success = {p: [0, 0] for p in problems}
+    counts = {"anchor_samples": 0, "anchor_models": 0, "optimal_samples": 0,
+              "optimal_models": 0, "fallbacks": 0, "lo_runs": 0, "new_best": 0}
+    versions = {"trifocal": __version__, "anchor_sets": {}}
+    window = []  # per anchor sample: returned a configuration
+    best = _Best(N + M)
+    it, k_needed, stopped = 0, math.inf, "max_iterations"
+    min_it, max_it = opt["min_iterations"], opt["max_iterations"]
+    batch_no = 0
+    while it < max_it:
+        if it >= min_it and it >= k_needed:
+            stopped = "converged"
+            break
+        if time.monotonic() >= deadline:
+            stopped = "time_limit"
+            break
+        p = problems[batch_no % len(problems)]
+        batch_no += 1
+        B = min(BATCH, max_it - it)
+        mp, ml = ESTIMATION_PROBLEMS[p]
+        ip, il = _draw(rng, N, mp, B), _draw(rng, M, ml, B)
+        hyps, owners = [], []
+        if solver in ("anchor", "auto"):
+            from .anchors import load_anchor_set
+
+            aset = load_anchor_set(p)
+            if aset is None:
+                raise RuntimeError(f"no anchor set stored for {p}")
+            versions["anchor_sets"][p] = aset.version
+            cams, own = _anchor_models(p, data, ip, il, opt["anchor_tries"])
+            got = np.zeros(B, bool)
+            got[own] = True
+            window.extend(got.tolist())
+            counts["anchor_samples"] += B
+            counts["anchor_models"] += len(own)
+            hyps.append(cams)
+            owners.append(own)
+            if solver == "auto" and len(window) >= FALLBACK_WINDOW:
+                if np.mean(window[-FALLBACK_WINDOW:]) < FALLBACK_RATE:
+                    c2, o2 = _optimal_models(p, data, ip[:1], il[:1], opt["seed"] + it,
+                                             deadline)
+                    counts["fallbacks"] += 1
+                    counts["optimal_samples"] += 1
+                    counts["optimal_models"] += len(c2)
+                    hyps.append(c2)
+                    owners.append(o2)
+                    window.clear()
+        else:
+            cams, own = _optimal_models(p, data, ip, il, opt["seed"] + it, deadline)
+            counts["optimal_samples"] += B
+            counts["optimal_models"] += len(own)
+            hyps.append(cams)
+            owners.append(own)
+        it += B
+        samples[p] += B
+        cams = np.concatenate(hyps) if hyps else np.zeros((0, 3, 3, 4))
+        own = np.concatenate(owners) if owners else np.zeros(0, np.int64)
+        if len(cams):
+            E = track_errors(cams, data.K, data.x, data.px, data.l, data.seg)
+            scores = _msac(E, tau_s2)
+            h = int(np.argmin(scores))
+            if scores[h] < best.score:
+                counts["new_best"] += 1
+                c, s, e, r = cams[h], float(scores[h]), E[h], None
+                if opt["refine"]:
+                    counts["lo_runs"] += 1
+                    c, s, e, r = _local_optimisation(c, data, tau_s, opt["loss"], LO_NFEV,
+                                                     LO_ROUNDS, tau)
+                best.cams, best.score, best.inliers = c, s, e < tau_s2
+            # the solver's success on all-inlier samples (module doc, 5)
+            n_best = best.inliers.sum()
+            all_in = best.inliers[ip].all(axis=1) & best.inliers[N + il].all(axis=1)
+            model_inl = np.zeros(B)
+            np.maximum.at(model_inl, own, (E < tau_s2).sum(axis=1))
+            success[p][0] += int(np.sum(all_in & (model_inl >= HIT_SHARE * n_best)))
+            success[p][1] += int(np.sum(all_in))
+        else:
+            n_best = best.inliers.sum()
+            if best.cams is not None:
+                all_in = best.inliers[ip].all(axis=1) & best.inliers[N + il].all(axis=1)
+                success[p][1] += int(np.sum(all_in))
+        k_needed = _iterations_needed(best, data, problems, success, opt["success_prob"])
+        if progress is not None:
+            progress(it, min(max(k_needed, min_it), max_it), int(best.inliers.sum()))
+    if it >= max_it and it >= min_it and it >= k_needed:
+        stopped = "converged"
+
+    warnings = []
+    refinement, rms = None, None
+    if best.cams is None:
+        status, stopped = "no_model", "no_model"
+        warnings.append(f"no minimal sample gave a model in {it} samples")
+        cams_out = None
+        inl = np.zeros(N + M, bool)
+        score = None
+    else:
+        status = "ok"
+        cams_out = normal_form(best.cams)
+        E = track_errors(cams_out[None], data.K, data.x, data.px, data.l, data.seg)[0]
+        inl = E < tau2
+        score = float(np.minimum(E, tau2).sum())
+        if opt["refine"]:
+            # one robust least squares on a fixed set, the best model's inliers at τ_s:
+            # its cost is comparable before and after (and never higher after)
+            E0 = track_errors(cams_out[None], data.K, data.x, data.px, data.l, data.seg)[0]
+            sel = E0 < tau_s2
+            r = refine(cams_out, data.tracks.subset(sel[:N], sel[N:]), loss=opt["loss"],
+                       scale=tau, max_nfev=REFINE_NFEV)
+            cams_out = normal_form(r.cams)
+            refinement = {**r.to_dict(), "tracks": int(sel.sum()), "loss": opt["loss"],
+                          "scale_px": tau}
+            E = track_errors(cams_out[None], data.K, data.x, data.px, data.l, data.seg)[0]
+            inl = E < tau2
+            score = float(np.minimum(E, tau2).sum())
+        rms = _rms_per_view(cams_out, data, inl)
+        if stopped == "time_limit":
+            warnings.append(f"time limit of {opt['time_limit_s']:g} s reached after {it} "
+                            "samples: the model may not be the best")
+        elif stopped == "max_iterations":
+            warnings.append(f"max_iterations ({max_it}) reached before the confidence "
+                            f"{opt['success_prob']} (needed about {k_needed:.0f} samples)")
+    hits = {p: {"all_inlier_samples": success[p][1], "models_from_them": success[p][0]}
+            for p in problems}
+    stats = {"seconds": round(time.perf_counter() - t0, 4), "seed": opt["seed"],
+             "threshold_px": tau, "solver": solver, "problems": problems,
+             "iterations_needed": None if not math.isfinite(k_needed) else
+             int(math.ceil(k_needed)), **counts, "solver_success": hits}
+    return EstimationResult(status=status, cameras=cams_out, inliers_points=inl[:N].copy(),
+                            inliers_lines=inl[N:].copy(),
+                            score=None if score is None else float(score),
+                            iterations=it, samples=samples, refinement=refinement,
+                            rms_px=rms, stats=stats, versions=versions, stopped=stopped,
+                            warnings=warnings)
+
+
+def _rms_per_view(cams, data, inl):
+    """Per view: √(mean squared pixel distance) over the inlier tracks' observations (a
+    point's reprojection distance, a line's two endpoint distances), with each track's
+    optimal 3D feature for the cameras (refine.optimal_structure)."""
+    N = len(data.x)
+    tr = data.tracks.subset(inl[:N], inl[N:])
+    if len(tr) == 0:
+        return None
+    X, P0, D = optimal_structure(cams, tr)
+    r = residuals_of(cams, tr, X, P0, D)
+    rp = r[:6 * len(X)].reshape(len(X), 3, 2)
+    rl = r[6 * len(X):].reshape(len(P0), 3, 2)
+    out = []
+    for v in range(3):
+        sq = np.concatenate([np.sum(rp[:, v] ** 2, axis=1), rl[:, v].ravel() ** 2])
+        out.append(round(float(np.sqrt(sq.sum() / (len(X) + 2 * len(P0)))), 6))
+    return out
+
+
+# ----------------------------------------------------------------------------------
+# entry points
+
+
+def estimate(points=None, lines=None, intrinsics=None, options=None, progress=None):
+    """Three calibrated cameras from pixel tracks (module doc). points: N×3×2; lines:
+    M×3 segments [x1, y1, x2, y2] or homogeneous [a, b, c]; intrinsics: [K_A, K_B, K_C]
+    or None (calibrated coordinates); options as the request's. Raises
+    payload.InputError for invalid input."""
+    def plain(a):
+        return a.tolist() if isinstance(a, np.ndarray) else a
+
+    obj = {"points": plain(points), "lines": plain(lines),
+           "intrinsics": None if intrinsics is None else [plain(K) for K in intrinsics],
+           "options": options}
+    return run_ransac(parse_estimation(obj), progress=progress)
+
+
+def estimate_request(request, progress=None):
+    """An estimation request (dict, JSON text or EstimationInput) → EstimationResult."""
+    if isinstance(request, EstimationInput):
+        inp = request
+    elif isinstance(request, (str, bytes)):
+        inp = parse_estimation_json(request)
+    else:
+        inp = parse_estimation(request)
+    return run_ransac(inp, progress=progress)

@@ -1,0 +1,189 @@
+"""Robust estimation: validation, scoring kernels, refinement, and RANSAC on scenes with
+outliers (solver_core.estimation)."""
+
+import json
+
+import numpy as np
+import pytest
+
+import solver_core
+from solver_core.estimation import _Data, estimate_request
+from solver_core.estimation_input import parse_estimation, parse_estimation_json
+from solver_core.payload import InputError
+from solver_core.refine import optimal_structure, refine, residuals_of, rodrigues
+from solver_core.scenes import pose_errors_deg, robust_instance
+from solver_core.scoring import errors
+
+
+def _locs(excinfo):
+    return {e["loc"]: e["msg"] for e in excinfo.value.errors}
+
+
+# ----------------------------------------------------------------------------------
+# validation
+
+
+@pytest.fixture(scope="module")
+def small_request():
+    return robust_instance("object", 5, 0, 12, 4, 0.5, 0.0).request
+
+
+def test_valid_request_parses(small_request):
+    inp = parse_estimation(small_request)
+    assert inp.points.shape == (12, 3, 2) and inp.segments.shape == (4, 3, 2, 2)
+    assert np.allclose(np.hypot(inp.lines[..., 0], inp.lines[..., 1]), 1.0)
+    # every segment endpoint lies on its homogeneous line
+    e = np.concatenate([inp.segments, np.ones(inp.segments.shape[:3] + (1,))], axis=-1)
+    assert np.abs(np.einsum("mvi,mvki->mvk", inp.lines, e)).max() < 1e-6
+    assert inp.options["threshold_px"] == 2.0 and inp.options["seed"] == 0
+
+
+@pytest.mark.parametrize("mutate, loc, words", [
+    (lambda r: r["points"][3].__setitem__(1, [1.0]), "points[3][1]", "pixel point"),
+    (lambda r: r["points"][2][0].__setitem__(0, float("nan")), "points[2][0]", "non-finite"),
+    (lambda r: r["points"][0].pop(), "points[0]", "3 views"),
+    (lambda r: r["lines"][1].__setitem__(2, [5.0, 5.0, 5.0, 5.0]), "lines[1][2]",
+     "endpoints coincide"),
+    (lambda r: r["lines"][0].__setitem__(0, [0.0, 0.0, 3.0]), "lines[0][0]", "infinity"),
+    (lambda r: r["options"].update(threshold_px=-1), "options.threshold_px", "out of range"),
+    (lambda r: r["options"].update(solver="fast"), "options.solver", "unknown solver"),
+    (lambda r: r["options"].update(bogus=1), "options.bogus", "unknown option"),
+    (lambda r: r["options"].update(min_iterations=10, max_iterations=5),
+     "options.min_iterations", "exceed"),
+    (lambda r: r["options"].update(problems=["5LLL+1PLL"]), "options.problems[0]",
+     "needs 0 point and 6 line"),
+    (lambda r: r["options"].update(time_limit_s=1e9), "options.time_limit_s", "out of range"),
+    (lambda r: r.__setitem__("intrinsics", [[[1, 0, 0], [0, 1, 0], [0, 0, 0]]] * 3),
+     "intrinsics[0]", "last row"),
+    (lambda r: r.__setitem__("extra", 1), "extra", "unknown key"),
+])
+def test_bad_input_names_the_field(small_request, mutate, loc, words):
+    req = json.loads(json.dumps(small_request))
+    mutate(req)
+    with pytest.raises(InputError) as ei:
+        parse_estimation(req)
+    locs = _locs(ei)
+    assert loc in locs, locs
+    assert words in locs[loc]
+
+
+def test_too_few_features():
+    req = robust_instance("object", 5, 0, 3, 0, 0.0, 0.0).request
+    with pytest.raises(InputError) as ei:
+        parse_estimation(req)
+    assert "too few features" in _locs(ei)["points"]
+
+
+def test_invalid_json_text():
+    with pytest.raises(InputError) as ei:
+        parse_estimation_json(b"{not json")
+    assert "invalid JSON" in _locs(ei)["body"]
+
+
+def test_homogeneous_lines_get_synthetic_endpoints(small_request):
+    req = json.loads(json.dumps(small_request))
+    inp0 = parse_estimation(req)
+    req["lines"] = inp0.lines.tolist()  # the same lines, as [a, b, c]
+    inp = parse_estimation(req)
+    assert not inp.line_is_segment.any()
+    e = np.concatenate([inp.segments, np.ones(inp.segments.shape[:3] + (1,))], axis=-1)
+    assert np.abs(np.einsum("mvi,mvki->mvk", inp.lines, e)).max() < 1e-6
+    f = inp.K[0, 0, 0]
+    lengths = np.linalg.norm(inp.segments[..., 1, :] - inp.segments[..., 0, :], axis=-1)
+    assert np.allclose(lengths, 0.1 * f)
+
+
+# ----------------------------------------------------------------------------------
+# scoring and refinement
+
+
+@pytest.fixture(scope="module")
+def exact():
+    inst = robust_instance("sideways", 5, 1, 30, 10, 0.0, 0.0)
+    return inst, _Data.of(parse_estimation(inst.request))
+
+
+def test_true_cameras_score_zero_and_mirror_is_rejected(exact):
+    inst, d = exact
+    cams = np.array(inst.scene.cams)
+    E = errors(cams[None], d.K, d.x, d.px, d.l, d.seg)[0]
+    assert E.max() < 1e-12
+    mirror = cams.copy()
+    mirror[:, :, 3] *= -1  # the same images, every depth negated
+    Em = errors(mirror[None], d.K, d.x, d.px, d.l, d.seg)[0]
+    assert np.isinf(Em).all()
+    wrong = cams.copy()
+    wrong[2, :, :3] = wrong[2, :, :3] @ rodrigues(np.array([0.0, 0.02, 0.0]))
+    Ew = errors(wrong[None], d.K, d.x, d.px, d.l, d.seg)[0]
+    assert np.median(Ew) > 4.0  # 1.1° off in C: pixels off on most tracks
+
+
+def test_optimal_structure_reprojects_exactly(exact):
+    inst, d = exact
+    cams = np.array(inst.scene.cams)
+    X, P0, D = optimal_structure(cams, d.tracks)
+    assert np.abs(residuals_of(cams, d.tracks, X, P0, D)).max() < 1e-6
+
+
+def test_refinement_reaches_the_noise_floor_and_never_raises_the_cost():
+    inst = robust_instance("object", 5, 2, 150, 30, 1.0, 0.0)
+    d = _Data.of(parse_estimation(inst.request))
+    truth = np.array(inst.scene.cams)
+    floor = refine(truth, d.tracks)  # the optimum near the truth: the noise floor
+    rng = np.random.default_rng(3)
+    start = truth.copy()
+    for v in (1, 2):
+        start[v, :, :3] = start[v, :, :3] @ rodrigues(rng.normal(0, 0.02, 3))
+    start[2, :, 3] += rng.normal(0, 0.02, 3)
+    r = refine(start, d.tracks)
+    assert r.final_cost <= r.initial_cost
+    assert r.final_cost <= floor.final_cost * (1 + 1e-6)
+    err = pose_errors_deg(r.cams, inst.scene)["max"]
+    err_floor = pose_errors_deg(floor.cams, inst.scene)["max"]
+    assert pose_errors_deg(start, inst.scene)["max"] > 5 * err_floor
+    assert err <= 1.05 * err_floor + 1e-3
+    assert np.linalg.norm(r.cams[1, :, 3]) == pytest.approx(1.0)
+
+
+# ----------------------------------------------------------------------------------
+# RANSAC
+
+
+@pytest.mark.parametrize("family, n_points, n_lines", [
+    ("object", 120, 0), ("forward", 120, 30),
+])
+def test_estimate_recovers_the_cameras_with_outliers(family, n_points, n_lines):
+    inst = robust_instance(family, 7, 0, n_points, n_lines, 1.0, 0.3)
+    res = estimate_request(inst.request)
+    assert res.status == "ok"
+    # the noise floor: the refinement from the true cameras over the true inliers
+    d = _Data.of(parse_estimation(inst.request))
+    floor = refine(np.array(inst.scene.cams), d.tracks.subset(~inst.outlier_points,
+                                                              ~inst.outlier_lines))
+    err_floor = pose_errors_deg(floor.cams, inst.scene)["max"]
+    err = pose_errors_deg(res.cameras, inst.scene)
+    assert err["max"] < 1.5 * err_floor + 0.2, (err, err_floor)
+    true_p = ~inst.outlier_points
+    assert (res.inliers_points & inst.outlier_points).sum() <= 1
+    assert (res.inliers_points & true_p).sum() >= 0.7 * true_p.sum()
+    if n_lines:
+        true_l = ~inst.outlier_lines
+        assert (res.inliers_lines & inst.outlier_lines).sum() <= 1
+        assert (res.inliers_lines & true_l).sum() >= 0.6 * true_l.sum()
+    assert res.refinement["final_cost"] <= res.refinement["initial_cost"]
+    assert len(res.rms_px) == 3 and max(res.rms_px) < 2.0
+    out = res.to_dict()
+    assert len(out["inliers"]["points"]) == n_points
+    assert out["cameras"][0] == [[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0]]
+    assert out["stats"]["seed"] == 0
+
+
+def test_same_seed_same_answer_and_the_package_entry_point():
+    inst = robust_instance("sideways", 7, 1, 80, 0, 1.0, 0.25, options={"seed": 11})
+    req = inst.request
+    a = estimate_request(req)
+    b = solver_core.estimate(np.array(req["points"]), None, req["intrinsics"], req["options"])
+    assert a.status == b.status == "ok"
+    assert np.array_equal(a.cameras, b.cameras)
+    assert np.array_equal(a.inliers_points, b.inliers_points)
+    assert a.iterations == b.iterations and a.stats["seed"] == 11
