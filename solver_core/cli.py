@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -19,7 +20,8 @@ EXIT_UNAVAILABLE = 5  # an optional extra is missing (trifocal plot without matp
 EXIT_PIPE = 141  # stdout was closed early (| head): 128 + SIGPIPE, as cat or yes
 EXIT_CODES = f"""\
 exit status:
-  {EXIT_OK}    success (a solve: status complete, or partial for --method anchor)
+  {EXIT_OK}    success (a solve: status complete, or partial for --method anchor; an
+       estimation: status ok)
   {EXIT_INCOMPLETE}    the solve or job ended without its answer (no_solution, failed, time
        limit, cancelled), or a verify / degrees check failed
   {EXIT_INPUT}    usage error or invalid input (each error on stderr)
@@ -109,6 +111,52 @@ def _solve(args):
     out = res.to_json()
     _print_result(out, args)
     return _result_code(out)
+
+
+def _estimate(args):
+    """Robust estimation of one request (JSON file) here: progress bar on stderr, the
+    summary (or --json) on stdout."""
+    from .estimation import estimate_request
+    from .estimation_input import parse_estimation
+    from .payload import InputError
+
+    try:
+        req = _read_json(args.file)
+        if not isinstance(req, dict):
+            raise InputError([{"loc": "body", "msg": "expected a JSON object"}])
+        opts = dict(req.get("options") or {})
+        for key in ("seed", "solver", "threshold_px", "time_limit_s"):
+            if getattr(args, key) is not None:
+                opts[key] = getattr(args, key)
+        inp = parse_estimation({**req, "options": opts})
+    except InputError as e:
+        print(json.dumps({"error": "invalid input", "errors": e.errors}), file=sys.stderr)
+        return EXIT_INPUT
+    except (OSError, ValueError) as e:
+        print(f"trifocal estimate: {args.file}: {e}", file=sys.stderr)
+        return EXIT_INPUT
+    from tqdm import tqdm
+
+    bar = tqdm(desc="ransac", unit=" samples", disable=args.quiet, file=sys.stderr)
+
+    def progress(done, needed, inliers):
+        bar.total = int(math.ceil(needed))
+        bar.update(done - bar.n)
+        bar.set_postfix(inliers=inliers)
+
+    try:
+        res = estimate_request(inp, progress=progress)
+    finally:
+        bar.close()
+    out = res.to_dict()
+    if args.json or args.indent is not None:
+        print(json.dumps(out, indent=args.indent, separators=None if args.indent is not None
+                         else (",", ":")))
+    else:
+        from .summary import estimation_summary
+
+        print(estimation_summary(out))
+    return EXIT_OK if out["status"] == "ok" else EXIT_INCOMPLETE
 
 
 def _client_call(args, call):
@@ -434,6 +482,23 @@ def build_parser():
     _wait_args(wa)
     _output_args(wa)
     wa.set_defaults(func=_wait)
+
+    es = sub.add_parser("estimate", help="robust estimation of the three cameras from many "
+                                         "point and line tracks with outliers (JSON file)",
+                        epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    es.add_argument("file")
+    es.add_argument("--seed", type=int, default=None, help="overrides options.seed")
+    es.add_argument("--solver", choices=("anchor", "optimal", "auto"), default=None,
+                    help="overrides options.solver")
+    es.add_argument("--threshold-px", type=float, default=None, dest="threshold_px",
+                    help="overrides options.threshold_px")
+    es.add_argument("--time-limit-s", type=float, default=None, dest="time_limit_s",
+                    help="overrides options.time_limit_s")
+    es.add_argument("--json", action="store_true", help="print the full result as JSON")
+    es.add_argument("--indent", type=int, default=None, metavar="N",
+                    help="JSON indented by N spaces (implies --json)")
+    es.add_argument("--quiet", action="store_true", help="no progress bar")
+    es.set_defaults(func=_estimate)
 
     pl = sub.add_parser("plot", help="draw a result's cameras, points and lines as a PNG "
                                      "(needs trifocal[plot])",

@@ -126,3 +126,41 @@ def job_line(job: dict) -> str:
     if job.get("error"):
         parts.append(f"error: {job['error']}")
     return ", ".join(parts)
+
+
+def estimation_summary(result: dict) -> str:
+    """A few lines for a person about an estimation result (estimation.EstimationResult
+    .to_dict): status, inliers, iterations, time, refinement, per-view RMS and the
+    motion of B and C relative to A (|t_B| = 1)."""
+    st = result.get("stats", {})
+    n_in = result.get("n_inliers", {})
+    n_p = len(result.get("inliers", {}).get("points", []))
+    n_l = len(result.get("inliers", {}).get("lines", []))
+    lines = [f"estimation: {result['status']} ({result.get('stopped')}), "
+             f"{st.get('seconds', 0):.3f} s, seed {st.get('seed')}",
+             f"inliers: {n_in.get('points', 0)} of {n_p} points, {n_in.get('lines', 0)} of "
+             f"{n_l} lines (threshold {st.get('threshold_px')} px)",
+             f"iterations: {result.get('iterations')} samples "
+             + ", ".join(f"{k}: {v}" for k, v in result.get("samples", {}).items())
+             + f"; needed {st.get('iterations_needed')}; minimal models: anchor "
+             f"{st.get('anchor_models', 0)} of {st.get('anchor_samples', 0)} samples, optimal "
+             f"{st.get('optimal_models', 0)} from {st.get('optimal_samples', 0)} "
+             f"({st.get('fallbacks', 0)} fallbacks)"]
+    ref = result.get("refinement")
+    if ref:
+        lines.append(f"refinement: cost {ref['initial_cost']:.6g} -> {ref['final_cost']:.6g} "
+                     f"over {ref.get('tracks')} tracks, {ref['iterations']} evaluations")
+    if result.get("rms_px"):
+        lines.append("rms px (A, B, C): " + ", ".join(f"{x:.3f}" for x in result["rms_px"]))
+    if result.get("cameras"):
+        (RB, tB), (RC, tC) = relative_motion(result["cameras"])
+        scale = float(np.linalg.norm(tB)) or 1.0
+        lines.append("view  angle°   axis                    t direction             |t|")
+        for name, R, t in (("B", RB, tB), ("C", RC, tC)):
+            ang, axis = angle_axis(R)
+            n = float(np.linalg.norm(t))
+            lines.append(f"{name:<5} {ang:7.3f}  {_vec(axis)}  {_vec(t / n if n else t)}  "
+                         f"{n / scale:.3f}")
+    for w in result.get("warnings", []):
+        lines.append(f"warning: {w}")
+    return "\n".join(lines)

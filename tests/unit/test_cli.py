@@ -192,3 +192,39 @@ def test_summary_edge_cases():
     assert "[+0.000 +1.000 +0.000]" in c_row and "1.500" in c_row
     many = summary.solve_summary(_result(60), max_rows=50)
     assert len(rows_of(many)) == 100 and "... and 10 more real solutions" in many
+
+
+ESTIMATION = str(ROOT / "examples" / "estimation.json")
+
+
+def test_estimate_summary_and_json_find_the_cameras(capsys):
+    """examples/estimation.json is robust_instance("forward", 2026, 0, 200, 50, 1 px,
+    30 % outliers, seed 1): the CLI's answer is the scene's cameras."""
+    from solver_core.scenes import pose_errors_deg, robust_instance
+
+    inst = robust_instance("forward", 2026, 0, 200, 50, 1.0, 0.3, options={"seed": 1})
+    assert json.loads(Path(ESTIMATION).read_text()) == json.loads(json.dumps(inst.request))
+    assert cli.main(["estimate", ESTIMATION, "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("estimation: ok (converged)")
+    assert "of 200 points" in out and "of 50 lines" in out
+    assert len(out.splitlines()) < 20
+    assert cli.main(["estimate", ESTIMATION, "--quiet", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    cams = np.array(res["cameras"])
+    assert cams.shape == (3, 3, 4)
+    assert pose_errors_deg(cams, inst.scene)["max"] < 2.0
+    assert np.linalg.norm(cams[1, :, 3]) == pytest.approx(1.0)
+    inl = np.array(res["inliers"]["points"])
+    assert not (inl & inst.outlier_points).any()
+    assert res["stats"]["seed"] == 1
+
+
+def test_estimate_bad_input_exits_2_naming_the_field(tmp_path, capsys):
+    bad = json.loads(Path(ESTIMATION).read_text())
+    bad["points"][4][2] = [1.0, "x"]
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps(bad))
+    assert cli.main(["estimate", str(f), "--quiet"]) == cli.EXIT_INPUT
+    err = json.loads(capsys.readouterr().err)
+    assert err["errors"][0]["loc"] == "points[4][2]"
