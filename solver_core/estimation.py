@@ -44,6 +44,8 @@ answer unless the time limit cuts it short):
    over the best model's inliers at τ_s, a fixed set, so that its initial and final
    costs compare (the final is never higher: refine's guarantee). The reported
    inliers and score are at τ = threshold_px, from the final cameras.
+7. A model counts only when at least MIN_SUPPORT tracks beyond its sample's are inliers
+   (within τ_s); otherwise the status is no_model, with the best support in warnings.
 BLAS runs on one thread inside (threadpoolctl): the refinement's small SVDs ran 15×
 slower when OpenBLAS threads competed for two busy cores.
 
@@ -80,6 +82,9 @@ FALLBACK_RATE = 0.02
 LO_NFEV = 20
 LO_ROUNDS = 2
 REFINE_NFEV = 200
+# a model must be confirmed by this many tracks beyond its own sample's (a minimal
+# sample fits itself exactly: on random pixels the best model had 4 inliers, its own)
+MIN_SUPPORT = 5
 SUCCESS_PRIOR = (1.0, 4.0)  # Beta(a, b) pseudo counts of hits and misses: mean 0.2
 
 
@@ -416,9 +421,16 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
 
     warnings = []
     refinement, rms = None, None
+    support = int(best.inliers.sum())
+    need = max(sum(ESTIMATION_PROBLEMS[p]) for p in problems) + MIN_SUPPORT
+    if best.cams is not None and support < need:
+        warnings.append(f"the best model had {support} inliers within {tau_s:g} px, fewer "
+                        f"than its sample plus {MIN_SUPPORT} ({need}): not a model the data "
+                        "confirm")
+        best.cams = None
     if best.cams is None:
         status, stopped = "no_model", "no_model"
-        warnings.append(f"no minimal sample gave a model in {it} samples")
+        warnings.append(f"no minimal sample gave a confirmed model in {it} samples")
         cams_out = None
         inl = np.zeros(N + M, bool)
         score = None

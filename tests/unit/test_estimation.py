@@ -187,3 +187,16 @@ def test_same_seed_same_answer_and_the_package_entry_point():
     assert np.array_equal(a.cameras, b.cameras)
     assert np.array_equal(a.inliers_points, b.inliers_points)
     assert a.iterations == b.iterations and a.stats["seed"] == 11
+
+
+def test_random_pixels_give_no_model():
+    """A minimal sample fits itself: on random pixels that is all a model has, and it
+    must not be reported as the cameras."""
+    req = robust_instance("object", 7, 2, 60, 0, 1.0, 0.0).request
+    rng = np.random.default_rng(0)
+    req["points"] = rng.uniform(0, 640, (60, 3, 2)).tolist()
+    req["options"] = {"max_iterations": 1000}
+    res = estimate_request(req)
+    assert res.status == "no_model" and res.cameras is None
+    assert not res.inliers_points.any()
+    assert "not a model the data confirm" in res.warnings[0] or "no minimal" in res.warnings[0]
