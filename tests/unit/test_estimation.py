@@ -200,3 +200,16 @@ def test_random_pixels_give_no_model():
     assert res.status == "no_model" and res.cameras is None
     assert not res.inliers_points.any()
     assert "not a model the data confirm" in res.warnings[0] or "no minimal" in res.warnings[0]
+
+
+def test_optimal_solver_samples():
+    """solver "optimal": every real solution of each sample (complete solver) is scored;
+    two samples of a clean scene are enough for the cameras."""
+    inst = robust_instance("object", 9, 0, 60, 0, 0.5, 0.0,
+                           options={"solver": "optimal", "min_iterations": 2,
+                                    "max_iterations": 2})
+    res = estimate_request(inst.request)
+    assert res.status == "ok" and res.iterations == 2
+    assert res.stats["optimal_samples"] == 2 and res.stats["anchor_samples"] == 0
+    assert res.stats["optimal_models"] >= 2  # real, points in front
+    assert pose_errors_deg(res.cameras, inst.scene)["max"] < 1.0
