@@ -139,6 +139,9 @@ def main():
     ap.add_argument("--overhead-modes", nargs="*", default=["fork", "simple"],
                     help="worker modes whose per-job overhead is measured")
     ap.add_argument("--throughput-mode", default="fork")
+    ap.add_argument("--parts", nargs="*", default=["overhead", "throughput"],
+                    choices=["overhead", "throughput"],
+                    help="what to measure (throughput includes submit latency and raw)")
     args = ap.parse_args()
 
     out = {"problem": PROBLEM, "seed": args.seed}
@@ -146,11 +149,14 @@ def main():
     pay = instances(args.overhead_jobs + args.jobs + args.submit_jobs, args.seed)
     a, b = args.overhead_jobs, args.overhead_jobs + args.jobs
     out["overhead"] = {}
-    for mode in args.overhead_modes:
+    for mode in args.overhead_modes if "overhead" in args.parts else ():
         with Stack(work / f"one-{mode}", workers=1,
                    env={"TRIFOCAL_WORKER_MODE": mode}) as stack:
             out["overhead"][mode] = overhead(stack, pay[:a])
         print(mode, json.dumps(out["overhead"][mode]), file=sys.stderr)
+    if "throughput" not in args.parts:
+        emit(out, args.out)
+        return
     out["throughput_mode"] = args.throughput_mode
     with Stack(work / "two", workers=2,
                env={"TRIFOCAL_WORKER_MODE": args.throughput_mode}) as stack:

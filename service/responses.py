@@ -1,9 +1,11 @@
-"""What the routers share to answer: documented problem+json responses, bodies sent as
-they are, results reduced to their real solutions."""
+"""What the routers share to answer: documented problem+json responses, bodies with
+stored results sent as they are."""
 
 from __future__ import annotations
 
 import json
+import re
+import secrets
 
 from fastapi import Response
 
@@ -28,16 +30,36 @@ def error_responses(*codes: int) -> dict:
                 "content": {PROBLEM_JSON: ref}} for c in codes}
 
 
-def only_real(result: dict | None, real_only: bool) -> dict | None:
-    """The result with its complex solutions left out when real_only (counts kept)."""
-    if result is None or not real_only:
-        return result
-    return {**result, "solutions": [s for s in result["solutions"] if s["real"]]}
+class Raw:
+    """JSON bytes to send as they are inside a raw_json body (a stored result)."""
+
+    __slots__ = ("data",)
+
+    def __init__(self, data: bytes):
+        self.data = data
+
+
+def raw_or_none(data: bytes | None) -> Raw | None:
+    return None if data is None else Raw(data)
 
 
 def raw_json(content, status_code=200, headers=None) -> Response:
-    """Send a body that holds a solve result as it is: the result is the worker's JSON
-    already, and re-validating it against the response model costs ~15 ms for 160
-    solutions (the model still documents it)."""
-    return Response(json.dumps(content, separators=(",", ":")).encode(), status_code,
-                    headers, media_type="application/json")
+    """Send a body that holds solve results as they are: each Raw value is the worker's
+    JSON bytes, spliced in without being parsed or encoded again (re-encoding and
+    re-validating a result of 160 solutions cost ~15 ms; the response model still
+    documents it)."""
+    raws: list[bytes] = []
+    nonce = secrets.token_hex(8)
+
+    def placeholder(o):
+        if isinstance(o, Raw):
+            raws.append(o.data)
+            return f"{nonce}:{len(raws) - 1}"
+        raise TypeError(f"{type(o).__name__} is not JSON serialisable")
+
+    body = json.dumps(content, separators=(",", ":"), default=placeholder).encode()
+    if raws:
+        parts = re.split(rb'"' + nonce.encode() + rb':(\d+)"', body)
+        # split keeps each captured index between the text around it
+        body = b"".join(raws[int(p)] if i % 2 else p for i, p in enumerate(parts))
+    return Response(body, status_code, headers, media_type="application/json")

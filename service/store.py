@@ -5,8 +5,12 @@ service adds, under its key prefix (Keys names every one of them):
   {p}:dedup:{scope}:{key} → job id    identical submissions share one job
   {p}:batch:{id}          → hash       created_at, size, scope
   {p}:batch:{id}:jobs     → list       job ids in input order
-  {p}:attempts:{id}       → int        times a worker started the job (worker/tasks.py;
+  {p}:attempts:{id}       → int        times a worker started the job (worker/main.py;
                                        not in rq's meta, which a retry overwrites)
+  {p}:result:{id}         → hash       the solve result as the worker encoded it: "full"
+                                       and "real" (real solutions only), JSON bytes sent
+                                       as they are (worker/tasks.py; rq's return value is
+                                       only a marker, so no serializer parses them)
   {p}:metrics:outcomes    → hash       jobs ended per outcome (worker/tasks.py)
   {p}:metrics:solve_seconds → hash     the solve-time histogram (worker/tasks.py)
 
@@ -18,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
+import json
 import os
 import re
 import secrets
@@ -77,6 +82,9 @@ class Keys:
 
     def attempts(self, job_id: str) -> str:
         return f"{self.prefix}:attempts:{job_id}"
+
+    def result(self, job_id: str) -> str:
+        return f"{self.prefix}:result:{job_id}"
 
     @property
     def outcomes(self) -> str:
@@ -258,6 +266,23 @@ def mark_cancelled(job: Job, pipeline=None):
                                 "meta": job.serializer.dumps(job.meta)})
 
 
+def real_only(result: dict) -> dict:
+    """The result with its complex solutions left out (counts kept)."""
+    return {**result, "solutions": [s for s in result["solutions"] if s["real"]]}
+
+
+def _rq_result(view: JobView, real: bool) -> bytes | None:
+    """A result kept in rq's return value: jobs that finished before results were
+    stored as bytes (a restart keeps them), and an ended job whose worker wrote none."""
+    rv = view.job.return_value(refresh=True)
+    res = rv.get("result") if isinstance(rv, dict) else None
+    if res is None:
+        return None
+    if real:
+        res = real_only(res)
+    return json.dumps(res, separators=(",", ":")).encode()
+
+
 def _api_status(s: JobStatus | None, meta: dict) -> str:
     """The API status of an rq status (a finished solve can carry a failure)."""
     if s == JobStatus.STARTED:
@@ -339,11 +364,29 @@ class Store:
         return [self._view(j, scope, a) for j, a in zip(jobs, att)]
 
     def result(self, view: JobView) -> dict | None:
-        """The stored solve result of a finished (or time-limited) job."""
-        if view.status not in ("finished", "failed"):
-            return None
-        rv = view.job.return_value(refresh=True)
-        return rv.get("result") if isinstance(rv, dict) else None
+        """The stored solve result of a finished (or time-limited) job, decoded."""
+        raw = self.result_json(view)
+        return None if raw is None else json.loads(raw)
+
+    def result_json(self, view: JobView, real_only: bool = False) -> bytes | None:
+        """The stored result as the JSON bytes the worker wrote (real solutions only
+        when real_only), for sending as they are; None when the job has none."""
+        return self.results_json([view], real_only)[0]
+
+    def results_json(self, views: list[JobView | None], real_only: bool = False
+                     ) -> list[bytes | None]:
+        """result_json of each view, in one round trip."""
+        want = [v if v is not None and v.status in ("finished", "failed") else None
+                for v in views]
+        ids = [v.id for v in want if v is not None]
+        if not ids:
+            return [None] * len(views)
+        field = "real" if real_only else "full"
+        with self.redis.pipeline(transaction=False) as pipe:
+            for i in ids:
+                pipe.hget(self.keys.result(i), field)
+            got = iter(pipe.execute())
+        return [None if v is None else (next(got) or _rq_result(v, real_only)) for v in want]
 
     def live_workers(self) -> tuple[int, int]:
         """(workers listening on the queue with a live heartbeat, workers registered on

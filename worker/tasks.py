@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 
 from rq import get_current_job
 
 from service.metrics import bucket
-from service.store import Keys, exception_words
+from service.store import Keys, exception_words, real_only
 from solver_core.payload import InputError, parse_payload
 from solver_core.settings import get_settings
 from solver_core.solve import solve
@@ -22,13 +23,25 @@ def _progress(job, stage, **extra):
         job.save_meta()
 
 
-def _record(job, outcome: str, seconds: float | None):
-    """Counters for /metrics, and keep the batch and dedup keys as long as the result."""
+def encode_result(out: dict) -> dict[str, bytes]:
+    """The result as JSON bytes, whole and with its real solutions only: what the API
+    sends as it is (store.Keys.result)."""
+    return {"full": json.dumps(out, separators=(",", ":")).encode(),
+            "real": json.dumps(real_only(out), separators=(",", ":")).encode()}
+
+
+def _record(job, outcome: str, seconds: float | None, result: dict | None = None):
+    """Counters for /metrics, the result's bytes (store.Keys.result), and keep the batch
+    and dedup keys as long as the result."""
     if job is None:
         return
     s = get_settings()
     keys = Keys(s.key_prefix)
     with job.connection.pipeline() as pipe:
+        if result is not None:
+            pipe.delete(keys.result(job.id))
+            pipe.hset(keys.result(job.id), mapping=encode_result(result))
+            pipe.expire(keys.result(job.id), s.result_ttl_s)
         pipe.hincrby(keys.outcomes, outcome, 1)
         if seconds is not None:
             pipe.hincrby(keys.solve_seconds, bucket(seconds), 1)
@@ -52,7 +65,9 @@ def _failed(job, reason: str, outcome: str) -> dict:
 
 
 def solve_job(payload: dict) -> dict:
-    """Solve one validated payload; returns {"result": pinned solve JSON}.
+    """Solve one validated payload. In a job, the pinned solve JSON is stored as bytes
+    (store.Keys.result) and {"stored": true} returned; called directly, it returns
+    {"result": pinned solve JSON}.
 
     A solve that ends at its time limit, on input the API should have refused, or with
     an exception of the solver is a failed job with the reason in meta["error"] (not an
@@ -83,7 +98,10 @@ def solve_job(payload: dict) -> dict:
                                  f"{out['degree']} solutions found)")
         job.meta["progress"] = {"stage": "done", "paths": out["stats"].get("paths")}
         job.save_meta()
-    _record(job, "time_limit" if out["status"] == "time_limit" else out["status"], seconds)
+    _record(job, "time_limit" if out["status"] == "time_limit" else out["status"], seconds,
+            out)
     log.info("solved %s: %s, %d solutions in %.3f s", inst.problem.name, out["status"],
              out["n_solutions"], seconds)
-    return {"result": out}
+    # outside a job (a direct call) the result is returned; in one, it is stored as bytes
+    # above, and rq's serializer gets only a marker
+    return {"result": out} if job is None else {"stored": True}

@@ -4,7 +4,7 @@ from fastapi import APIRouter, Query, Response
 
 from ..deps import ScopeDep, SettingsDep, StoreDep
 from ..errors import ApiError
-from ..responses import MAX_CURSOR, error_responses, only_real, raw_json
+from ..responses import MAX_CURSOR, error_responses, raw_json, raw_or_none
 from ..schemas import BatchCreate, BatchPublic, BatchResults
 
 router = APIRouter(prefix="/v1/batches", tags=["batches"])
@@ -58,13 +58,15 @@ def get_batch_results(batch_id: str, store: StoreDep, scope: ScopeDep,
     b = _get(store, batch_id, scope)
     ids = store.batch_job_ids(batch_id, cursor, cursor + limit - 1)
     items = []
-    for k, (jid, v) in enumerate(zip(ids, store.fetch_many(ids, scope))):
+    views = store.fetch_many(ids, scope)
+    results = store.results_json(views, real_only)
+    for k, (jid, v, raw) in enumerate(zip(ids, views, results)):
         if v is None:
             items.append({"index": cursor + k, "job_id": jid, "status": "failed",
                           "error": "expired: the result is no longer stored"})
             continue
         items.append({"index": cursor + k, "job_id": jid, "status": v.status,
-                      "error": v.error, "result": only_real(store.result(v), real_only)})
+                      "error": v.error, "result": raw_or_none(raw)})
     nxt = cursor + limit if cursor + limit < b["size"] else None
     return raw_json({"batch_id": batch_id, "items": items,
                      "next_cursor": None if nxt is None else str(nxt)})

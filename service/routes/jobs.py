@@ -1,3 +1,4 @@
+import json
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Response
@@ -5,7 +6,7 @@ from starlette.concurrency import run_in_threadpool
 
 from ..deps import ScopeDep, SettingsDep, StoreDep
 from ..errors import ApiError
-from ..responses import MAX_CURSOR, error_responses, only_real, raw_json
+from ..responses import MAX_CURSOR, error_responses, raw_json, raw_or_none
 from ..schemas import JobPublic, SolutionsPage, SolveRequest
 from ..store import JobView, Store
 
@@ -63,7 +64,8 @@ def get_job(job_id: str, store: StoreDep, scope: ScopeDep,
     """Status, timestamps, attempts, progress; the result once finished (for large
     results use real_only or /solutions)."""
     v = _get(store, job_id, scope)
-    return raw_json(v.public(result=only_real(store.result(v), real_only) if result else None))
+    return raw_json(v.public(result=raw_or_none(store.result_json(v, real_only))
+                             if result else None))
 
 
 def _cancel(store: Store, job_id: str, scope: str) -> JobView:
@@ -94,7 +96,8 @@ def list_solutions(job_id: str, store: StoreDep, scope: ScopeDep,
                    real_only: bool = False):
     """The solutions of a finished job, a page at a time (real ones first)."""
     v = _get(store, job_id, scope)
-    res = only_real(store.result(v), real_only)
+    raw = store.result_json(v, real_only)
+    res = None if raw is None else json.loads(raw)
     if res is None:
         raise ApiError(409, f"job {job_id} has no result ({v.status})")
     sols = res["solutions"]
@@ -113,8 +116,8 @@ def _solve_answer(store: Store, job_id: str, scope: str, dedup: bool, real_only:
     if v.status in ("queued", "running"):
         response.status_code = 202
         return v.public(deduplicated=dedup)
-    return raw_json(v.public(result=only_real(store.result(v), real_only), deduplicated=dedup),
-                    headers={"Location": f"/v1/jobs/{job_id}"})
+    return raw_json(v.public(result=raw_or_none(store.result_json(v, real_only)),
+                             deduplicated=dedup), headers={"Location": f"/v1/jobs/{job_id}"})
 
 
 @router.post("/v1/solve", operation_id="solve", response_model=JobPublic,

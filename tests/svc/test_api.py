@@ -432,3 +432,57 @@ def test_a_worker_death_says_how_and_counts_the_attempts(client, settings, redis
     assert j["error"] == ("the worker died while solving: its process was killed by signal 9 "
                           "(SIGKILL: kill -9, or the system ran out of memory) (2 attempts, "
                           "no retries left)"), j["error"]
+
+
+def test_results_are_sent_as_the_worker_stored_them(client, settings, redis, rng):
+    """The worker stores each result as JSON bytes (whole and real-only) outside rq's
+    serializer; every route sends those bytes unparsed, and a job finished before that
+    (its result in rq's return value, kept across a restart) is still served."""
+    from rq.job import Job
+    from rq.results import Result
+    from rq.serializers import JSONSerializer
+
+    from service.store import Keys
+
+    a, _ = _instance(rng)
+    job = client.post("/v1/jobs", json=a).json()
+    bid = client.post("/v1/batches", json={"items": [a]}).json()["id"]
+    burst(settings, redis)
+    key = Keys(settings.key_prefix).result(job["id"])
+    stored = redis.hgetall(key)
+    assert set(stored) == {b"full", b"real"} and 0 < redis.ttl(key) <= settings.result_ttl_s
+    full, real = json.loads(stored[b"full"]), json.loads(stored[b"real"])
+    assert full["n_solutions"] == 160 and len(real["solutions"]) == real["n_real"] > 0
+    assert real == {**full, "solutions": [s for s in full["solutions"] if s["real"]]}
+    rq_job = Job.fetch(job["id"], connection=redis, serializer=JSONSerializer)
+    assert rq_job.return_value() == {"stored": True}  # rq's serializer saw no result
+
+    def served():
+        return (client.get(f"/v1/jobs/{job['id']}").json()["result"],
+                client.get(f"/v1/jobs/{job['id']}", params={"real_only": True}).json()["result"],
+                client.post("/v1/solve", json=a, params={"wait_s": 0}).json()["result"],
+                client.get(f"/v1/batches/{bid}/results",
+                           params={"real_only": True}).json()["items"][0]["result"],
+                client.get(f"/v1/jobs/{job['id']}/solutions",
+                           params={"limit": 1000}).json()["solutions"])
+
+    assert served() == (full, real, full, real, full["solutions"])
+    r = client.get(f"/v1/jobs/{job['id']}")
+    assert stored[b"full"] in r.content  # the very bytes
+    # a job from before: no stored bytes, the result in rq's return value
+    redis.delete(key)
+    Result.create(rq_job, Result.Type.SUCCESSFUL, settings.result_ttl_s,
+                  return_value={"result": full})
+    assert served() == (full, real, full, real, full["solutions"])
+
+
+def test_raw_json_splices_raw_values_unparsed():
+    from service.responses import Raw, raw_json
+
+    a, b = b'{"x":[1,2.50,"\\u00e9"]}', b"[true]"
+    body = raw_json({"items": [{"r": Raw(a)}, {"r": Raw(b)}, {"r": None}],
+                     "text": '"0:1" and 0:0'}).body
+    assert body == (b'{"items":[{"r":' + a + b'},{"r":' + b + b'},{"r":null}],'
+                    b'"text":"\\"0:1\\" and 0:0"}')
+    with pytest.raises(TypeError):
+        raw_json({"x": object()})
