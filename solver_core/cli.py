@@ -101,7 +101,8 @@ def _solve(args):
     try:
         with open(args.file, "rb") as f:
             text = f.read()
-        res = solve(text, method=args.method, seed=args.seed, threads=args.threads)
+        res = solve(text, method=args.method, seed=args.seed, threads=args.threads,
+                    certify=args.certify)
     except InputError as e:
         print(json.dumps({"error": "invalid input", "errors": e.errors}), file=sys.stderr)
         return EXIT_INPUT
@@ -462,6 +463,9 @@ def build_parser():
     _payload_args(s, METHODS)
     _output_args(s)
     s.add_argument("--threads", type=int, default=None)
+    s.add_argument("--certify", action="store_true", default=None,
+                   help="sets options.certify: interval (Krawczyk) certificates of the "
+                        "solutions (README, Certificates)")
     s.set_defaults(func=_solve)
 
     su = sub.add_parser("submit", help="queue one payload (JSON file) on a running service; "

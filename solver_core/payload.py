@@ -3,7 +3,7 @@
 Input: {"correspondences": [{"type": "PPL", "views": [[x, y, w], [x, y], [a, b, c]]}, ...],
         "intrinsics": null | [K_A, K_B, K_C],
         "options": {"method": ..., "seed": ..., "real_only": ..., "time_limit_s": ...,
-                    "anchor_tries": ...}}
+                    "anchor_tries": ..., "certify": ...}}
 Views are in the user's order; relabelling onto one of the 66 problems is recorded in the
 Instance, never applied to the stored views. Every malformed input gives InputError,
 with one {"loc", "msg"} per problem found, never any other exception.
@@ -56,7 +56,7 @@ _MAX_COND = 1e12
 
 _TOP_KEYS = ("correspondences", "intrinsics", "options")
 _ITEM_KEYS = ("type", "views")
-_OPTION_KEYS = ("method", "seed", "real_only", "time_limit_s", "anchor_tries")
+_OPTION_KEYS = ("method", "seed", "real_only", "time_limit_s", "anchor_tries", "certify")
 
 
 class InputError(ValueError):
@@ -91,6 +91,7 @@ class Instance:
     time_limit_s: float
     intrinsics: tuple | None
     anchor_tries: int = DEFAULT_ANCHOR_TRIES  # anchors tried by the anchor method
+    certify: bool = False  # interval certificates of the solutions (solver_core.certify)
 
     @property
     def problem(self):
@@ -113,14 +114,15 @@ class Instance:
 
     def data_hash(self) -> str:
         """Hex sha256 of the solve-relevant data (kinds, normalised views, method,
-        real_only, time_limit_s, and anchor_tries for the anchor method), not the seed:
-        the default seed and job identity."""
+        real_only, time_limit_s, anchor_tries for the anchor method, certify when set),
+        not the seed: job identity. The default seed is derived from the same hash
+        without certify, so a certified solve certifies the answer of the uncertified one."""
         return _data_hash(self.kinds, self.views, self.method, self.real_only, self.time_limit_s,
-                          self.anchor_tries)
+                          self.anchor_tries, self.certify)
 
 
 def _data_hash(kinds, views, method, real_only, time_limit_s,
-               anchor_tries=DEFAULT_ANCHOR_TRIES) -> str:
+               anchor_tries=DEFAULT_ANCHOR_TRIES, certify=False) -> str:
     h = hashlib.sha256(b"trifocal-data-v1\0")
     head = {
         "kinds": list(kinds),
@@ -133,6 +135,8 @@ def _data_hash(kinds, views, method, real_only, time_limit_s,
         # only the anchor method reads it: the other methods' hashes (and derived seeds)
         # are those of payloads without the option
         head["anchor_tries"] = int(anchor_tries)
+    if certify:  # only when set: the hashes of payloads without it are unchanged
+        head["certify"] = True
     h.update(json.dumps(head, sort_keys=True, separators=(",", ":")).encode())
     h.update(b"\0")
     # Every vector has 3 entries and len(kinds) is in the header: fixed framing.
@@ -382,7 +386,8 @@ def _intrinsics(obj, errs: list):
 def _options(obj, errs: list, settings: Settings) -> dict:
     """Validated options (None where a given value was invalid); absent or null -> default."""
     out = {"method": "auto", "seed": None, "real_only": False,
-           "time_limit_s": settings.time_limit_s, "anchor_tries": DEFAULT_ANCHOR_TRIES}
+           "time_limit_s": settings.time_limit_s, "anchor_tries": DEFAULT_ANCHOR_TRIES,
+           "certify": False}
     if obj is None:
         return out
     if not isinstance(obj, dict):
@@ -439,7 +444,22 @@ def _options(obj, errs: list, settings: Settings) -> dict:
                          "msg": f"out of range: need 1 <= anchor_tries <= {MAX_ANCHOR_TRIES}"})
         else:
             out["anchor_tries"] = int(a)
+    c = obj.get("certify")
+    if c is not None:
+        if not isinstance(c, bool):
+            errs.append({"loc": "options.certify",
+                         "msg": f"expected a boolean (true: interval certificates of the "
+                                f"solutions), got {_what(c)}"})
+        else:
+            out["certify"] = c
     return out
+
+
+def certify_anchor_error() -> dict:
+    """The error of options.certify with the anchor method."""
+    return {"loc": "options.certify",
+            "msg": "certificates need the chart points of the ladder's methods ('auto', "
+                   "'optimal', 'witness'); the anchor method has none"}
 
 
 def option_override_errors(settings: Settings | None = None, **overrides) -> list:
@@ -512,6 +532,8 @@ def _parse(obj, settings: Settings) -> Instance:
         if relab is not None and opts["method"] == "anchor":
             # the payload's numbers are JSON reals: no complex data can reach here
             errs.extend(anchor_method_errors(relab.problem.name))
+            if opts["certify"]:
+                errs.append(certify_anchor_error())
         if intr is None:
             views = raw
         elif not isinstance(intr, str):  # "bad": errors already recorded
@@ -529,6 +551,7 @@ def _parse(obj, settings: Settings) -> Instance:
 
     kinds = tuple(kinds)
     views = tuple(tuple(_ro(v) for v in triple) for triple in views)
+    # the seed from the hash without certify: certifying does not change the solve
     h = _data_hash(kinds, views, opts["method"], opts["real_only"], opts["time_limit_s"],
                    opts["anchor_tries"])
     seed_derived = opts["seed"] is None
@@ -544,6 +567,7 @@ def _parse(obj, settings: Settings) -> Instance:
         time_limit_s=opts["time_limit_s"],
         intrinsics=None if intr is None else intr[0],
         anchor_tries=opts["anchor_tries"],
+        certify=opts["certify"],
     )
 
 

@@ -22,6 +22,7 @@ class Solution:
     warnings: list = field(default_factory=list)
     x: np.ndarray | None = None  # the refined endpoint (q2, q3, t2, t3) on the chart
     path: int = -1  # index of the path (start point) that produced it
+    certified: dict | None = None  # the interval certificate (options.certify), JSON
 
     def cameras(self):
         return (reference_camera(), np.hstack([self.R2, self.t2[:, None]]),
@@ -52,6 +53,7 @@ class SolveResult:
     stats: dict
     versions: dict
     real_only: bool = False
+    certified: bool | None = None  # options.certify: deg(w) distinct certified solutions
 
     @property
     def n_solutions(self):
@@ -83,7 +85,9 @@ class SolveResult:
                 "cheiral": s.cheiral,
                 "warnings": list(s.warnings),
             })
-        return {
+            if s.certified is not None:  # only with options.certify (pinned keys stay)
+                sols[-1]["certified"] = dict(s.certified)
+        out = {
             "problem": self.problem,
             "input_problem": self.input_problem,
             "degree": self.degree,
@@ -97,3 +101,6 @@ class SolveResult:
             "stats": dict(self.stats),
             "versions": dict(self.versions),
         }
+        if self.certified is not None:
+            out["certified"] = bool(self.certified)
+        return out

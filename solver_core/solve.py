@@ -29,6 +29,7 @@ import numpy as np
 
 from . import __version__, start_systems
 from .cameras import tight_residuals
+from .certify import certify_solutions
 from .filters import (
     REACHED,
     Filtered,
@@ -39,7 +40,7 @@ from .filters import (
 )
 from .geometry import canonical_order, stacked_rows
 from .monodromy import PointSet
-from .payload import DEFAULT_ANCHOR_TRIES  # = anchors.DEFAULT_TRIES
+from .payload import DEFAULT_ANCHOR_TRIES, InputError, certify_anchor_error  # TRIES = anchors'
 from .problems import auto_method
 from .result import Solution, SolveResult, solution_keys
 from .settings import solver_threads
@@ -221,7 +222,7 @@ def solve_instance(instance, witness_set=None, threads=None, options=DEFAULT):
                            time_limit_s=instance.time_limit_s,
                            real_only=instance.real_only, witness_set=witness_set,
                            threads=threads, options=options,
-                           anchor_tries=instance.anchor_tries)
+                           anchor_tries=instance.anchor_tries, certify=instance.certify)
 
 
 def rank_deficiency(problem, rows):
@@ -319,9 +320,14 @@ def solve_anchor(problem, corr, *, t0, base, seed_stats, tries=DEFAULT_ANCHOR_TR
 def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
                     view_order=(0, 1, 2), input_problem=None, time_limit_s=60.0,
                     real_only=False, method="witness", witness_set=None, threads=None,
-                    options=DEFAULT, anchor_tries=DEFAULT_ANCHOR_TRIES):
+                    options=DEFAULT, anchor_tries=DEFAULT_ANCHOR_TRIES, certify=False):
     """Solve canonical (kind, views) data of `problem` (views in the canonical order;
     complex data allowed, as for random complex instances, except for "anchor").
+
+    certify: interval certificates of the solutions (solver_core.certify; the ladder's
+    methods, not "anchor"): excluded points are dropped, unseparable ones merged,
+    status follows the certified count, `certified` says whether deg(w) distinct
+    solutions were certified.
 
     method: "witness" (4912 paths), "optimal" (deg(w) paths from the problem's start
     system; its lost solutions are recovered by the witness method), "auto"
@@ -342,6 +348,8 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
                 "start_system": None}
     if method == ANCHOR:
         check_anchor_input(problem, corr)
+        if certify:
+            raise InputError([certify_anchor_error()])
         versions["anchor_set"] = None
     base = dict(problem=problem.name, input_problem=input_problem or problem.name,
                 degree=problem.degree, view_order=tuple(view_order),
@@ -371,8 +379,13 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
 
     finish_solutions(sols, corr)
     sols.sort(key=lambda s: (not s.real, s.residual))
-    n = len(sols)
     warnings = []
+    certified = None
+    if certify:
+        system = start.system if steps[-1].method == OPTIMAL else ws.system
+        sols, certified, cwarn = _certify(problem, corr, system, sols, stats, stages)
+        warnings += cwarn
+    n = len(sols)
     timed_out = steps[-1].filtered.timed_out
     if timed_out:
         status = "time_limit"
@@ -393,13 +406,37 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
                         f"{stats['failed_paths']} paths failed")
     stats["seconds"] = round(time.perf_counter() - t0, 4)
     return SolveResult(status=status, warnings=warnings, solutions=sols, stages=stages,
-                       stats=stats, **base)
+                       stats=stats, certified=certified, **base)
 
 
-def solve(payload, *, method=None, seed=None, witness_set=None, threads=None):
+def _certify(problem, corr, system, sols, stats, stages):
+    """Certificates of the solutions (solver_core.certify): (kept solutions, whether
+    deg(w) distinct ones are certified, warnings); stats.certificates and the stages
+    `excluded`, `certified` say what happened."""
+    kept, summary = certify_solutions(problem, corr, system, sols)
+    stats["certificates"] = summary
+    stages["excluded"] = summary["excluded"]
+    stages["certified"] = summary["distinct"]
+    warnings = []
+    if summary["excluded"]:
+        warnings.append(f"{summary['excluded']} solutions dropped: a stacked row is proven "
+                        "nonzero on their certified box (not genuine)")
+    if summary["merged"]:
+        warnings.append(f"{summary['clusters']} clusters of solutions that no certificate "
+                        f"separates: {summary['merged']} solutions merged into them")
+    uncertified = len(kept) - summary["unique_zero"]
+    if uncertified:
+        warnings.append(f"{uncertified} solutions not certified (Krawczyk failed up to "
+                        "212 bits): ill-conditioned or singular")
+    ok = summary["distinct"] == problem.degree == len(kept)
+    return kept, ok, warnings
+
+
+def solve(payload, *, method=None, seed=None, witness_set=None, threads=None,
+          certify=None):
     """Solve a payload (dict, JSON text or Instance); returns a SolveResult.
 
-    method/seed override the payload's options, validated as options are (an unknown
+    method/seed/certify override the payload's options, validated as options are (an unknown
     method is an InputError at loc "method", not a silent default). The one entry point
     used by the CLI and the worker. Raises payload.InputError for invalid input.
     """
@@ -425,6 +462,8 @@ def solve(payload, *, method=None, seed=None, witness_set=None, threads=None):
         inst = replace(inst, seed=int(seed), seed_derived=False)
     if method is not None:
         inst = replace(inst, method=method)
+    if certify is not None:
+        inst = replace(inst, certify=bool(certify))
     if inst.method == ANCHOR:  # method= may name it for a payload validated without it
         errs = anchor_method_errors(inst.problem.name)
         if errs:

@@ -1,0 +1,584 @@
+"""Interval certificates for returned solutions (Krawczyk test in arb/acb ball arithmetic,
+python-flint; Breiding, Rose, Timme, "Certifying zeros of polynomial systems using
+interval arithmetic", as HomotopyContinuation.jl's certify).
+
+The systems certified are square, 14 equations in x = (q2, q3, t2, t3):
+
+    F(x) = [M · R · vec(T(x));  α·q2 − 1;  β·q3 − 1;  γ·(t2, t3) − 1]
+
+R: the exact Prop. 13 rows of the instance's canonical data (each row is an outer
+product of three data-derived 3-vectors; computed in ball arithmetic from the float
+data, so the exact rows of exactly those numbers lie in the balls); M: a fixed float
+matrix, exact as given. Three systems are used:
+
+- tracked: M = the problem's complex randomiser, the solver's chart (α, β, γ): the
+  square system the solver tracks (the solver tracks its float rounding). Certified:
+  exactly one zero in a box X around the point; its enclosure K(X) ⊂ X.
+- real (real data only): M a fixed real random matrix, real patches chosen per point.
+  The system has real coefficients, so conj(K(X)) ⊂ X proves its unique zero in X is
+  real, and a K(X) whose imaginary part excludes 0 in some coordinate proves it is not.
+  The tracked system's coefficients are complex (and so are its patches: a real
+  configuration's chart coordinates are complex), so realness means nothing there.
+- genuine (problems without PPP, #PPP = 0): M selects 11 of the rows: each 3-row block
+  ([c]× · ...: PPL, PLP, LLL) satisfies Σ_a c_a · row_a = 0 exactly, so dropping the row
+  of the largest |c_a| keeps the zero set of all the rows. A zero of this system is a
+  point satisfying every stacked row exactly: genuineness is then proven. With real
+  data the patches are real and the same test decides realness.
+
+Genuineness otherwise: all stacked rows evaluated over the tracked enclosure K(X): a row
+whose ball excludes 0 proves that the zero is not genuine ("excluded"); otherwise
+"numerical" (with #PPP > 0 the stacked rows number more than the unknowns and no
+interval test can prove that they vanish). Physical: 0 ∉ q·q over K(X) for both
+quaternions proves the zero off the non-physical loci.
+
+Distinctness: the tracked enclosures are compared by a sweep over one coordinate (sort,
+then only boxes overlapping there are compared in all 28 real intervals). On a chart
+distinct points are distinct configurations (q up to sign and t up to scale are fixed
+by the patches), so disjoint enclosures are distinct solutions. Points whose enclosures
+overlap, or uncertified points within CLUSTER_TOL of another point, form a cluster.
+
+Each test runs at 53 bits, then 106, then 212 (the midpoint refined by Newton's method
+at that precision first).
+"""
+
+import time
+import zlib
+from dataclasses import dataclass, field
+
+import numpy as np
+from flint import acb, acb_mat, arb, ctx
+
+from .system import convert_chart, trifocal_patches, trifocal_system
+
+BITS = (53, 106, 212)
+# Newton iterations on the midpoint at each precision before the test (the double
+# endpoint is already refined; higher precisions need a few to reach their accuracy)
+NEWTON_ITERS = {53: 1, 106: 3, 212: 4}
+# box radius = factor × |C·F(x̃)| (the Newton step): tried in this order; ρ grows with the
+# radius, so a radius with ρ = ‖I − C·J(X)‖ ≥ 1 ends the tries at this precision
+RADIUS_FACTORS = (4.0, 32.0, 256.0)
+# uncertified points closer than this (chart ∞-norm, relative to max(1, |x|)) to another
+# point cannot be told apart: a cluster (the solver's own DISTINCT_TOL is 1e-6 on the
+# configurations)
+CLUSTER_TOL = 1e-6
+# imaginary parts at most this (relative) are zeroed in the real system's midpoint, so
+# Newton in real arithmetic keeps it real (a proof does not depend on the midpoint)
+REAL_MIDPOINT_TOL = 1e-8
+
+
+# ----------------------------------------------------------------------------------
+# exact rows of the data, in ball arithmetic
+
+
+def _cross(v):
+    z = acb(0)
+    return [[z, -v[2], v[1]], [v[2], z, -v[0]], [-v[1], v[0], z]]
+
+
+def _row_factors(kind, views):
+    """Each Prop. 13 row of one correspondence as (u, v, w) with row = u ⊗ v ⊗ w,
+    in constraint_rows' order, and the index of the row to drop for the genuine system
+    (None for PLL and PPP)."""
+    u, v, w = ([acb(complex(c)) for c in np.asarray(a).ravel()] for a in views)
+    if kind == "PLL":
+        return [(u, v, w)], None
+    if kind == "LLL":
+        cu = _cross(u)
+        return [(cu[a], v, w) for a in range(3)], _largest(views[0])
+    if kind == "PLP":  # T(x, l', −) then [x'']×: row a = x ⊗ l' ⊗ [x'']×[a, :]
+        cw = _cross(w)
+        return [(u, v, cw[a]) for a in range(3)], _largest(views[2])
+    if kind == "PPL":
+        cv = _cross(v)
+        return [(u, cv[a], w) for a in range(3)], _largest(views[1])
+    if kind == "PPP":  # row 3a + b: x ⊗ [x']×[a, :] ⊗ [x'']×[:, b]
+        cv, cw = _cross(v), _cross(w)
+        return [(u, cv[a], [cw[k][b] for k in range(3)]) for a in range(3)
+                for b in range(3)], None
+    raise ValueError(f"no Prop. 13 rows for kind {kind!r}")
+
+
+def _largest(c):
+    return int(np.argmax(np.abs(np.asarray(c).ravel())))
+
+
+def exact_rows(corr, prec):
+    """(rows acb_mat k × 27, indices of the 11 genuine rows or None when #PPP > 0):
+    the balls hold the exact Prop. 13 rows of the float data `corr` (canonical)."""
+    old = ctx.prec
+    ctx.prec = prec
+    try:
+        rows, keep, ppp = [], [], False
+        for kind, views in corr:
+            factors, drop = _row_factors(kind, views)
+            ppp |= kind == "PPP"
+            for a, (u, v, w) in enumerate(factors):
+                if drop is None or a != drop:
+                    keep.append(len(rows))
+                rows.append([u[i] * v[j] * w[k] for i in range(3) for j in range(3)
+                             for k in range(3)])
+        return acb_mat(rows), (None if ppp or len(keep) != 11 else keep)
+    finally:
+        ctx.prec = old
+
+
+# ----------------------------------------------------------------------------------
+# the square system and its Jacobian in ball arithmetic
+
+
+def _rotation(a, b, c, d):
+    return [[a * a + b * b - c * c - d * d, 2 * (b * c - a * d), 2 * (b * d + a * c)],
+            [2 * (b * c + a * d), a * a - b * b + c * c - d * d, 2 * (c * d - a * b)],
+            [2 * (b * d - a * c), 2 * (c * d + a * b), a * a - b * b - c * c + d * d]]
+
+
+def _rotation_partials(a, b, c, d):
+    """∂R/∂(a, b, c, d), as system.rotation_partials."""
+    return [[[2 * a, -2 * d, 2 * c], [2 * d, 2 * a, -2 * b], [-2 * c, 2 * b, 2 * a]],
+            [[2 * b, 2 * c, 2 * d], [2 * c, -2 * b, -2 * a], [2 * d, 2 * a, -2 * b]],
+            [[-2 * c, 2 * b, 2 * a], [2 * b, 2 * c, 2 * d], [-2 * a, 2 * d, -2 * c]],
+            [[-2 * d, -2 * a, 2 * b], [2 * a, -2 * d, 2 * c], [2 * b, 2 * c, 2 * d]]]
+
+
+def tensor(x):
+    """vec(T(x)) as a 27 × 1 acb_mat (DESIGN §3: T_ijk = R2[j,i] t3[k] − t2[j] R3[k,i])."""
+    R2, R3 = _rotation(*x[0:4]), _rotation(*x[4:8])
+    t2, t3 = x[8:11], x[11:14]
+    return acb_mat([[R2[j][i] * t3[k] - t2[j] * R3[k][i]] for i in range(3)
+                    for j in range(3) for k in range(3)])
+
+
+def _tensor_jacobian(x):
+    R2, R3 = _rotation(*x[0:4]), _rotation(*x[4:8])
+    dR2, dR3 = _rotation_partials(*x[0:4]), _rotation_partials(*x[4:8])
+    t2, t3 = x[8:11], x[11:14]
+    z = acb(0)
+    out = []
+    for i in range(3):
+        for j in range(3):
+            for k in range(3):
+                row = [dR2[p][j][i] * t3[k] for p in range(4)]
+                row += [-(t2[j] * dR3[p][k][i]) for p in range(4)]
+                row += [-R3[k][i] if jj == j else z for jj in range(3)]
+                row += [R2[j][i] if kk == k else z for kk in range(3)]
+                out.append(row)
+    return acb_mat(out)
+
+
+@dataclass
+class Square:
+    """F(x) = [L·vec(T(x)); α·q2 − 1; β·q3 − 1; γ·t − 1], L = M·R in balls."""
+
+    L: acb_mat  # 11 × 27
+    patches: tuple  # (α, β, γ) float arrays
+    real: bool  # every coefficient real (M, R and the patches)
+
+    def _patch_rows(self):
+        rows = []
+        for start, coef in zip((0, 4, 8), self.patches):
+            r = [acb(0)] * 14
+            for i, c in enumerate(np.asarray(coef).ravel()):
+                r[start + i] = acb(complex(c))
+            rows.append(r)
+        return rows
+
+    def value(self, x):
+        """F(x) as a 14 × 1 acb_mat."""
+        LT = self.L * tensor(x)
+        out = [[LT[a, 0]] for a in range(11)]
+        for r in self._patch_rows():
+            s = acb(0)
+            for c, xv in zip(r, x):
+                if not c.is_zero():
+                    s += c * xv
+            out.append([s - 1])
+        return acb_mat(out)
+
+    def jacobian(self, x):
+        """∂F/∂x (14 × 14 acb_mat)."""
+        J = self.L * _tensor_jacobian(x)
+        return acb_mat([[J[a, b] for b in range(14)] for a in range(11)] + self._patch_rows())
+
+
+def tracked_square(randomizer, rows, system):
+    """The square system the solver tracks: randomiser · exact rows, its chart."""
+    M = acb_mat([[acb(complex(c)) for c in r] for r in np.asarray(randomizer)])
+    return Square(M * rows, tuple(trifocal_patches(system)), False)
+
+
+def real_randomizer(name, k):
+    """A fixed real (11, k) matrix of the problem (seeded by its name), for the real
+    system of real data."""
+    rng = np.random.default_rng(zlib.crc32(("trifocal-certify-real:" + name).encode()))
+    return rng.standard_normal((11, k))
+
+
+def _real_patches(x):
+    """Real patches well conditioned at x: each block's own direction, rotated to real."""
+    out = []
+    for blk in (x[0:4], x[4:8]):
+        v = blk * np.exp(-1j * np.angle(blk[np.argmax(np.abs(blk))]))
+        c = v.real / np.dot(v.real, v.real)
+        out.append(c)
+    # the translations after moving the quaternions onto their real patches
+    y = convert_chart(x[None], trifocal_system(out[0], out[1], np.ones(6)))[0]
+    t = y[8:14] * np.exp(-1j * np.angle(y[8 + np.argmax(np.abs(y[8:14]))]))
+    out.append(t.real / np.dot(t.real, t.real))
+    return tuple(out)
+
+
+# ----------------------------------------------------------------------------------
+# Krawczyk
+
+
+@dataclass
+class Box:
+    """A Krawczyk certificate: exactly one zero of the system in X = mid ± radius
+    (each real and imaginary part), enclosed in K."""
+
+    mid: list  # acb midpoints (exact)
+    radius: float  # half-width of X in every real and imaginary part
+    X: list  # acb: the box (made at `bits`: rebuilt at a lower precision it would move)
+    K: list  # acb enclosure of the zero
+    bits: int
+    rho: float  # upper bound of ‖I − C·J(X)‖∞
+
+    def real_status(self):
+        """True: conj(K) ⊂ X (the zero is real; only for real systems); False: some
+        coordinate's imaginary part of K excludes 0 (not real); None: undecided."""
+        old = ctx.prec
+        ctx.prec = self.bits  # conjugate() rounds to the context's precision
+        try:
+            if all(Xi.contains(Ki.conjugate()) for Xi, Ki in zip(self.X, self.K)):
+                return True
+            if any(not Ki.imag.contains(0) for Ki in self.K):
+                return False
+            return None
+        finally:
+            ctx.prec = old
+
+
+def _abs_up(z):
+    return float(z.abs_upper())
+
+
+def _attempt(sq, x0, bits):
+    """One Krawczyk test at `bits`: a Box or None."""
+    ctx.prec = bits
+    x = [acb(complex(c)) for c in x0]
+    try:
+        for _ in range(NEWTON_ITERS[bits]):
+            dx = sq.jacobian(x).solve(sq.value(x))
+            x = [(x[i] - dx[i, 0]).mid() for i in range(14)]
+        F = sq.value(x)
+        C = sq.jacobian(x).mid().inv().mid()
+    except ZeroDivisionError:  # singular (or unresolvable) Jacobian at this precision
+        return None
+    y = C * F
+    ynorm = max(_abs_up(y[i, 0]) for i in range(14))
+    scale = max(1.0, max(_abs_up(v) for v in x))
+    eye = acb_mat([[acb(1) if i == j else acb(0) for j in range(14)] for i in range(14)])
+    for factor in RADIUS_FACTORS:
+        r = max(factor * ynorm, 16.0 * scale * 2.0 ** -bits)
+        X = [acb(arb(v.real, r), arb(v.imag, r)) for v in x]
+        M = eye - C * sq.jacobian(X)
+        rho = max(sum(_abs_up(M[i, j]) for j in range(14)) for i in range(14))
+        if not rho < 1.0:
+            return None
+        D = acb_mat([[X[i] - x[i]] for i in range(14)])
+        MD = M * D
+        K = [x[i] - y[i, 0] + MD[i, 0] for i in range(14)]
+        if all(Xi.contains_interior(Ki) for Xi, Ki in zip(X, K)):
+            return Box(x, r, X, K, bits, rho)
+    return None
+
+
+def krawczyk(sq, x0, bits=BITS):
+    """Certify a zero of sq near x0 (14 complex chart coordinates): the first precision
+    of `bits` that succeeds gives the Box; None if none does."""
+    old = ctx.prec
+    try:
+        for b in bits:
+            box = _attempt(sq, x0, b)
+            if box is not None:
+                return box
+        return None
+    finally:
+        ctx.prec = old
+
+
+def rows_exclude(rows, K, bits):
+    """True when some exact stacked row's value over the enclosure K excludes 0 (no
+    point of K satisfies all the rows: the zero is not genuine)."""
+    old = ctx.prec
+    ctx.prec = bits
+    try:
+        v = rows * tensor(K)
+        return any(not v[a, 0].contains(0) for a in range(v.nrows()))
+    finally:
+        ctx.prec = old
+
+
+def physical_proven(K, bits):
+    """0 ∉ q2·q2 and 0 ∉ q3·q3 over K (the zero is off the non-physical loci)."""
+    old = ctx.prec
+    ctx.prec = bits
+    try:
+        return all(not sum((K[i] * K[i] for i in blk), acb(0)).contains(0)
+                   for blk in (range(0, 4), range(4, 8)))
+    finally:
+        ctx.prec = old
+
+
+# ----------------------------------------------------------------------------------
+# distinctness
+
+
+def _intervals(box):
+    """(28, 2) float bounds of K (real, imaginary parts), widened one ulp outwards."""
+    b = np.empty((28, 2))
+    for i, k in enumerate(box.K):
+        for j, part in enumerate((k.real, k.imag)):
+            b[2 * i + j] = (float(part.lower()), float(part.upper()))
+    b[:, 0] = np.nextafter(b[:, 0], -np.inf)
+    b[:, 1] = np.nextafter(b[:, 1], np.inf)
+    return b
+
+
+def overlapping_pairs(bounds):
+    """Index pairs (i, j) of boxes (n, 28, 2) that intersect: a sweep over the real
+    part of the coordinate with the widest spread (sorted by lower end, each box meets
+    only those that start before it ends), then all 28 intervals."""
+    n = len(bounds)
+    if n < 2:
+        return []
+    c = int(np.argmax(bounds[:, :, 0].max(axis=0) - bounds[:, :, 0].min(axis=0)))
+    order = np.argsort(bounds[:, c, 0], kind="stable")
+    pairs = []
+    for a in range(n):
+        i = order[a]
+        hi = bounds[i, c, 1]
+        for b in range(a + 1, n):
+            j = order[b]
+            if bounds[j, c, 0] > hi:
+                break
+            if np.all((bounds[i, :, 0] <= bounds[j, :, 1]) & (bounds[j, :, 0] <= bounds[i, :, 1])):
+                pairs.append((int(i), int(j)))
+    return pairs
+
+
+def _components(n, pairs):
+    parent = list(range(n))
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for i, j in pairs:
+        parent[find(i)] = find(j)
+    groups = {}
+    for i in range(n):
+        groups.setdefault(find(i), []).append(i)
+    return [g for g in groups.values() if len(g) > 1]
+
+
+def _near_pairs(X, idx, tol=CLUSTER_TOL):
+    """Pairs (i, j), i in idx, j any, of chart points within tol (∞-norm, relative)."""
+    from scipy.spatial import cKDTree
+
+    if not len(idx) or len(X) < 2:
+        return []
+    scale = np.maximum(1.0, np.abs(X).max(axis=1))
+    tree = cKDTree(np.hstack([X.real, X.imag]))
+    out = []
+    for i in idx:
+        for j in tree.query_ball_point(np.hstack([X[i].real, X[i].imag]),
+                                       r=tol * scale.max(), p=np.inf):
+            if j != i and np.max(np.abs(X[i] - X[j])) <= tol * max(scale[i], scale[j]):
+                out.append((int(i), int(j)))
+    return out
+
+
+# ----------------------------------------------------------------------------------
+# certifying a solution set
+
+
+@dataclass
+class PointCertificate:
+    unique_zero: bool
+    real: bool | None
+    genuine: str  # "proven", "numerical" or "excluded"
+    physical: bool | None
+    radius: float | None
+    bits: int | None
+    seconds: float
+    cluster: int = 1  # returned points merged into this one (unseparable)
+    box: Box | None = field(default=None, repr=False)
+
+    def to_json(self):
+        out = {"unique_zero": self.unique_zero, "real": self.real, "genuine": self.genuine,
+               "physical": self.physical, "radius": self.radius, "bits": self.bits}
+        if self.cluster > 1:
+            out["cluster"] = self.cluster
+        return out
+
+
+@dataclass
+class Certification:
+    certificates: list  # PointCertificate per input point
+    clusters: list  # lists of input indices that cannot be told apart
+    seconds: float
+
+
+def certify_points(problem, corr, system, X, bits=BITS):
+    """Certificates of the chart points X (n, 14) of `system` (the solver's chart)
+    for the canonical correspondences `corr` of `problem`."""
+    t_all = time.perf_counter()
+    X = np.array(np.atleast_2d(X), np.complex128)
+    X = system.chart.project(X) if len(X) else X
+    rows = {b: exact_rows(corr, b) for b in bits}
+    rows_all = {b: r for b, (r, _) in rows.items()}
+    genuine_rows = rows[bits[0]][1]
+    real_data = all(np.all(np.imag(np.asarray(v)) == 0) for _, vs in corr for v in vs)
+    k = rows_all[bits[0]].nrows()
+    tracked = {b: _at(b, tracked_square, problem.randomizer(), rows_all[b], system)
+               for b in bits}
+    if genuine_rows is not None:
+        sel = np.zeros((11, k))
+        sel[np.arange(11), genuine_rows] = 1.0
+        second_M = sel
+    elif real_data:
+        second_M = real_randomizer(problem.name, k)
+    else:
+        second_M = None
+    second_L = None if second_M is None else {
+        b: _at(b, lambda M, R: acb_mat([[acb(float(c)) for c in r] for r in M]) * R,
+               second_M, rows_all[b]) for b in bits}
+
+    certs = []
+    for x in X:
+        t0 = time.perf_counter()
+        box = krawczyk(_Sq(tracked), x, bits)
+        real = None
+        genuine = "numerical"
+        physical = None
+        if box is not None:
+            if rows_exclude(rows_all[box.bits], box.K, box.bits):
+                genuine = "excluded"
+            physical = physical_proven(box.K, box.bits) or None
+        if second_L is not None and genuine != "excluded":
+            patches = _real_patches(x) if real_data else tuple(trifocal_patches(system))
+            y = convert_chart(x[None], trifocal_system(*patches))[0]
+            if real_data:
+                scale = max(1.0, float(np.abs(y).max()))
+                y = np.where(np.abs(y.imag) <= REAL_MIDPOINT_TOL * scale, y.real + 0j, y)
+            sq2 = _Sq({b: Square(second_L[b], patches, real_data) for b in bits})
+            box2 = krawczyk(sq2, y, bits)
+            if box2 is not None:
+                if real_data:
+                    real = box2.real_status()
+                if genuine_rows is not None:
+                    genuine = "proven"
+        certs.append(PointCertificate(
+            unique_zero=box is not None, real=real, genuine=genuine, physical=physical,
+            radius=None if box is None else float(box.radius),
+            bits=None if box is None else box.bits,
+            seconds=time.perf_counter() - t0, box=box))
+
+    # distinctness: overlapping enclosures, and uncertified points near another point
+    ok = [i for i, c in enumerate(certs) if c.box is not None]
+    bounds = np.array([_intervals(certs[i].box) for i in ok]).reshape(len(ok), 28, 2)
+    pairs = [(ok[i], ok[j]) for i, j in overlapping_pairs(bounds)]
+    pairs += _near_pairs(X, [i for i, c in enumerate(certs) if c.box is None])
+    clusters = _components(len(X), pairs)
+    return Certification(certs, clusters, time.perf_counter() - t_all)
+
+
+def _at(bits, f, *args):
+    old = ctx.prec
+    ctx.prec = bits
+    try:
+        return f(*args)
+    finally:
+        ctx.prec = old
+
+
+class _Sq:
+    """A square system per precision (its coefficient balls computed at that
+    precision), looked up by the precision set in the ball context."""
+
+    def __init__(self, by_bits):
+        self.by_bits = by_bits
+
+    def _cur(self):
+        return self.by_bits[ctx.prec]
+
+    def value(self, x):
+        return self._cur().value(x)
+
+    def jacobian(self, x):
+        return self._cur().jacobian(x)
+
+
+# ----------------------------------------------------------------------------------
+# the solver's hook
+
+
+def certify_solutions(problem, corr, system, sols, bits=BITS):
+    """Certify the solver's solutions (Solution.x on `system`'s chart) in place and
+    return (kept, summary): each kept Solution gets `certified` (PointCertificate's
+    JSON); excluded points (a stacked row proven nonzero) are dropped; each cluster of
+    points that cannot be told apart is reported as one solution (the one with a
+    certificate and the smallest residual, `certified.cluster` = its size)."""
+    if not sols:
+        return [], certification_summary([], Certification([], [], 0.0), 0, 0)
+    cert = certify_points(problem, corr, system, np.array([s.x for s in sols]), bits)
+    drop = set()
+    for group in cert.clusters:
+        best = min(group, key=lambda i: (not cert.certificates[i].unique_zero,
+                                         cert.certificates[i].genuine == "excluded",
+                                         sols[i].residual))
+        cert.certificates[best].cluster = len(group)
+        drop.update(i for i in group if i != best)
+    excluded = 0
+    for i, c in enumerate(cert.certificates):
+        if c.genuine == "excluded" and i not in drop:
+            drop.add(i)
+            excluded += 1
+    kept = []
+    for i, (s, c) in enumerate(zip(sols, cert.certificates)):
+        if i in drop:
+            continue
+        s.certified = c.to_json()
+        if c.real is not None and c.real != s.real:
+            s.warnings.append(f"the certificate proves the solution {'' if c.real else 'not '}"
+                              f"real; the numerical test (REAL_TOL) said "
+                              f"{'real' if s.real else 'complex'}")
+        kept.append(s)
+    merged = sum(len(g) - 1 for g in cert.clusters)
+    return kept, certification_summary(kept, cert, excluded, merged)
+
+
+def certification_summary(kept, cert, excluded, merged):
+    """stats.certificates: counts over the kept solutions and the time spent."""
+    cs = [s.certified for s in kept]
+    per = [c.seconds for c in cert.certificates]
+    return {
+        "points": len(cert.certificates),
+        "unique_zero": sum(1 for c in cs if c["unique_zero"]),
+        # overlapping enclosures were merged into clusters: the kept ones are disjoint
+        "distinct": sum(1 for c in cs if c["unique_zero"]),
+        "real": sum(1 for c in cs if c["real"] is True),
+        "non_real": sum(1 for c in cs if c["real"] is False),
+        "real_undecided": sum(1 for c in cs if c["real"] is None),
+        "genuine_proven": sum(1 for c in cs if c["genuine"] == "proven"),
+        "physical": sum(1 for c in cs if c["physical"]),
+        "excluded": int(excluded),
+        "clusters": len(cert.clusters),
+        "merged": int(merged),
+        "bits": {str(b): sum(1 for c in cs if c["bits"] == b) for b in BITS},
+        "seconds": round(cert.seconds, 4),
+        "ms_per_point": round(1e3 * float(np.mean(per)), 3) if per else 0.0,
+    }
