@@ -71,6 +71,13 @@ class SolveOptions(BaseModel):
         default=None,
         description=f"anchors tried by the anchor method (default {DEFAULT_ANCHOR_TRIES}); "
                     "the other methods ignore it")
+    certify: bool | None = Field(
+        default=None,
+        description="interval (Krawczyk) certificates of the solutions (default false): "
+                    "each solution gets `certified` {unique_zero, real, genuine, physical, "
+                    "radius, bits}, stats.certificates the counts, the result `certified` "
+                    "(true when deg(w) distinct solutions are certified); not with the "
+                    "anchor method")
 
 
 class SolveRequest(BaseModel):
