@@ -61,6 +61,11 @@ RADIUS_FACTORS = (4.0, 32.0, 256.0)
 # point cannot be told apart: a cluster (the solver's own DISTINCT_TOL is 1e-6 on the
 # configurations)
 CLUSTER_TOL = 1e-6
+# the certified zero (the box's midpoint after Newton) must lie this close to the point
+# given (∞-norm, relative to max(1, |x|)): a certificate is for the returned point, not
+# for some zero Newton's method reached from it (the solver's DISTINCT_TOL: a point
+# farther away would count as another solution)
+POINT_TOL = 1e-6
 # imaginary parts at most this (relative) are zeroed in the real system's midpoint, so
 # Newton in real arithmetic keeps it real (a proof does not depend on the midpoint)
 REAL_MIDPOINT_TOL = 1e-8
@@ -274,9 +279,12 @@ def _attempt(sq, x0, bits):
         C = sq.jacobian(x).mid().inv().mid()
     except ZeroDivisionError:  # singular (or unresolvable) Jacobian at this precision
         return None
+    scale = max(1.0, max(_abs_up(v) for v in x))
+    if max(abs(complex(v.real.mid()) + 1j * float(v.imag.mid()) - c)
+           for v, c in zip(x, x0)) > POINT_TOL * scale:
+        return None  # Newton went elsewhere: no certificate for this point
     y = C * F
     ynorm = max(_abs_up(y[i, 0]) for i in range(14))
-    scale = max(1.0, max(_abs_up(v) for v in x))
     eye = acb_mat([[acb(1) if i == j else acb(0) for j in range(14)] for i in range(14)])
     for factor in RADIUS_FACTORS:
         r = max(factor * ynorm, 16.0 * scale * 2.0 ** -bits)

@@ -1,0 +1,186 @@
+"""Interval certificates (solver_core.certify): Example 5 certified (160 unique zeros,
+pairwise disjoint, 18 proven real, 142 proven non-real), a moved point not certified, a
+zero of the randomised system that is no solution excluded, near-duplicates reported
+as one cluster, genuineness proven without PPP, and options.certify's validation."""
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from solver_core import certify as C
+from solver_core.geometry import canonical_order, stacked_rows, synthetic_scene
+from solver_core.payload import InputError, parse_payload
+from solver_core.problems import REGISTRY
+from solver_core.solve import solve
+from solver_core.tracker import Code, gamma_homotopy, track
+from solver_core.witness_set import load_witness_set
+
+E5 = "1PPP+4PPL"
+
+
+@pytest.fixture(scope="module")
+def e5(example5_text, example5_result):
+    """(problem, canonical correspondences, chart system, copies of the solutions)."""
+    inst = parse_payload(json.loads(example5_text))
+    assert example5_result.stats["method"] == "witness"
+    corr = canonical_order(inst.canonical_correspondences())
+    return inst.problem, corr, load_witness_set().system, example5_result.solutions
+
+
+@pytest.fixture(scope="module")
+def e5_certified(example5_text):
+    payload = json.loads(example5_text)
+    payload["options"] = {**(payload.get("options") or {}), "certify": True}
+    return solve(payload)
+
+
+def test_example5_all_160_certified_18_real(e5_certified):
+    res = e5_certified
+    out = res.to_json()
+    st = out["stats"]["certificates"]
+    assert out["status"] == "complete" and out["certified"] is True
+    assert out["n_solutions"] == 160 and out["n_real"] == 18
+    assert st["unique_zero"] == st["distinct"] == 160
+    assert (st["real"], st["non_real"], st["real_undecided"]) == (18, 142, 0)
+    assert st["excluded"] == 0 and st["clusters"] == 0
+    assert out["stages"]["certified"] == 160 and out["stages"]["excluded"] == 0
+    # the proof agrees with the numerical realness of every solution
+    assert all(s["certified"]["real"] is s["real"] for s in out["solutions"])
+    assert all(s["certified"]["genuine"] == "numerical" for s in out["solutions"])  # #PPP > 0
+    assert all(s["certified"]["physical"] is True for s in out["solutions"])
+    assert all(s["certified"]["bits"] in C.BITS for s in out["solutions"])
+    assert max(s["certified"]["radius"] for s in out["solutions"]) < 1e-6
+
+
+def test_example5_boxes_are_pairwise_disjoint(e5):
+    problem, corr, system, sols = e5
+    cert = C.certify_points(problem, corr, system, np.array([s.x for s in sols]))
+    bounds = np.array([C._intervals(c.box) for c in cert.certificates])
+    assert C.overlapping_pairs(bounds) == [] and cert.clusters == []
+    # the sweep finds what comparing all pairs finds: the boxes grown until they meet
+    grown = bounds.copy()
+    mid = bounds.mean(axis=2, keepdims=True)
+    grown = mid + (bounds - mid) * 1e9
+    brute = [(i, j) for i in range(len(grown)) for j in range(i + 1, len(grown))
+             if np.all((grown[i, :, 0] <= grown[j, :, 1]) & (grown[j, :, 0] <= grown[i, :, 1]))]
+    assert brute, "grow the boxes more: the comparison is empty"
+    assert sorted(tuple(sorted(p)) for p in C.overlapping_pairs(grown)) == brute
+
+
+def test_certification_is_unaffected_by_solve_of_the_same_seed(example5_result, e5_certified):
+    # certify does not change the solve: the same derived seed, the same solutions
+    assert e5_certified.stats["seed"] == example5_result.stats["seed"]
+    a = sorted(np.round(s.key().real, 8).tolist() for s in example5_result.solutions)
+    b = sorted(np.round(s.key().real, 8).tolist() for s in e5_certified.solutions)
+    assert a == b
+
+
+def test_a_moved_solution_is_not_certified(e5):
+    problem, corr, system, sols = e5
+    x = sols[0].x
+    ok = C.certify_points(problem, corr, system, x[None]).certificates[0]
+    assert ok.unique_zero
+    moved = x.copy()
+    moved[0:8] += 1e-3 * (1 + 1j)
+    bad = C.certify_points(problem, corr, system, moved[None]).certificates[0]
+    assert not bad.unique_zero and bad.radius is None and bad.real is None
+
+
+def test_a_zero_of_the_randomised_system_off_the_stacked_rows_is_excluded(e5):
+    """Endpoints of the witness homotopy that solve the 11 randomised equations but not
+    all 21 stacked rows (#PPP = 1: the randomised system has extra zeros): certified
+    unique zeros, excluded by the interval evaluation of the rows."""
+    problem, corr, _, _ = e5
+    ws = load_witness_set()
+    rows = stacked_rows(corr)
+    target = problem.randomizer() @ rows
+    target /= np.linalg.norm(target, axis=1, keepdims=True)
+    P, Q = gamma_homotopy(ws.L, target, 0.6 + 0.8j)
+    r = track(ws.system, P, Q, ws.points[:120], threads=1)
+    phi = ws.system.features(r.x)
+    res = np.abs(phi @ rows.T).max(axis=1) / np.linalg.norm(phi, axis=1)
+    pick = np.flatnonzero((r.codes == Code.SUCCESS) & (res > 1e-3) & (r.condition < 1e6))[:3]
+    assert len(pick), "no regular non-genuine endpoint among the first paths"
+    cert = C.certify_points(problem, corr, ws.system, r.x[pick])
+    for c in cert.certificates:
+        assert c.unique_zero and c.genuine == "excluded"
+    # and certify_solutions drops such points, saying so in the summary
+    sols = copy.deepcopy(e5[3][:2])
+    sols[1].x = r.x[pick[0]]
+    kept, summary = C.certify_solutions(problem, corr, ws.system, sols)
+    assert len(kept) == 1 and summary["excluded"] == 1
+
+
+def test_two_near_duplicates_are_one_cluster(e5):
+    problem, corr, system, sols = e5
+    twins = copy.deepcopy([sols[0], sols[0], sols[1]])
+    twins[1].x = twins[1].x * (1 + 1e-13)
+    kept, summary = C.certify_solutions(problem, corr, system, twins)
+    assert len(kept) == 2 and summary["clusters"] == 1 and summary["merged"] == 1
+    assert kept[0].certified["cluster"] == 2 and "cluster" not in kept[1].certified
+    assert summary["distinct"] == 2
+
+
+def test_without_ppp_genuineness_is_proven(rng):
+    """5PPL+1PLL (#PPP = 0): 11 of the 16 rows cut out the same zeros, so a certified
+    zero of them satisfies every stacked row: genuine 'proven'; real data, so realness
+    is decided for every solution and agrees with the numerical test."""
+    p = REGISTRY["5PPL+1PLL"]
+    scene = synthetic_scene(rng)
+    corr = [scene.correspondence(k, rng) for k in p.kinds]
+    payload = {"correspondences": [{"type": k, "views": [list(map(float, v)) for v in vs]}
+                                   for k, vs in corr], "options": {"certify": True}}
+    out = solve(payload).to_json()
+    st = out["stats"]["certificates"]
+    assert out["status"] == "complete" and out["certified"] is True
+    assert st["genuine_proven"] == st["distinct"] == p.degree
+    assert st["real"] == out["n_real"] and st["real_undecided"] == 0
+    assert all(s["certified"]["real"] is s["real"] for s in out["solutions"])
+
+
+def test_exact_rows_hold_the_float_rows_and_the_genuine_selection(e5):
+    _, corr, _, _ = e5
+    R, keep = C.exact_rows(corr, 53)
+    rows = stacked_rows(corr)
+    assert keep is None  # #PPP > 0
+    assert all(R[a, b].contains(C.acb(complex(rows[a, b]))) or
+               abs(complex(R[a, b].mid()) - rows[a, b]) < 1e-15
+               for a in range(rows.shape[0]) for b in range(27))
+    # no PPP: 2 of each 3-row block and every PLL row, 11 in all
+    no_ppp = [(k, v) for k, v in corr if k == "PPL"] + [("PLL", corr[0][1])] * 3
+    _, keep = C.exact_rows(no_ppp, 53)
+    assert keep is not None and len(keep) == 11 and len(set(keep)) == 11
+
+
+@pytest.mark.parametrize("bad", ["yes", 1, 0, [], {}])
+def test_certify_option_must_be_a_boolean(example5_text, bad):
+    payload = json.loads(example5_text)
+    payload["options"] = {"certify": bad}
+    with pytest.raises(InputError) as e:
+        parse_payload(payload)
+    assert e.value.errors[0]["loc"] == "options.certify"
+    assert "expected a boolean" in e.value.errors[0]["msg"]
+
+
+def test_certify_option_default_hash_and_seed(example5_text):
+    payload = json.loads(example5_text)
+    base = payload.get("options") or {}
+    plain = parse_payload(payload)
+    payload["options"] = {**base, "certify": True}
+    cert = parse_payload(payload)
+    payload["options"] = {**base, "certify": False}
+    off = parse_payload(payload)
+    assert plain.certify is False and cert.certify is True
+    # another job, but the same derived seed: a certified solve certifies the same answer
+    assert cert.data_hash() != plain.data_hash() == off.data_hash()
+    assert cert.seed == plain.seed
+
+
+def test_certify_is_refused_with_the_anchor_method(example5_text):
+    payload = json.loads(example5_text)
+    payload["options"] = {"certify": True, "method": "anchor"}
+    with pytest.raises(InputError) as e:
+        parse_payload(payload)
+    assert any(err["loc"] == "options.certify" for err in e.value.errors)
