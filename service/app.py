@@ -13,7 +13,7 @@ from solver_core import __version__
 from . import docs_assets, errors
 from .config import Settings, get_settings
 from .middleware import BodyLimit, JsonBody
-from .routes import batches, health, jobs, plots, problems
+from .routes import batches, estimations, health, jobs, plots, problems
 from .store import Store, redis_from_url
 
 DESCRIPTION = """\
@@ -48,7 +48,8 @@ def create_app(settings: Settings | None = None, redis: Redis | None = None,
     app.state.store = Store(redis, settings, aredis)
     errors.install(app)
     docs_assets.install(app)
-    for r in (problems.router, jobs.router, plots.router, batches.router, health.router):
+    for r in (problems.router, jobs.router, plots.router, batches.router, estimations.router,
+              health.router):
         app.include_router(r)
     app.add_middleware(JsonBody)
     app.add_middleware(BodyLimit, settings=settings)

@@ -127,8 +127,13 @@ class BatchCreate(BaseModel):
 
 
 class Progress(BaseModel):
-    stage: str = Field(description="queued, solving, done or cancelled")
+    stage: str = Field(description="queued, solving, estimating, done or cancelled")
     paths: int | None = None
+    samples: int | None = Field(default=None, description="an estimation: samples drawn")
+    samples_needed: int | None = Field(
+        default=None, description="an estimation: samples its stopping rule needs now")
+    inliers: int | None = Field(default=None,
+                                description="an estimation: inliers of the best model")
 
 
 class JobPublic(BaseModel):

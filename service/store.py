@@ -267,7 +267,10 @@ def mark_cancelled(job: Job, pipeline=None):
 
 
 def real_only(result: dict) -> dict:
-    """The result with its complex solutions left out (counts kept)."""
+    """The result with its complex solutions left out (counts kept); an estimation's
+    result (no solutions) as it is."""
+    if "solutions" not in result:
+        return result
     return {**result, "solutions": [s for s in result["solutions"] if s["real"]]}
 
 
@@ -440,16 +443,23 @@ class Store:
         return out
 
     def _job_data(self, job_id, payload, instance, scope, key, batch_id):
+        """rq's data for one job. instance: a solver_core.payload.Instance, or any
+        object with its data_hash(), seed, seed_derived, time_limit_s and the job's
+        `kind`, `task` and `problem_name` (an estimation: routes/estimations.py)."""
         tl = float(instance.time_limit_s)
-        meta = {"scope": scope, "dedup": key, "problem": instance.problem.name,
-                "input_problem": instance.relabelling.input_problem, "batch": batch_id,
-                "progress": {"stage": "queued"}}
+        kind = getattr(instance, "kind", "solve")
+        name = getattr(instance, "problem_name", None) or instance.problem.name
+        meta = {"scope": scope, "dedup": key, "problem": name, "kind": kind,
+                "input_problem": (name if kind != "solve"
+                                  else instance.relabelling.input_problem),
+                "batch": batch_id, "progress": {"stage": "queued"}}
         retry = Retry(max=self.settings.retries) if self.settings.retries else None
         return Queue.prepare_data(
-            SOLVE_TASK, args=(payload,), timeout=int(tl) + JOB_TIMEOUT_MARGIN_S,
+            getattr(instance, "task", SOLVE_TASK), args=(payload,),
+            timeout=int(tl) + JOB_TIMEOUT_MARGIN_S,
             result_ttl=self.settings.result_ttl_s, failure_ttl=self.settings.result_ttl_s,
             ttl=None, job_id=job_id, meta=meta, retry=retry,
-            description=f"solve {instance.problem.name}")
+            description=f"{kind} {name}")
 
     def submit_many(self, items: list[tuple[dict, object]], scope: str,
                     batch_id: str | None = None) -> list[tuple[str, bool]]:

@@ -15,6 +15,7 @@ from solver_core.settings import get_settings
 from solver_core.solve import solve
 
 log = logging.getLogger("trifocal.worker")
+PROGRESS_PERIOD_S = 0.5  # an estimation job writes its progress at most this often
 
 
 def _progress(job, stage, **extra):
@@ -104,4 +105,45 @@ def solve_job(payload: dict) -> dict:
              out["n_solutions"], seconds)
     # outside a job (a direct call) the result is returned; in one, it is stored as bytes
     # above, and rq's serializer gets only a marker
+    return {"result": out} if job is None else {"stored": True}
+
+
+def estimate_job(payload: dict) -> dict:
+    """Run one validated estimation request (solver_core.estimation), as solve_job: the
+    result's JSON stored as bytes, {"stored": true} returned in a job; progress in
+    meta["progress"] (samples drawn of those needed, the best model's inliers) at most
+    every PROGRESS_PERIOD_S; failures with their reason, unretried."""
+    from solver_core.estimation import estimate_request
+    from solver_core.estimation_input import parse_estimation
+
+    job = get_current_job()
+    if job is not None:
+        job.meta.pop("error", None)
+    _progress(job, "estimating")
+    t0 = time.perf_counter()
+    last = [0.0]
+
+    def progress(done, needed, inliers):
+        now = time.perf_counter()
+        if job is not None and now - last[0] >= PROGRESS_PERIOD_S:
+            last[0] = now
+            _progress(job, "estimating", samples=int(done), samples_needed=int(needed),
+                      inliers=int(inliers))
+
+    try:
+        inp = parse_estimation(payload)
+        res = estimate_request(inp, progress=progress)
+    except InputError as e:
+        return _failed(job, f"invalid input: {e}", "invalid")
+    except Exception as e:
+        log.exception("job %s: the estimator raised", job.id if job is not None else "-")
+        return _failed(job, f"internal error in the estimator: {exception_words(e)}", "error")
+    out = res.to_dict()
+    seconds = time.perf_counter() - t0
+    if job is not None:
+        job.meta["progress"] = {"stage": "done", "samples": out["iterations"]}
+        job.save_meta()
+    _record(job, "estimation_" + out["status"], seconds, out)
+    log.info("estimated: %s (%s), %d samples in %.3f s", out["status"], out["stopped"],
+             out["iterations"], seconds)
     return {"result": out} if job is None else {"stored": True}

@@ -96,6 +96,9 @@ def list_solutions(job_id: str, store: StoreDep, scope: ScopeDep,
                    real_only: bool = False):
     """The solutions of a finished job, a page at a time (real ones first)."""
     v = _get(store, job_id, scope)
+    if v.meta.get("kind", "solve") != "solve":
+        raise ApiError(409, f"job {job_id} is an estimation: it has cameras, not solutions "
+                            "(GET /v1/estimations/{id})")
     raw = store.result_json(v, real_only)
     res = None if raw is None else json.loads(raw)
     if res is None:
