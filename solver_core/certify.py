@@ -48,12 +48,17 @@ from dataclasses import dataclass, field
 import numpy as np
 from flint import acb, acb_mat, arb, ctx
 
-from .system import convert_chart, trifocal_patches, trifocal_system
+from .system import (
+    KIND_TRIFOCAL,
+    convert_chart,
+    residual_and_jacobian,
+    trifocal_system,
+)
 
 BITS = (53, 106, 212)
 # Newton iterations on the midpoint at each precision before the test (the double
-# endpoint is already refined; higher precisions need a few to reach their accuracy)
-NEWTON_ITERS = {53: 1, 106: 3, 212: 4}
+# endpoint is already polished by the solver; higher precisions need a few)
+NEWTON_ITERS = {53: 0, 106: 3, 212: 4}
 # box radius = factor × |C·F(x̃)| (the Newton step): tried in this order; ρ grows with the
 # radius, so a radius with ρ = ‖I − C·J(X)‖ ≥ 1 ends the tries at this precision
 RADIUS_FACTORS = (4.0, 32.0, 256.0)
@@ -153,7 +158,7 @@ def tensor(x):
                     for j in range(3) for k in range(3)])
 
 
-def _tensor_jacobian(x):
+def _tensor_jacobian_rows(x):
     R2, R3 = _rotation(*x[0:4]), _rotation(*x[4:8])
     dR2, dR3 = _rotation_partials(*x[0:4]), _rotation_partials(*x[4:8])
     t2, t3 = x[8:11], x[11:14]
@@ -167,48 +172,85 @@ def _tensor_jacobian(x):
                 row += [-R3[k][i] if jj == j else z for jj in range(3)]
                 row += [R2[j][i] if kk == k else z for kk in range(3)]
                 out.append(row)
-    return acb_mat(out)
+    return out
 
 
-@dataclass
+class Rows:
+    """The 11 × 27 coefficient balls L of a square system and their midpoints as
+    complex doubles (for the approximate inverse)."""
+
+    def __init__(self, L):
+        self.L = L
+        self.mid = np.array([[complex(L[a, b].mid()) for b in range(27)] for a in range(11)])
+
+
 class Square:
-    """F(x) = [L·vec(T(x)); α·q2 − 1; β·q3 − 1; γ·t − 1], L = M·R in balls."""
+    """L·vec(T(x(u))) = 0 on an affine chart: x(u) puts the 11 reduced coordinates u
+    at chart.red_index and each block's pivot at offset + Σ fold·u (solver_core.system
+    Chart: exactly the solver's chart, floats as stored), so the system is 11 × 11 in
+    u. L = M·R in balls at the precision the Square was made at."""
 
-    L: acb_mat  # 11 × 27
-    patches: tuple  # (α, β, γ) float arrays
-    real: bool  # every coefficient real (M, R and the patches)
+    def __init__(self, L, chart, real):
+        self.L = L if isinstance(L, Rows) else Rows(L)
+        self.chart = chart
+        self.real = real  # every coefficient real (M, R and the chart)
+        self._fold = [acb(complex(c)) for c in chart.fold_coef]
+        self._offset = {int(p): acb(complex(o)) for p, o in zip(chart.pivots,
+                                                                chart.pivot_offset)}
+        # plain ints: numpy scalars in the per-entry loops cost more than the ball ops
+        self._red = [int(v) for v in chart.red_index]
+        self._piv = [int(v) for v in chart.pivot_of]
+        self._pairs = list(zip(self._red, self._piv, self._fold))
 
-    def _patch_rows(self):
-        rows = []
-        for start, coef in zip((0, 4, 8), self.patches):
-            r = [acb(0)] * 14
-            for i, c in enumerate(np.asarray(coef).ravel()):
-                r[start + i] = acb(complex(c))
-            rows.append(r)
-        return rows
+    def full(self, u):
+        """x(u): the 14 chart coordinates (acb) of reduced coordinates u."""
+        x = [None] * 14
+        for p, o in self._offset.items():
+            x[p] = o
+        for (v, p, f), uc in zip(self._pairs, u):
+            x[v] = uc
+            if p >= 0:
+                x[p] = x[p] + f * uc
+        return x
 
-    def value(self, x):
-        """F(x) as a 14 × 1 acb_mat."""
-        LT = self.L * tensor(x)
-        out = [[LT[a, 0]] for a in range(11)]
-        for r in self._patch_rows():
-            s = acb(0)
-            for c, xv in zip(r, x):
-                if not c.is_zero():
-                    s += c * xv
-            out.append([s - 1])
-        return acb_mat(out)
+    def reduce(self, x):
+        """u of chart points x (n, 14), complex doubles."""
+        return np.asarray(x)[..., self.chart.red_index]
 
-    def jacobian(self, x):
-        """∂F/∂x (14 × 14 acb_mat)."""
-        J = self.L * _tensor_jacobian(x)
-        return acb_mat([[J[a, b] for b in range(14)] for a in range(11)] + self._patch_rows())
+    def value(self, u):
+        """F(u) as an 11 × 1 acb_mat."""
+        return self.L.L * tensor(self.full(u))
+
+    def jacobian(self, u):
+        """∂F/∂u (11 × 11 acb_mat): the chain rule through the pivots."""
+        J = _tensor_jacobian_rows(self.full(u))
+        Ju = [[r[v] + f * r[p] if p >= 0 else r[v] for v, p, f in self._pairs] for r in J]
+        return self.L.L * acb_mat(Ju)
+
+    def approx_inverse(self, u):
+        """An approximate inverse of ∂F/∂u at the float point u (numpy, double): the
+        Krawczyk operator's C may be any matrix; a good one makes K(X) small."""
+        ch = self.chart
+        x = np.zeros(14, np.complex128)
+        x[ch.red_index] = u
+        x[ch.pivots] = ch.pivot_offset
+        np.add.at(x, ch.pivot_of, ch.fold_coef * u)
+        phi = np.empty(27, np.complex128)
+        F = np.empty(11, np.complex128)
+        Jx = np.empty((11, 14), np.complex128)
+        work = np.empty(27 * 14 + 200, np.complex128)
+        residual_and_jacobian(KIND_TRIFOCAL, _NO_EXPONENTS, self.L.mid, x, phi, F, Jx, work)
+        Ju = Jx[:, ch.red_index] + Jx[:, ch.pivot_of] * ch.fold_coef[None, :]
+        return np.linalg.inv(Ju)
+
+
+_NO_EXPONENTS = np.zeros((0, 0), np.int64)
 
 
 def tracked_square(randomizer, rows, system):
     """The square system the solver tracks: randomiser · exact rows, its chart."""
     M = acb_mat([[acb(complex(c)) for c in r] for r in np.asarray(randomizer)])
-    return Square(M * rows, tuple(trifocal_patches(system)), False)
+    return Square(Rows(M * rows), system.chart, False)
 
 
 def real_randomizer(name, k):
@@ -223,13 +265,20 @@ def _real_patches(x):
     out = []
     for blk in (x[0:4], x[4:8]):
         v = blk * np.exp(-1j * np.angle(blk[np.argmax(np.abs(blk))]))
-        c = v.real / np.dot(v.real, v.real)
-        out.append(c)
+        out.append(v.real / np.dot(v.real, v.real))
     # the translations after moving the quaternions onto their real patches
     y = convert_chart(x[None], trifocal_system(out[0], out[1], np.ones(6)))[0]
     t = y[8:14] * np.exp(-1j * np.angle(y[8 + np.argmax(np.abs(y[8:14]))]))
     out.append(t.real / np.dot(t.real, t.real))
     return tuple(out)
+
+
+def on_chart(x, chart):
+    """x (14,) with its pivots recomputed from the others: exactly on `chart`."""
+    y = np.array(x, np.complex128)
+    y[chart.pivots] = chart.pivot_offset
+    np.add.at(y, chart.pivot_of, chart.fold_coef * y[chart.red_index])
+    return y
 
 
 # ----------------------------------------------------------------------------------
@@ -238,15 +287,14 @@ def _real_patches(x):
 
 @dataclass
 class Box:
-    """A Krawczyk certificate: exactly one zero of the system in X = mid ± radius
-    (each real and imaginary part), enclosed in K."""
+    """A Krawczyk certificate in reduced chart coordinates u: exactly one zero of the
+    system in X = mid ± radius (each real and imaginary part), enclosed in K ⊂ int X."""
 
     mid: list  # acb midpoints (exact)
     radius: float  # half-width of X in every real and imaginary part
     X: list  # acb: the box (made at `bits`: rebuilt at a lower precision it would move)
     K: list  # acb enclosure of the zero
     bits: int
-    rho: float  # upper bound of ‖I − C·J(X)‖∞
 
     def real_status(self):
         """True: conj(K) ⊂ X (the zero is real; only for real systems); False: some
@@ -267,47 +315,53 @@ def _abs_up(z):
     return float(z.abs_upper())
 
 
-def _attempt(sq, x0, bits):
-    """One Krawczyk test at `bits`: a Box or None."""
+def _attempt(sq, u0, bits):
+    """One Krawczyk test at `bits` around u0 (11 reduced coordinates): a Box or None.
+
+    K(X) = ũ − C·F(ũ) + (I − C·J(X))·(X − ũ) ⊂ int X proves exactly one zero in X
+    (Rump 1983: the inclusion alone implies C and every J in J(X) nonsingular, i.e.
+    the ‖I − C·J(X)‖ < 1 of Krawczyk's original test is not needed separately)."""
     ctx.prec = bits
-    x = [acb(complex(c)) for c in x0]
+    n = len(u0)
+    x = [acb(complex(c)) for c in u0]
     try:
         for _ in range(NEWTON_ITERS[bits]):
             dx = sq.jacobian(x).solve(sq.value(x))
-            x = [(x[i] - dx[i, 0]).mid() for i in range(14)]
+            x = [(x[i] - dx[i, 0]).mid() for i in range(n)]
         F = sq.value(x)
-        C = sq.jacobian(x).mid().inv().mid()
-    except ZeroDivisionError:  # singular (or unresolvable) Jacobian at this precision
+        if bits <= 53:  # double precision is all C can use here: numpy's inverse
+            Cn = sq.approx_inverse(np.array([complex(v) for v in x]))
+            if not np.all(np.isfinite(Cn)):
+                return None
+            C = acb_mat([[acb(a.real, a.imag) for a in r] for r in Cn.tolist()])
+        else:
+            C = sq.jacobian(x).mid().inv().mid()
+    except (ZeroDivisionError, np.linalg.LinAlgError):  # singular at this precision
         return None
     scale = max(1.0, max(_abs_up(v) for v in x))
-    if max(abs(complex(v.real.mid()) + 1j * float(v.imag.mid()) - c)
-           for v, c in zip(x, x0)) > POINT_TOL * scale:
+    if max(abs(complex(v) - c) for v, c in zip(x, u0)) > POINT_TOL * scale:
         return None  # Newton went elsewhere: no certificate for this point
     y = C * F
-    ynorm = max(_abs_up(y[i, 0]) for i in range(14))
-    eye = acb_mat([[acb(1) if i == j else acb(0) for j in range(14)] for i in range(14)])
+    ynorm = max(_abs_up(y[i, 0]) for i in range(n))
+    eye = acb_mat([[acb(1) if i == j else acb(0) for j in range(n)] for i in range(n)])
     for factor in RADIUS_FACTORS:
         r = max(factor * ynorm, 16.0 * scale * 2.0 ** -bits)
         X = [acb(arb(v.real, r), arb(v.imag, r)) for v in x]
-        M = eye - C * sq.jacobian(X)
-        rho = max(sum(_abs_up(M[i, j]) for j in range(14)) for i in range(14))
-        if not rho < 1.0:
-            return None
-        D = acb_mat([[X[i] - x[i]] for i in range(14)])
-        MD = M * D
-        K = [x[i] - y[i, 0] + MD[i, 0] for i in range(14)]
+        D = acb_mat([[X[i] - x[i]] for i in range(n)])
+        MD = (eye - C * sq.jacobian(X)) * D
+        K = [x[i] - y[i, 0] + MD[i, 0] for i in range(n)]
         if all(Xi.contains_interior(Ki) for Xi, Ki in zip(X, K)):
-            return Box(x, r, X, K, bits, rho)
+            return Box(x, r, X, K, bits)
     return None
 
 
-def krawczyk(sq, x0, bits=BITS):
-    """Certify a zero of sq near x0 (14 complex chart coordinates): the first precision
+def krawczyk(sq, u0, bits=BITS):
+    """Certify a zero of sq near u0 (reduced chart coordinates): the first precision
     of `bits` that succeeds gives the Box; None if none does."""
     old = ctx.prec
     try:
         for b in bits:
-            box = _attempt(sq, x0, b)
+            box = _attempt(sq, u0, b)
             if box is not None:
                 return box
         return None
@@ -315,24 +369,25 @@ def krawczyk(sq, x0, bits=BITS):
         ctx.prec = old
 
 
-def rows_exclude(rows, K, bits):
-    """True when some exact stacked row's value over the enclosure K excludes 0 (no
-    point of K satisfies all the rows: the zero is not genuine)."""
+def rows_exclude(rows, x, bits):
+    """True when some exact stacked row's value over the chart box x (14 acb) excludes
+    0 (no point of the box satisfies all the rows: the zero is not genuine)."""
     old = ctx.prec
     ctx.prec = bits
     try:
-        v = rows * tensor(K)
+        v = rows * tensor(x)
         return any(not v[a, 0].contains(0) for a in range(v.nrows()))
     finally:
         ctx.prec = old
 
 
-def physical_proven(K, bits):
-    """0 ∉ q2·q2 and 0 ∉ q3·q3 over K (the zero is off the non-physical loci)."""
+def physical_proven(x, bits):
+    """0 ∉ q2·q2 and 0 ∉ q3·q3 over the chart box x (the zero is off the
+    non-physical loci)."""
     old = ctx.prec
     ctx.prec = bits
     try:
-        return all(not sum((K[i] * K[i] for i in blk), acb(0)).contains(0)
+        return all(not sum((x[i] * x[i] for i in blk), acb(0)).contains(0)
                    for blk in (range(0, 4), range(4, 8)))
     finally:
         ctx.prec = old
@@ -343,8 +398,8 @@ def physical_proven(K, bits):
 
 
 def _intervals(box):
-    """(28, 2) float bounds of K (real, imaginary parts), widened one ulp outwards."""
-    b = np.empty((28, 2))
+    """(2n, 2) float bounds of K (real, imaginary parts), widened one ulp outwards."""
+    b = np.empty((2 * len(box.K), 2))
     for i, k in enumerate(box.K):
         for j, part in enumerate((k.real, k.imag)):
             b[2 * i + j] = (float(part.lower()), float(part.upper()))
@@ -354,9 +409,9 @@ def _intervals(box):
 
 
 def overlapping_pairs(bounds):
-    """Index pairs (i, j) of boxes (n, 28, 2) that intersect: a sweep over the real
-    part of the coordinate with the widest spread (sorted by lower end, each box meets
-    only those that start before it ends), then all 28 intervals."""
+    """Index pairs (i, j) of boxes (n, m, 2) (m real intervals each) that intersect: a
+    sweep over the interval with the widest spread of lower ends (sorted by lower end,
+    a box meets only those that start before it ends), then all m intervals."""
     n = len(bounds)
     if n < 2:
         return []
@@ -445,7 +500,8 @@ def certify_points(problem, corr, system, X, bits=BITS):
     for the canonical correspondences `corr` of `problem`."""
     t_all = time.perf_counter()
     X = np.array(np.atleast_2d(X), np.complex128)
-    X = system.chart.project(X) if len(X) else X
+    # exactly on the chart the Square parametrises (the pivots from the others)
+    X = np.array([on_chart(x, system.chart) for x in system.chart.project(X)]).reshape(-1, 14)
     rows = {b: exact_rows(corr, b) for b in bits}
     rows_all = {b: r for b, (r, _) in rows.items()}
     genuine_rows = rows[bits[0]][1]
@@ -462,28 +518,31 @@ def certify_points(problem, corr, system, X, bits=BITS):
     else:
         second_M = None
     second_L = None if second_M is None else {
-        b: _at(b, lambda M, R: acb_mat([[acb(float(c)) for c in r] for r in M]) * R,
+        b: _at(b, lambda M, R: Rows(acb_mat([[acb(float(c)) for c in r] for r in M]) * R),
                second_M, rows_all[b]) for b in bits}
 
     certs = []
     for x in X:
         t0 = time.perf_counter()
-        box = krawczyk(_Sq(tracked), x, bits)
+        sq = _Sq(tracked)
+        box = krawczyk(sq, sq.reduce(x), bits)
         real = None
         genuine = "numerical"
         physical = None
         if box is not None:
-            if rows_exclude(rows_all[box.bits], box.K, box.bits):
+            xb = _at(box.bits, sq.by_bits[box.bits].full, box.K)
+            if rows_exclude(rows_all[box.bits], xb, box.bits):
                 genuine = "excluded"
-            physical = physical_proven(box.K, box.bits) or None
+            physical = physical_proven(xb, box.bits) or None
         if second_L is not None and genuine != "excluded":
-            patches = _real_patches(x) if real_data else tuple(trifocal_patches(system))
-            y = convert_chart(x[None], trifocal_system(*patches))[0]
+            chart = trifocal_system(*_real_patches(x)).chart if real_data else system.chart
+            y = on_chart(convert_chart(x[None], trifocal_system(
+                *(c for _, _, c in chart.blocks)))[0], chart)
             if real_data:
                 scale = max(1.0, float(np.abs(y).max()))
                 y = np.where(np.abs(y.imag) <= REAL_MIDPOINT_TOL * scale, y.real + 0j, y)
-            sq2 = _Sq({b: Square(second_L[b], patches, real_data) for b in bits})
-            box2 = krawczyk(sq2, y, bits)
+            sq2 = _Sq({b: _at(b, Square, second_L[b], chart, real_data) for b in bits})
+            box2 = krawczyk(sq2, sq2.reduce(y), bits)
             if box2 is not None:
                 if real_data:
                     real = box2.real_status()
@@ -497,7 +556,7 @@ def certify_points(problem, corr, system, X, bits=BITS):
 
     # distinctness: overlapping enclosures, and uncertified points near another point
     ok = [i for i, c in enumerate(certs) if c.box is not None]
-    bounds = np.array([_intervals(certs[i].box) for i in ok]).reshape(len(ok), 28, 2)
+    bounds = np.array([_intervals(certs[i].box) for i in ok]).reshape(len(ok), 22, 2)
     pairs = [(ok[i], ok[j]) for i, j in overlapping_pairs(bounds)]
     pairs += _near_pairs(X, [i for i, c in enumerate(certs) if c.box is None])
     clusters = _components(len(X), pairs)
@@ -528,6 +587,12 @@ class _Sq:
 
     def jacobian(self, x):
         return self._cur().jacobian(x)
+
+    def approx_inverse(self, x):
+        return self._cur().approx_inverse(x)
+
+    def reduce(self, x):
+        return next(iter(self.by_bits.values())).reduce(x)
 
 
 # ----------------------------------------------------------------------------------
