@@ -3,8 +3,8 @@
 with their problem+json bodies, batches in input order across pages, cancel, timeouts.
 
 The estimation call is checked against a transport that answers as the pinned
-/v1/estimations interface does (202 + Location, then a job-like resource), since the
-service does not serve it yet.
+/v1/estimations interface does (202 + Location, then a job-like resource), and on the
+live stack.
 """
 
 import asyncio
@@ -314,3 +314,20 @@ def test_estimate_async_and_errors():
     out, err = asyncio.run(run())
     assert out == result
     assert err.status == 404 and err.problem["detail"] == "no such resource"
+
+
+@pytest.mark.integration
+def test_estimate_on_the_live_stack(stack):
+    """Client.estimate against the service: examples/estimation.json's cameras."""
+    import numpy as np
+
+    from solver_core.scenes import pose_errors_deg, robust_instance
+
+    inst = robust_instance("forward", 2026, 0, 200, 50, 1.0, 0.3, options={"seed": 1})
+    req = json.loads((ROOT / "examples" / "estimation.json").read_text())
+    with tc.Client(stack.url) as c:
+        res = c.estimate(points=req["points"], lines=req["lines"],
+                         intrinsics=req["intrinsics"], options=req["options"], timeout=300)
+    assert res["status"] == "ok"
+    assert pose_errors_deg(np.array(res["cameras"]), inst.scene)["max"] < 2.0
+    assert len(res["inliers"]["lines"]) == 50
