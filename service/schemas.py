@@ -128,7 +128,13 @@ class BatchCreate(BaseModel):
 
 class Progress(BaseModel):
     stage: str = Field(description="queued, solving, estimating, done or cancelled")
-    paths: int | None = None
+    paths: int | None = Field(default=None, description="a finished solve: paths tracked")
+    strategy: str | None = Field(default=None,
+                                 description="a running solve: the ladder's strategy")
+    paths_done: int | None = Field(default=None, description="... its paths done")
+    paths_total: int | None = Field(default=None, description="... of its total")
+    eta_s: float | None = Field(default=None,
+                                description="... seconds to the strategy's end, at its rate")
     samples: int | None = Field(default=None, description="an estimation: samples drawn")
     samples_needed: int | None = Field(
         default=None, description="an estimation: samples its stopping rule needs now")

@@ -84,12 +84,28 @@ class SolveContext:
     deadline: float
     threads: int
     options: object
+    progress: object = None  # progress(strategy, paths_done, paths_total) or None
+
+
+def _paths_progress(ctx, strategy, total):
+    """The tracker's progress callback for one step: counts paths, tells ctx.progress."""
+    if ctx.progress is None:
+        return None
+    done = [0]
+
+    def tick(n):
+        done[0] += n
+        ctx.progress(strategy, done[0], total)
+
+    ctx.progress(strategy, 0, total)
+    return tick
 
 
 def _optimal_run(ctx, gamma, strategy):
     t0 = time.perf_counter()
     r = ctx.start.track_to(ctx.corr, gamma, deadline=ctx.deadline, threads=ctx.threads,
-                           options=ctx.options)
+                           options=ctx.options,
+                           progress=_paths_progress(ctx, strategy, int(ctx.start.degree)))
     f = filter_endpoints(ctx.start.system, ctx.rows, ctx.corr, r)
     return Step(strategy, OPTIMAL, f, int(ctx.start.degree), int(r.retried), f.failed,
                 r.counts(), time.perf_counter() - t0, r)
@@ -116,7 +132,8 @@ def retrack(ctx, steps):
     lost = np.setdiff1d(np.arange(ctx.start.degree), sorted(own))
     t0 = time.perf_counter()
     r = ctx.start.track_to(ctx.corr, ctx.gamma, deadline=ctx.deadline, threads=ctx.threads,
-                           options=CONSERVATIVE, paths=lost)
+                           options=CONSERVATIVE, paths=lost,
+                           progress=_paths_progress(ctx, "retrack", len(lost)))
     fr = filter_endpoints(ctx.start.system, ctx.rows, ctx.corr, r, paths=lost)
     rescued = int(np.sum(~np.isin(first.run.codes[lost], REACHED) & np.isin(r.codes, REACHED)))
     return Step("retrack", OPTIMAL, fr, 0, len(lost) + int(r.retried), first.failed - rescued,
@@ -138,7 +155,7 @@ def _witness_run(ctx, gamma, strategy):
     P, Q = gamma_homotopy(ws.L, target, gamma)
     t0 = time.perf_counter()
     r = track(ws.system, P, Q, ws.points, ctx.options, threads=ctx.threads,
-              deadline=ctx.deadline)
+              deadline=ctx.deadline, progress=_paths_progress(ctx, strategy, int(ws.degree)))
     f = filter_endpoints(ws.system, ctx.rows, ctx.corr, r)
     return Step(strategy, WITNESS, f, int(ws.degree), int(r.retried), f.failed, r.counts(),
                 time.perf_counter() - t0, r)
@@ -212,7 +229,7 @@ def _stats_of(steps, found, seed_stats):
     return stats, stages
 
 
-def solve_instance(instance, witness_set=None, threads=None, options=DEFAULT):
+def solve_instance(instance, witness_set=None, threads=None, options=DEFAULT, progress=None):
     """Solve a validated Instance (solver_core.payload) with its options."""
     return solve_canonical(instance.problem, instance.canonical_correspondences(),
                            method=instance.method,
@@ -222,7 +239,8 @@ def solve_instance(instance, witness_set=None, threads=None, options=DEFAULT):
                            time_limit_s=instance.time_limit_s,
                            real_only=instance.real_only, witness_set=witness_set,
                            threads=threads, options=options,
-                           anchor_tries=instance.anchor_tries, certify=instance.certify)
+                           anchor_tries=instance.anchor_tries, certify=instance.certify,
+                           progress=progress)
 
 
 def rank_deficiency(problem, rows):
@@ -320,9 +338,13 @@ def solve_anchor(problem, corr, *, t0, base, seed_stats, tries=DEFAULT_ANCHOR_TR
 def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
                     view_order=(0, 1, 2), input_problem=None, time_limit_s=60.0,
                     real_only=False, method="witness", witness_set=None, threads=None,
-                    options=DEFAULT, anchor_tries=DEFAULT_ANCHOR_TRIES, certify=False):
+                    options=DEFAULT, anchor_tries=DEFAULT_ANCHOR_TRIES, certify=False,
+                    progress=None):
     """Solve canonical (kind, views) data of `problem` (views in the canonical order;
     complex data allowed, as for random complex instances, except for "anchor").
+
+    progress: called as progress(strategy, paths_done, paths_total) while a strategy
+    of the ladder tracks (every tracker.PROGRESS_CHUNK paths), or None.
 
     certify: interval certificates of the solutions (solver_core.certify; the ladder's
     methods, not "anchor"): excluded points are dropped, unseparable ones merged,
@@ -372,7 +394,8 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
     start = start_systems.load_start_system(problem.name) if use_start else None
     if start is not None:
         versions["start_system"] = start.version
-    ctx = SolveContext(problem, corr, rows, ws, start, rng, gamma, deadline, threads, options)
+    ctx = SolveContext(problem, corr, rows, ws, start, rng, gamma, deadline, threads, options,
+                       progress)
     steps, found = run_ladder(ctx, ladder())
     stats, stages = _stats_of(steps, found, seed_stats)
     sols = found[steps[-1].method]
@@ -433,7 +456,7 @@ def _certify(problem, corr, system, sols, stats, stages):
 
 
 def solve(payload, *, method=None, seed=None, witness_set=None, threads=None,
-          certify=None):
+          certify=None, progress=None):
     """Solve a payload (dict, JSON text or Instance); returns a SolveResult.
 
     method/seed/certify override the payload's options, validated as options are (an unknown
@@ -473,4 +496,4 @@ def solve(payload, *, method=None, seed=None, witness_set=None, threads=None,
                            "msg": f"no optimal start system for {inst.problem.name} "
                                   "(build it with `trifocal starts build`); use "
                                   "'auto' or 'witness'"}])
-    return solve_instance(inst, witness_set=witness_set, threads=threads)
+    return solve_instance(inst, witness_set=witness_set, threads=threads, progress=progress)

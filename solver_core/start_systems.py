@@ -85,14 +85,15 @@ class StartSystem(PatchedPoints):
         return data_rows_polynomial(self.problem.randomizer(), self.correspondences(),
                                     corr1, gamma)
 
-    def track_to(self, corr1, gamma, deadline=None, threads=1, options=DATA, paths=None):
+    def track_to(self, corr1, gamma, deadline=None, threads=1, options=DATA, paths=None,
+                 progress=None):
         """Track the deg(w) start solutions (or those indexed by paths) to the instance
-        corr1 (canonical order)."""
+        corr1 (canonical order); progress as tracker.track's."""
         C = self.homotopy_to(corr1, gamma)
         C /= np.linalg.norm(C[0], axis=1, keepdims=True)[None]  # scale rows only
         X0 = self.points if paths is None else self.points[paths]
         return track_polynomial(self.system, C, X0, options, threads=threads,
-                                deadline=deadline)
+                                deadline=deadline, progress=progress)
 
     def save(self, directory=DEFAULT_DIR):
         path = start_system_path(self.name, directory)

@@ -768,20 +768,27 @@ class TrackResult:
 
 
 def track(system, P, Q, X0, options=DEFAULT, threads=1, time_limit=None, deadline=None,
-          retry=True):
+          retry=True, progress=None):
     """Track every row of X0 (solutions at s = 0) along (P + sQ)·Φ(x) = 0 to s = 1.
 
     threads > 1 splits the paths into contiguous chunks run in parallel; the result is
     identical for any number of threads. time_limit (seconds) or an absolute deadline
     (time.monotonic()) bound the call: late paths end TIME_LIMIT / NOT_STARTED.
     retry: lost paths are tracked again on the same homotopy (see _retry_failed).
+    progress: called with the number of paths just finished, after every PROGRESS_CHUNK
+    paths of a thread (from that thread; retries are not counted).
     """
     C = np.stack([np.asarray(P, np.complex128), np.asarray(Q, np.complex128)])
-    return track_polynomial(system, C, X0, options, threads, time_limit, deadline, retry)
+    return track_polynomial(system, C, X0, options, threads, time_limit, deadline, retry,
+                            progress)
+
+
+# paths per kernel call when progress is reported (a call costs ~µs; a path ~0.1-1 ms)
+PROGRESS_CHUNK = 128
 
 
 def track_polynomial(system, C, X0, options=DEFAULT, threads=1, time_limit=None,
-                     deadline=None, retry=True):
+                     deadline=None, retry=True, progress=None):
     """track() for L(s) = Σ_i s^i C[i] (degree ≤ MAX_L_DEGREE): data homotopies."""
     import time
 
@@ -808,7 +815,13 @@ def track_polynomial(system, C, X0, options=DEFAULT, threads=1, time_limit=None,
     def run(c):
         ws = np.zeros(nc, np.complex128)
         wi = np.zeros(ni, np.int64)
-        _track_range(*args, bounds[c], bounds[c + 1], X, codes, info, ws, wi)
+        if progress is None:
+            _track_range(*args, bounds[c], bounds[c + 1], X, codes, info, ws, wi)
+            return
+        for a in range(bounds[c], bounds[c + 1], PROGRESS_CHUNK):
+            b = min(a + PROGRESS_CHUNK, bounds[c + 1])
+            _track_range(*args, a, b, X, codes, info, ws, wi)
+            progress(b - a)
 
     if threads == 1:
         run(0)

@@ -15,7 +15,7 @@ from solver_core.settings import get_settings
 from solver_core.solve import solve
 
 log = logging.getLogger("trifocal.worker")
-PROGRESS_PERIOD_S = 0.5  # an estimation job writes its progress at most this often
+PROGRESS_PERIOD_S = 0.5  # a running job writes its progress at most this often
 
 
 def _progress(job, stage, **extra):
@@ -65,6 +65,29 @@ def _failed(job, reason: str, outcome: str) -> dict:
     return {"result": None}
 
 
+def _paths_progress(job):
+    """solve()'s progress callback: meta["progress"] = stage "solving", the ladder's
+    strategy, paths done of its total and an ETA from its rate so far; written at most
+    every PROGRESS_PERIOD_S (and at each strategy's start)."""
+    if job is None:
+        return None
+    state = {"strategy": None, "t0": 0.0, "last": 0.0}
+
+    def progress(strategy, done, total):
+        now = time.perf_counter()
+        if strategy != state["strategy"]:
+            state.update(strategy=strategy, t0=now, last=0.0)
+        elif now - state["last"] < PROGRESS_PERIOD_S and done < total:
+            return
+        state["last"] = now
+        rate = done / (now - state["t0"]) if done and now > state["t0"] else None
+        eta = round((total - done) / rate, 1) if rate else None
+        _progress(job, "solving", strategy=strategy, paths_done=int(done),
+                  paths_total=int(total), eta_s=eta)
+
+    return progress
+
+
 def solve_job(payload: dict) -> dict:
     """Solve one validated payload. In a job, the pinned solve JSON is stored as bytes
     (store.Keys.result) and {"stored": true} returned; called directly, it returns
@@ -83,7 +106,7 @@ def solve_job(payload: dict) -> dict:
     try:
         inst = parse_payload(payload)
         # solve() refuses what this worker cannot do (an anchor set not stored here)
-        res = solve(inst, threads=get_settings().threads)
+        res = solve(inst, threads=get_settings().threads, progress=_paths_progress(job))
     except InputError as e:
         return _failed(job, f"invalid input: {e}", "invalid")
     except Exception as e:
