@@ -96,3 +96,17 @@ def test_a_redis_that_outlived_its_server_keeps_the_directory(tmp_path):
         except DataDirBusy:
             assert time.monotonic() < end
             time.sleep(0.05)
+
+
+def test_an_unwritable_data_directory_is_a_message_not_a_traceback(tmp_path):
+    if os.geteuid() == 0:
+        target = "/proc/version/trifocal"  # not a directory, even for root
+    else:
+        target = str(tmp_path / "ro" / "x")
+        (tmp_path / "ro").mkdir(mode=0o500)
+    env = {k: v for k, v in os.environ.items()
+           if k != "REDIS_URL" and not k.startswith("TRIFOCAL_")}
+    r = subprocess.run([sys.executable, "-m", "service.serve", "--data-dir", target],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "cannot lock the data directory" in r.stderr, r
+    assert target in r.stderr and "Traceback" not in r.stderr, r.stderr
