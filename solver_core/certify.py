@@ -478,6 +478,7 @@ class PointCertificate:
     bits: int | None
     seconds: float
     cluster: int = 1  # returned points merged into this one (unseparable)
+    same_zero: bool | None = None  # cluster: proven to be one zero (see Cluster)
     box: Box | None = field(default=None, repr=False)
 
     def to_json(self):
@@ -485,13 +486,27 @@ class PointCertificate:
                "physical": self.physical, "radius": self.radius, "bits": self.bits}
         if self.cluster > 1:
             out["cluster"] = self.cluster
+            out["same_zero"] = bool(self.same_zero)
         return out
+
+
+@dataclass
+class Cluster:
+    """Returned points that no certificate separates. same_zero: every member is
+    certified and one member's box X holds every member's enclosure K, so all of
+    them are its unique zero in X (the points are proven duplicates); else the
+    members are only numerically close (uncertified points, or boxes that merely
+    overlap)."""
+
+    members: list  # indices into the points
+    same_zero: bool
+    centre: int  # the member whose box holds the others' enclosures (same_zero)
 
 
 @dataclass
 class Certification:
     certificates: list  # PointCertificate per input point
-    clusters: list  # lists of input indices that cannot be told apart
+    clusters: list  # Cluster: points that cannot be told apart
     seconds: float
 
 
@@ -559,8 +574,17 @@ def certify_points(problem, corr, system, X, bits=BITS):
     bounds = np.array([_intervals(certs[i].box) for i in ok]).reshape(len(ok), 22, 2)
     pairs = [(ok[i], ok[j]) for i, j in overlapping_pairs(bounds)]
     pairs += _near_pairs(X, [i for i, c in enumerate(certs) if c.box is None])
-    clusters = _components(len(X), pairs)
+    clusters = [_cluster(group, certs) for group in _components(len(X), pairs)]
     return Certification(certs, clusters, time.perf_counter() - t_all)
+
+
+def _cluster(group, certs):
+    boxes = [certs[i].box for i in group]
+    if all(b is not None for b in boxes):
+        for i, bi in zip(group, boxes):
+            if all(all(Xa.contains(Kb) for Xa, Kb in zip(bi.X, bj.K)) for bj in boxes):
+                return Cluster(list(group), True, i)
+    return Cluster(list(group), False, -1)
 
 
 def _at(bits, f, *args):
@@ -609,11 +633,14 @@ def certify_solutions(problem, corr, system, sols, bits=BITS):
         return [], certification_summary([], Certification([], [], 0.0), 0, 0)
     cert = certify_points(problem, corr, system, np.array([s.x for s in sols]), bits)
     drop = set()
-    for group in cert.clusters:
-        best = min(group, key=lambda i: (not cert.certificates[i].unique_zero,
-                                         cert.certificates[i].genuine == "excluded",
-                                         sols[i].residual))
+    for cl in cert.clusters:
+        group = cl.members
+        best = cl.centre if cl.same_zero else min(
+            group, key=lambda i: (not cert.certificates[i].unique_zero,
+                                  cert.certificates[i].genuine == "excluded",
+                                  sols[i].residual))
         cert.certificates[best].cluster = len(group)
+        cert.certificates[best].same_zero = cl.same_zero
         drop.update(i for i in group if i != best)
     excluded = 0
     for i, c in enumerate(cert.certificates):
@@ -630,7 +657,7 @@ def certify_solutions(problem, corr, system, sols, bits=BITS):
                               f"real; the numerical test (REAL_TOL) said "
                               f"{'real' if s.real else 'complex'}")
         kept.append(s)
-    merged = sum(len(g) - 1 for g in cert.clusters)
+    merged = sum(len(c.members) - 1 for c in cert.clusters)
     return kept, certification_summary(kept, cert, excluded, merged)
 
 
@@ -651,6 +678,8 @@ def certification_summary(kept, cert, excluded, merged):
         "excluded": int(excluded),
         "clusters": len(cert.clusters),
         "merged": int(merged),
+        # merged points proven to be the zero of another returned point's box
+        "duplicates_proven": sum(len(c.members) - 1 for c in cert.clusters if c.same_zero),
         "bits": {str(b): sum(1 for c in cs if c["bits"] == b) for b in BITS},
         "seconds": round(cert.seconds, 4),
         "ms_per_point": round(1e3 * float(np.mean(per)), 3) if per else 0.0,

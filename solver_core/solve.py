@@ -444,9 +444,13 @@ def _certify(problem, corr, system, sols, stats, stages):
     if summary["excluded"]:
         warnings.append(f"{summary['excluded']} solutions dropped: a stacked row is proven "
                         "nonzero on their certified box (not genuine)")
-    if summary["merged"]:
-        warnings.append(f"{summary['clusters']} clusters of solutions that no certificate "
-                        f"separates: {summary['merged']} solutions merged into them")
+    dup = summary["duplicates_proven"]
+    if dup:
+        warnings.append(f"{dup} solutions dropped: proven duplicates (each is the unique "
+                        "zero of another solution's certified box)")
+    if summary["merged"] > dup:
+        warnings.append(f"{summary['merged'] - dup} solutions merged into clusters that no "
+                        "certificate separates (numerically close, not proven the same)")
     uncertified = len(kept) - summary["unique_zero"]
     if uncertified:
         warnings.append(f"{uncertified} solutions not certified (Krawczyk failed up to "

@@ -13,7 +13,7 @@ from solver_core import certify as C
 from solver_core.geometry import canonical_order, stacked_rows, synthetic_scene
 from solver_core.payload import InputError, parse_payload
 from solver_core.problems import REGISTRY
-from solver_core.solve import solve
+from solver_core.solve import solve, solve_canonical
 from solver_core.tracker import Code, gamma_homotopy, track
 from solver_core.witness_set import load_witness_set
 
@@ -113,13 +113,14 @@ def test_a_zero_of_the_randomised_system_off_the_stacked_rows_is_excluded(e5):
     assert len(kept) == 1 and summary["excluded"] == 1
 
 
-def test_two_near_duplicates_are_one_cluster(e5):
+def test_two_near_duplicates_are_one_cluster_proven_one_zero(e5):
     problem, corr, system, sols = e5
     twins = copy.deepcopy([sols[0], sols[0], sols[1]])
     twins[1].x = twins[1].x * (1 + 1e-13)
     kept, summary = C.certify_solutions(problem, corr, system, twins)
     assert len(kept) == 2 and summary["clusters"] == 1 and summary["merged"] == 1
     assert kept[0].certified["cluster"] == 2 and "cluster" not in kept[1].certified
+    assert kept[0].certified["same_zero"] is True and summary["duplicates_proven"] == 1
     assert summary["distinct"] == 2
 
 
@@ -184,3 +185,21 @@ def test_certify_is_refused_with_the_anchor_method(example5_text):
     with pytest.raises(InputError) as e:
         parse_payload(payload)
     assert any(err["loc"] == "options.certify" for err in e.value.errors)
+
+
+def test_an_excess_scene_holds_a_proven_duplicate():
+    """The solve benchmark's 3PPP+1LLL scene 9 (results/solve.jsonl: excess, 217 of
+    216): two of the 217 are one zero (each box holds the other's enclosure), so the
+    certified answer is 216 distinct solutions, complete."""
+    p = REGISTRY["3PPP+1LLL"]
+    seed = 2003993064  # crc32("bench-solve:3PPP+1LLL:9"), bench/solve.py's scene seed
+    rng = np.random.default_rng(seed)
+    scene = synthetic_scene(rng)
+    corr = [scene.correspondence(k, rng) for k in p.kinds]
+    plain = solve_canonical(p, corr, seed=seed, method="optimal", threads=1)
+    res = solve_canonical(p, corr, seed=seed, method="optimal", threads=1, certify=True)
+    assert plain.status == "excess" and plain.n_solutions == 217
+    st = res.stats["certificates"]
+    assert res.status == "complete" and res.certified is True and res.n_solutions == 216
+    assert st["duplicates_proven"] == 1 and st["distinct"] == 216
+    assert any("proven duplicates" in w for w in res.warnings)
