@@ -26,9 +26,14 @@ answer unless the time limit cuts it short):
    a chance fit; measured with 1 px noise, 200 points, 400 samples, the share of
    samples whose model local optimisation turns into the true pose rose from 4 % to
    15 % (forward, sideways) and from 16 % to 26 % (object) at 2τ.
-4. Local optimisation: every new best model is refined (robust least squares, loss
-   scale τ, LO_NFEV evaluations) on its inliers at τ_s and rescored; kept when its
-   score is lower, repeated while that adds inliers (at most LO_ROUNDS).
+4. Local optimisation: every minimal model that scores better than every earlier
+   minimal model is refined (robust least squares, loss scale τ, LO_NFEV evaluations)
+   on its inliers at τ_s and rescored, repeated while that adds inliers (at most
+   LO_ROUNDS); the result becomes the best model when its score is lower. (Comparing
+   minimal models with the best's local optimisation instead, as the first version
+   did, let a wrong basin win: on small objects far away, the depth-reversed
+   configuration fits every inlier within τ_s, and once locally optimised no noisy
+   minimal model of the true one beat it: 9 of 180 point scenes ended 60-170° off.)
 5. Stopping, as PoseLib's RANSAC: after at least min_iterations samples, once
    k = log(1 − success_prob) / log(1 − q) samples have been drawn, or at
    max_iterations, or at the time limit. q is the chance that one sample gives the
@@ -257,6 +262,7 @@ def _optimal_models(problem, data, ip, il, seed, deadline):
 class _Best:
     def __init__(self, n_features):
         self.score = math.inf
+        self.raw_score = math.inf  # the best minimal model's, before local optimisation
         self.cams = None
         self.inliers = np.zeros(n_features, bool)
 
@@ -393,14 +399,18 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
             E = track_errors(cams, data.K, data.x, data.px, data.l, data.seg)
             scores = _msac(E, tau_s2)
             h = int(np.argmin(scores))
-            if scores[h] < best.score:
-                counts["new_best"] += 1
+            # a minimal model is compared with the best minimal model so far, not with
+            # the best's local optimisation (module doc, 4)
+            if scores[h] < best.raw_score:
+                best.raw_score = float(scores[h])
                 c, s, e, r = cams[h], float(scores[h]), E[h], None
                 if opt["refine"]:
                     counts["lo_runs"] += 1
                     c, s, e, r = _local_optimisation(c, data, tau_s, opt["loss"], LO_NFEV,
                                                      LO_ROUNDS, tau)
-                best.cams, best.score, best.inliers = c, s, e < tau_s2
+                if s < best.score:
+                    counts["new_best"] += 1
+                    best.cams, best.score, best.inliers = c, s, e < tau_s2
             # the solver's success on all-inlier samples (module doc, 5)
             n_best = best.inliers.sum()
             all_in = best.inliers[ip].all(axis=1) & best.inliers[N + il].all(axis=1)

@@ -63,7 +63,7 @@ DEFAULT_OPTIONS = {
     "threshold_px": 2.0,
     "seed": 0,
     "success_prob": 0.9999,
-    "min_iterations": 100,
+    "min_iterations": 500,  # measured: 100 let the stopping rule end 1 of 9 hard scenes early
     "max_iterations": 20_000,
     "time_limit_s": None,  # settings.time_limit_s
     "solver": "auto",

@@ -87,7 +87,7 @@ REQUEST_SCHEMA = {
                 "seed": {"type": "integer", "minimum": 0, "default": 0},
                 "success_prob": {"type": "number", "exclusiveMinimum": 0,
                                  "exclusiveMaximum": 1, "default": 0.9999},
-                "min_iterations": {"type": "integer", "minimum": 0, "default": 100},
+                "min_iterations": {"type": "integer", "minimum": 0, "default": 500},
                 "max_iterations": {"type": "integer", "minimum": 1, "default": 20000},
                 "time_limit_s": {"type": "number", "exclusiveMinimum": 0},
                 "solver": {"enum": list(SOLVERS), "default": "auto"},
