@@ -87,20 +87,20 @@ def _cross(v):
 
 def _row_factors(kind, views):
     """Each Prop. 13 row of one correspondence as (u, v, w) with row = u ⊗ v ⊗ w,
-    in constraint_rows' order, and the index of the row to drop for the genuine system
-    (None for PLL and PPP)."""
+    in constraint_rows' order, and for a 3-row block ([c]× in one slot) the vector c
+    (Σ_a c_a·row_a = 0 exactly, as cᵀ[c]× = 0); None for PLL and PPP."""
     u, v, w = ([acb(complex(c)) for c in np.asarray(a).ravel()] for a in views)
     if kind == "PLL":
         return [(u, v, w)], None
     if kind == "LLL":
         cu = _cross(u)
-        return [(cu[a], v, w) for a in range(3)], _largest(views[0])
+        return [(cu[a], v, w) for a in range(3)], (u, views[0])
     if kind == "PLP":  # T(x, l', −) then [x'']×: row a = x ⊗ l' ⊗ [x'']×[a, :]
         cw = _cross(w)
-        return [(u, v, cw[a]) for a in range(3)], _largest(views[2])
+        return [(u, v, cw[a]) for a in range(3)], (w, views[2])
     if kind == "PPL":
         cv = _cross(v)
-        return [(u, cv[a], w) for a in range(3)], _largest(views[1])
+        return [(u, cv[a], w) for a in range(3)], (v, views[1])
     if kind == "PPP":  # row 3a + b: x ⊗ [x']×[a, :] ⊗ [x'']×[:, b]
         cv, cw = _cross(v), _cross(w)
         return [(u, cv[a], [cw[k][b] for k in range(3)]) for a in range(3)
@@ -112,22 +112,48 @@ def _largest(c):
     return int(np.argmax(np.abs(np.asarray(c).ravel())))
 
 
+@dataclass
+class ExactRows:
+    """The Prop. 13 rows of float data in balls holding the exact rows of exactly
+    those numbers. Without PPP: `keep`, 11 of them whose zeros are those of all (each
+    3-row block loses the row of its largest |c_a|), and B (k × 11) with
+    rows = B · rows[keep] exactly (in balls)."""
+
+    rows: acb_mat  # k × 27
+    keep: list | None
+    B: acb_mat | None
+
+
 def exact_rows(corr, prec):
-    """(rows acb_mat k × 27, indices of the 11 genuine rows or None when #PPP > 0):
-    the balls hold the exact Prop. 13 rows of the float data `corr` (canonical)."""
+    """ExactRows of the canonical correspondences `corr`, at `prec` bits."""
     old = ctx.prec
     ctx.prec = prec
     try:
-        rows, keep, ppp = [], [], False
+        rows, keep, drops, ppp = [], [], [], False
         for kind, views in corr:
-            factors, drop = _row_factors(kind, views)
+            factors, block = _row_factors(kind, views)
             ppp |= kind == "PPP"
+            first = len(rows)
+            d = None if block is None else _largest(block[1])
             for a, (u, v, w) in enumerate(factors):
-                if drop is None or a != drop:
+                if a != d:
                     keep.append(len(rows))
                 rows.append([u[i] * v[j] * w[k] for i in range(3) for j in range(3)
                              for k in range(3)])
-        return acb_mat(rows), (None if ppp or len(keep) != 11 else keep)
+            if d is not None:  # row_d = −Σ_{a≠d} (c_a / c_d) row_a
+                c = block[0]
+                drops.append((first + d, [(first + a, -(c[a] / c[d])) for a in range(3)
+                                          if a != d]))
+        if ppp or len(keep) != 11:
+            return ExactRows(acb_mat(rows), None, None)
+        col = {r: j for j, r in enumerate(keep)}
+        B = [[acb(0)] * 11 for _ in rows]
+        for r, j in col.items():
+            B[r][j] = acb(1)
+        for r, combo in drops:
+            for a, coef in combo:
+                B[r][col[a]] = coef
+        return ExactRows(acb_mat(rows), keep, acb_mat(B))
     finally:
         ctx.prec = old
 
@@ -510,6 +536,29 @@ class Certification:
     seconds: float
 
 
+def configuration_not_real(x, bits):
+    """True when the configuration of every point of the chart box x (14 acb) is
+    proven non-real: an entry of R2 = R(q2)/(q2·q2) or R3, or a ratio of the camera
+    translations (t2/(q2·q2), t3/(q3·q3)) to their largest, has an imaginary part that
+    excludes 0 (all are independent of the chart; a real configuration has them real)."""
+    old = ctx.prec
+    ctx.prec = bits
+    try:
+        n2 = sum((x[i] * x[i] for i in range(0, 4)), acb(0))
+        n3 = sum((x[i] * x[i] for i in range(4, 8)), acb(0))
+        if n2.contains(0) or n3.contains(0):
+            return False
+        ents = [e / n2 for r in _rotation(*x[0:4]) for e in r]
+        ents += [e / n3 for r in _rotation(*x[4:8]) for e in r]
+        t = [x[8 + i] / n2 for i in range(3)] + [x[11 + i] / n3 for i in range(3)]
+        m = max(range(6), key=lambda i: abs(complex(t[i].mid())))
+        if not t[m].contains(0):
+            ents += [ti / t[m] for ti in t]
+        return any(not e.imag.contains(0) for e in ents)
+    finally:
+        ctx.prec = old
+
+
 def certify_points(problem, corr, system, X, bits=BITS):
     """Certificates of the chart points X (n, 14) of `system` (the solver's chart)
     for the canonical correspondences `corr` of `problem`."""
@@ -517,13 +566,17 @@ def certify_points(problem, corr, system, X, bits=BITS):
     X = np.array(np.atleast_2d(X), np.complex128)
     # exactly on the chart the Square parametrises (the pivots from the others)
     X = np.array([on_chart(x, system.chart) for x in system.chart.project(X)]).reshape(-1, 14)
-    rows = {b: exact_rows(corr, b) for b in bits}
-    rows_all = {b: r for b, (r, _) in rows.items()}
-    genuine_rows = rows[bits[0]][1]
+    ex = {b: exact_rows(corr, b) for b in bits}
+    rows_all = {b: e.rows for b, e in ex.items()}
+    genuine_rows = ex[bits[0]].keep
     real_data = all(np.all(np.imag(np.asarray(v)) == 0) for _, vs in corr for v in vs)
     k = rows_all[bits[0]].nrows()
     tracked = {b: _at(b, tracked_square, problem.randomizer(), rows_all[b], system)
                for b in bits}
+    # without PPP the tracked rows are M·B·rows[keep]: M·B proven invertible makes the
+    # tracked system's zeros exactly those of every stacked row (genuine)
+    tracked_genuine = ex[bits[0]].B is not None and _at(
+        bits[0], _invertible, problem.randomizer(), ex[bits[0]].B)
     if genuine_rows is not None:
         sel = np.zeros((11, k))
         sel[np.arange(11), genuine_rows] = 1.0
@@ -548,8 +601,16 @@ def certify_points(problem, corr, system, X, bits=BITS):
             xb = _at(box.bits, sq.by_bits[box.bits].full, box.K)
             if rows_exclude(rows_all[box.bits], xb, box.bits):
                 genuine = "excluded"
+            elif tracked_genuine:
+                genuine = "proven"
             physical = physical_proven(xb, box.bits) or None
-        if second_L is not None and genuine != "excluded":
+            if configuration_not_real(xb, box.bits):
+                real = False
+        # the second system: realness of real-data points not already proven non-real,
+        # genuineness without PPP when M·B was not proven invertible
+        need_real = real_data and real is None
+        need_genuine = genuine_rows is not None and genuine == "numerical"
+        if second_L is not None and genuine != "excluded" and (need_real or need_genuine):
             chart = trifocal_system(*_real_patches(x)).chart if real_data else system.chart
             y = on_chart(convert_chart(x[None], trifocal_system(
                 *(c for _, _, c in chart.blocks)))[0], chart)
@@ -559,7 +620,7 @@ def certify_points(problem, corr, system, X, bits=BITS):
             sq2 = _Sq({b: _at(b, Square, second_L[b], chart, real_data) for b in bits})
             box2 = krawczyk(sq2, sq2.reduce(y), bits)
             if box2 is not None:
-                if real_data:
+                if need_real:
                     real = box2.real_status()
                 if genuine_rows is not None:
                     genuine = "proven"
@@ -576,6 +637,16 @@ def certify_points(problem, corr, system, X, bits=BITS):
     pairs += _near_pairs(X, [i for i, c in enumerate(certs) if c.box is None])
     clusters = [_cluster(group, certs) for group in _components(len(X), pairs)]
     return Certification(certs, clusters, time.perf_counter() - t_all)
+
+
+def _invertible(M, B):
+    """Whether M·B (M float, B balls) is proven invertible."""
+    MB = acb_mat([[acb(complex(c)) for c in r] for r in np.asarray(M)]) * B
+    try:
+        MB.inv()
+        return True
+    except ZeroDivisionError:
+        return False
 
 
 def _cluster(group, certs):

@@ -143,16 +143,20 @@ def test_without_ppp_genuineness_is_proven(rng):
 
 def test_exact_rows_hold_the_float_rows_and_the_genuine_selection(e5):
     _, corr, _, _ = e5
-    R, keep = C.exact_rows(corr, 53)
+    ex = C.exact_rows(corr, 53)
     rows = stacked_rows(corr)
-    assert keep is None  # #PPP > 0
-    assert all(R[a, b].contains(C.acb(complex(rows[a, b]))) or
-               abs(complex(R[a, b].mid()) - rows[a, b]) < 1e-15
+    assert ex.keep is None and ex.B is None  # #PPP > 0
+    assert all(ex.rows[a, b].contains(C.acb(complex(rows[a, b]))) or
+               abs(complex(ex.rows[a, b].mid()) - rows[a, b]) < 1e-15
                for a in range(rows.shape[0]) for b in range(27))
-    # no PPP: 2 of each 3-row block and every PLL row, 11 in all
+    # no PPP: 2 of each 3-row block and every PLL row, 11 in all, and rows = B·rows[keep]
     no_ppp = [(k, v) for k, v in corr if k == "PPL"] + [("PLL", corr[0][1])] * 3
-    _, keep = C.exact_rows(no_ppp, 53)
-    assert keep is not None and len(keep) == 11 and len(set(keep)) == 11
+    ex = C.exact_rows(no_ppp, 106)
+    assert ex.keep is not None and len(ex.keep) == 11 and len(set(ex.keep)) == 11
+    kept = C.acb_mat([[ex.rows[r, j] for j in range(27)] for r in ex.keep])
+    D = ex.B * kept - ex.rows
+    assert all(D[a, b].contains(0) and float(D[a, b].rad()) < 1e-12
+               for a in range(D.nrows()) for b in range(27))
 
 
 @pytest.mark.parametrize("bad", ["yes", 1, 0, [], {}])
