@@ -7,9 +7,12 @@ workers share it, and a restart loses nothing. One `trifocal serve` owns a data
 directory at a time (DataDirLock: an flock on serve.lock there, which its redis-server
 holds too, so an orphaned Redis still owns its files); with REDIS_URL set there is no
 data directory to own, and any number of instances may share that Redis. Workers are
-child processes that are respawned when they die; with rq's maintenance every few
-seconds, a job whose worker was killed runs again within about 90 s (see
-Settings.worker_monitoring_interval_s).
+child processes, reaped here: when one dies (kill -9 of it or of its horse, which dies
+with it), the job it was running is retried at once (worker.main.recover_dead_worker)
+and a new worker is started. Elsewhere (docker compose, workers on other hosts) rq's
+maintenance finds such a job once its heartbeat has expired: about
+Settings.worker_monitoring_interval_s + 60 s after the last one, at the next pass of a
+live worker (every worker_maintenance_interval_s).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import subprocess
 import sys
 import threading
 import time
+import uuid
 from pathlib import Path
 
 from .config import get_settings
@@ -206,41 +210,77 @@ class EmbeddedRedis:
 
 
 class WorkerSupervisor:
-    """Keeps n `python -m worker` processes alive; a dead one is replaced."""
+    """Keeps n `python -m worker` processes alive. It reaps them itself (waitpid every
+    POLL_S), so it sees a death at once: the dead worker's running job is handed to
+    on_death(name, returncode) (recover_dead_worker: retried, or failed with how the
+    worker died), not left to rq's maintenance after its heartbeat expires, and a new
+    worker is started in its place. Each worker gets its rq name from here (--name), so
+    that its jobs can be found once it is gone."""
 
-    def __init__(self, n: int, env: dict):
-        self.n, self.env = n, env
+    POLL_S = 0.2
+
+    def __init__(self, n: int, env: dict, on_death=None):
+        self.n, self.env, self.on_death = n, env, on_death
         self.procs: list[subprocess.Popen | None] = [None] * n
+        self.names: list[str] = [""] * n
         self.started: list[float] = [0.0] * n
+        self.quick_deaths: list[int] = [0] * n
         self.respawns = 0
+        self.recovered: list[str] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="worker-supervisor",
                                         daemon=True)
 
     def _spawn(self, i: int):
-        self.procs[i] = subprocess.Popen([sys.executable, "-m", "worker"], env=self.env,
-                                         stdin=subprocess.DEVNULL)
+        self.names[i] = f"serve{os.getpid()}-w{i}-{uuid.uuid4().hex[:12]}"
+        self.procs[i] = subprocess.Popen(
+            [sys.executable, "-m", "worker", "--name", self.names[i]], env=self.env,
+            stdin=subprocess.DEVNULL)
         self.started[i] = time.monotonic()
-        log.info("worker %d started (pid %d)", i, self.procs[i].pid)
+        log.info("worker %d started (pid %d, rq name %s)", i, self.procs[i].pid,
+                 self.names[i])
 
     def start(self):
         for i in range(self.n):
             self._spawn(i)
         self._thread.start()
 
+    def _recover(self, i: int, p: subprocess.Popen):
+        if self.on_death is None:
+            return
+        t0 = time.monotonic()
+        try:
+            jobs = self.on_death(self.names[i], p.returncode)
+        except Exception:  # Redis down too: rq's maintenance retries the job later
+            log.exception("worker %d (pid %d): could not requeue its job; rq's maintenance "
+                          "will, once its heartbeat has expired", i, p.pid)
+            return
+        self.recovered.extend(jobs)
+        if jobs:
+            log.warning("worker %d (pid %d): its job %s handled in %.0f ms", i, p.pid,
+                        ", ".join(jobs), 1000 * (time.monotonic() - t0))
+
     def _loop(self):
-        while not self._stop.wait(1.0):
+        while not self._stop.wait(self.POLL_S):
             for i, p in enumerate(self.procs):
                 if p is not None and p.poll() is not None and not self._stop.is_set():
                     log.warning("worker %d (pid %d) exited with %s; respawning", i, p.pid,
                                 p.returncode)
-                    if time.monotonic() - self.started[i] < 10:
-                        time.sleep(2)  # crash loop: do not spin
+                    self._recover(i, p)
+                    # a crash loop (it died within 10 s of its start, again): back off
+                    quick = time.monotonic() - self.started[i] < 10
+                    self.quick_deaths[i] = self.quick_deaths[i] + 1 if quick else 0
+                    if self.quick_deaths[i] >= 2:
+                        time.sleep(min(2.0 ** (self.quick_deaths[i] - 1), 30.0))
+                    if self._stop.is_set():
+                        return
                     self.respawns += 1
                     self._spawn(i)
 
     def stop(self, timeout_s: float = 20.0):
         self._stop.set()
+        if self._thread.is_alive():  # not mid-respawn while the workers are stopped
+            self._thread.join(5)
         for p in self.procs:
             if p is not None and p.poll() is None:
                 p.send_signal(signal.SIGTERM)  # rq: warm shutdown, finishes the job
@@ -252,6 +292,20 @@ class WorkerSupervisor:
                 p.wait(max(0.1, end - time.monotonic()))
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def _recover_with(settings):
+    """on_death for WorkerSupervisor: worker.main.recover_dead_worker on settings' Redis."""
+    from worker.main import recover_dead_worker
+
+    from .store import redis_from_url
+
+    redis = redis_from_url(settings.redis_url)
+
+    def on_death(name, returncode):
+        return recover_dead_worker(redis, settings, name, returncode)
+
+    return on_death
 
 
 def is_loopback(host: str) -> bool:
@@ -307,7 +361,7 @@ def main(argv=None) -> int:
     # uvicorn restores this handler after its graceful shutdown and re-raises the signal:
     # exiting through SystemExit runs the finally below (workers and Redis stopped)
     signal.signal(signal.SIGTERM, _exit)
-    sup = WorkerSupervisor(args.workers, env)
+    sup = WorkerSupervisor(args.workers, env, on_death=_recover_with(settings))
     sup.start()
     try:
         import uvicorn

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import ctypes
 import logging
 import os
+import signal
+import sys
 import threading
 import time
 
@@ -134,6 +137,35 @@ class _HeartbeatWhileSolving:
             t.join(1)
 
 
+def _prctl():
+    """libc's prctl, or None (not Linux); resolved in the worker, before any fork."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_PR_SET_PDEATHSIG = 1
+
+
+class _HorseDiesWithWorker:
+    """A work horse gets SIGKILL when its worker dies (Linux PR_SET_PDEATHSIG). An
+    orphaned horse has no one to enforce its time limit or send its heartbeats, and
+    would go on solving a job that is run again elsewhere once it is found abandoned
+    (at once under `trifocal serve`: recover_dead_worker)."""
+
+    _prctl = None  # set by build_worker
+
+    def main_work_horse(self, job, queue):
+        if self._prctl is not None:
+            self._prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+            if os.getppid() != self.pid:  # the worker died before the call
+                os._exit(1)
+        return super().main_work_horse(job, queue)
+
+
 def _worker_class(mode: str):
     """fork: a work horse per job (isolation: a crash or a stop kills only the horse;
     costs a fork per job). simple: jobs run in the worker process itself (no fork;
@@ -144,6 +176,8 @@ def _worker_class(mode: str):
     mixins = (_BoundedUnsubscribe, _CountAttempts)
     if mode == "simple":
         mixins += (_HeartbeatWhileSolving,)
+    else:
+        mixins += (_HorseDiesWithWorker,)
     base = SimpleWorker if mode == "simple" else Worker
     return type(f"Trifocal{base.__name__}", (*mixins, base), {})
 
@@ -161,7 +195,83 @@ def build_worker(redis, settings, name=None):
         # this keeps an idle worker's passes maintenance_interval apart
         worker_ttl=settings.worker_maintenance_interval_s + 16)
     w.trifocal_settings = settings
+    w._prctl = _prctl()
     return w
+
+
+def exit_words(returncode: int) -> str:
+    """rq's words for a dead process ("waitpid returned N"), from Popen's returncode
+    (-signal or the exit status): store._death turns them into the user's message."""
+    status = -returncode if returncode < 0 else returncode << 8
+    sig = f" (signal {-returncode})" if returncode < 0 else ""
+    return f"waitpid returned {status}{sig}"
+
+
+def recover_dead_worker(redis, settings, name: str, returncode: int) -> list[str]:
+    """The jobs a worker named name was running when it died (its process exited with
+    returncode, and its horse with it: _HorseDiesWithWorker), each retried at once, or
+    failed with how the worker died when no retries are left: what rq's maintenance
+    does once the job's heartbeat has expired (monitoring interval + 60 s), done as
+    soon as `trifocal serve` has reaped the worker. The worker is then unregistered, so
+    /readyz stops counting it. Returns the ids of the jobs retried or failed.
+
+    Holds the started registry's cleanup lock, which rq's maintenance takes too, so a
+    job is handled once; a job that is no longer running (it finished as the worker
+    died) is left as it is."""
+    from rq import Queue
+    from rq.exceptions import NoSuchJobError
+    from rq.executions import WORKER_EXECUTIONS_KEY_TEMPLATE, Execution
+    from rq.job import Job, JobStatus
+    from rq.registry import StartedJobRegistry
+    from rq.serializers import JSONSerializer
+    from rq.utils import now
+
+    q = Queue(settings.queue, connection=redis, serializer=JSONSerializer)
+    w = _worker_class(settings.worker_mode)([q], connection=redis, serializer=JSONSerializer,
+                                            name=name, prepare_for_work=False)
+    w.trifocal_settings = settings
+    registry = StartedJobRegistry(q.name, connection=redis, serializer=JSONSerializer)
+    lock = registry.cleanup_lock_key
+    end = time.monotonic() + 10
+    while not redis.set(lock, 1, nx=True, ex=300):  # a maintenance pass is running
+        if time.monotonic() > end:
+            break  # a lock left by a dead process: go on (its TTL is 300 s)
+        time.sleep(0.05)
+    handled = []
+    exc_string = (f"Worker process terminated unexpectedly; {exit_words(returncode)}; "
+                  "trifocal serve retried its job at once")
+    try:
+        for entry in redis.smembers(WORKER_EXECUTIONS_KEY_TEMPLATE.format(name)):
+            composite = entry.decode()
+            job_id, _, execution_id = composite.partition(":")
+            if redis.zscore(registry.key, composite) is None:
+                continue  # ended, or already handled
+            try:
+                job = Job.fetch(job_id, connection=redis, serializer=JSONSerializer)
+            except NoSuchJobError:
+                redis.zrem(registry.key, composite)
+                continue
+            execution = Execution(id=execution_id, job_id=job_id, connection=redis,
+                                  worker_name=name)
+            if job.get_status() != JobStatus.STARTED:
+                with redis.pipeline() as pipe:
+                    execution.delete(job=job, pipeline=pipe)
+                    pipe.execute()
+                continue
+            job.ended_at = now()
+            retry = job.should_retry
+            w.handle_job_failure(job, Queue(job.origin, connection=redis,
+                                            serializer=JSONSerializer),
+                                 exc_string=exc_string, execution=execution)
+            log.warning("job %s of dead worker %s (%s): %s", job.id, name,
+                        exit_words(returncode),
+                        f"requeued, {job.retries_left} retries left" if retry
+                        else "failed, no retries left")
+            handled.append(job.id)
+        w.register_death()
+    finally:
+        redis.delete(lock)
+    return handled
 
 
 def main(argv=None) -> int:

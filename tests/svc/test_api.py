@@ -434,6 +434,49 @@ def test_a_worker_death_says_how_and_counts_the_attempts(client, settings, redis
                           "no retries left)"), j["error"]
 
 
+def test_a_dead_workers_job_is_retried_at_once_then_failed_saying_how(client, settings,
+                                                                      redis, rng):
+    """recover_dead_worker (what `trifocal serve` calls when it reaps a worker): the job
+    the dead worker was running is queued again at once with a retry used, and once no
+    retry is left it fails saying how the worker died, every attempt counted; the dead
+    worker is no longer registered, and a second call finds nothing to do."""
+    from rq import Queue
+    from rq.serializers import JSONSerializer
+
+    from service.store import Keys
+    from worker.main import build_worker, recover_dead_worker
+
+    settings.retries = 1
+    job = client.post("/v1/jobs", json=_instance(rng)[0]).json()
+
+    def start(name):  # a worker takes the job (as its work loop does), then dies
+        w = build_worker(redis, settings, name=name)
+        w.register_birth()
+        j, _ = Queue.dequeue_any(w.queues, None, connection=redis, serializer=JSONSerializer)
+        assert j.id == job["id"]
+        redis.incr(Keys(settings.key_prefix).attempts(j.id))
+        w.prepare_execution(j)
+        w.prepare_job_execution(j)
+        assert client.get(f"/v1/jobs/{j.id}").json()["status"] == "running"
+        assert redis.sismember(w.redis_workers_keys, w.key)
+        return w
+
+    w = start("dead-a")
+    assert recover_dead_worker(redis, settings, "dead-a", -9) == [job["id"]]
+    j = client.get(f"/v1/jobs/{job['id']}").json()
+    assert j["status"] == "queued" and j["attempts"] == 1 and j["retries_left"] == 0, j
+    assert not redis.sismember(w.redis_workers_keys, w.key)
+    assert recover_dead_worker(redis, settings, "dead-a", -9) == []
+
+    start("dead-b")
+    assert recover_dead_worker(redis, settings, "dead-b", 1) == [job["id"]]
+    j = client.get(f"/v1/jobs/{job['id']}").json()
+    assert j["status"] == "failed" and j["attempts"] == 2 and j["ended_at"], j
+    assert j["error"] == ("the worker died while solving: its process exited with status 1; "
+                          "the worker log has the traceback (2 attempts, no retries left)"), j
+    assert client.get("/readyz").status_code == 503  # no live worker left
+
+
 def test_results_are_sent_as_the_worker_stored_them(client, settings, redis, rng):
     """The worker stores each result as JSON bytes (whole and real-only) outside rq's
     serializer; every route sends those bytes unparsed, and a job finished before that

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from datetime import datetime
 
 import httpx
 import pytest
@@ -23,16 +24,17 @@ def _env(data_dir):
     return env
 
 
-def _serve(data_dir, port):
+def _serve(data_dir, port, workers=1, log=None):
+    out = open(log, "ab") if log else subprocess.DEVNULL
     p = subprocess.Popen([sys.executable, "-m", "solver_core.cli", "serve", "--port", str(port),
-                          "--workers", "1"], cwd=ROOT, env=_env(data_dir),
-                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.DEVNULL)
+                          "--workers", str(workers)], cwd=ROOT, env=_env(data_dir),
+                         stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     end = time.monotonic() + 120
     while time.monotonic() < end:
         try:
-            if httpx.get(url + "/readyz", timeout=2).status_code == 200:
+            r = httpx.get(url + "/readyz", timeout=2)
+            if r.status_code == 200 and r.json()["workers"] == workers:
                 return p, url
         except httpx.HTTPError:
             pass
@@ -151,3 +153,77 @@ def test_one_serve_per_data_directory(tmp_path, rng):
         assert again["result"]["solutions"] == job["result"]["solutions"]
     finally:
         _term(p)
+
+
+def _workers(p):
+    return [k for k in children(p.pid) if b"worker" in open(f"/proc/{k}/cmdline", "rb").read()]
+
+
+def _alive(pid):
+    try:
+        return "zombie" not in open(f"/proc/{pid}/status").read().lower()
+    except OSError:
+        return False
+
+
+def _at(stamp):
+    return datetime.fromisoformat(stamp.replace("Z", "+00:00"))
+
+
+@pytest.mark.faults
+@pytest.mark.parametrize("workers", [1, 2])
+def test_serve_requeues_a_killed_workers_job_at_once(tmp_path, example5, workers):
+    """kill -9 of a worker and its horse mid-solve under trifocal serve: the supervisor
+    reaps the worker and retries its job at once (not after rq's heartbeat TTL, ~80 s),
+    so it finishes within 15 s + its solve time of the kill. With one worker the rerun
+    waits for the new worker's start; with two the idle one takes it."""
+    log = tmp_path / "serve.log"
+    p, url = _serve(tmp_path / "data", free_port(), workers=workers, log=log)
+    try:
+        with httpx.Client(base_url=url, timeout=30) as c:
+            payload = dict(example5, options={"method": "witness", "seed": 31 + workers})
+            job = c.post("/v1/jobs", json=payload).json()
+            end = time.monotonic() + 120
+            while (first := c.get(f"/v1/jobs/{job['id']}", params={"result": False})
+                   .json())["status"] != "running":
+                assert time.monotonic() < end, "never ran"
+                time.sleep(0.05)
+            busy, horses = [], []
+            while not horses:  # the worker whose horse runs the job
+                assert time.monotonic() < end, "no work horse"
+                busy = [w for w in _workers(p) if children(w)]
+                horses = children(busy[0]) if busy else []
+                time.sleep(0.05)
+            time.sleep(0.5)  # mid-solve (the witness method takes seconds here)
+            t_kill = time.monotonic()
+            for pid in (busy[0], *horses):
+                os.kill(pid, signal.SIGKILL)
+            requeued = None
+            while True:
+                j = c.get(f"/v1/jobs/{job['id']}", params={"result": False}).json()
+                if requeued is None and (j["status"] != "running"
+                                         or j["started_at"] != first["started_at"]):
+                    requeued = time.monotonic() - t_kill  # queued again, or rerunning
+                if j["status"] in ("finished", "failed", "cancelled"):
+                    break
+                assert time.monotonic() - t_kill < 120, j
+                time.sleep(0.1)
+            after = time.monotonic() - t_kill
+            assert j["status"] == "finished", j
+            assert j["attempts"] == 2 and j["retries_left"] == 1, j
+            solve_s = (_at(j["ended_at"]) - _at(j["started_at"])).total_seconds()
+            print(f"{workers} worker(s): requeued {requeued:.2f} s after the kill, finished "
+                  f"{after:.1f} s after it, its rerun {solve_s:.1f} s")
+            assert requeued < 2, requeued
+            assert after <= 15 + solve_s, (after, solve_s)
+            assert not any(_alive(h) for h in horses)
+            # the dead worker is not counted; its replacement is
+            end = time.monotonic() + 60
+            while c.get("/readyz").json().get("workers") != workers:
+                assert time.monotonic() < end, c.get("/readyz").text
+                time.sleep(0.2)
+            assert busy[0] not in _workers(p)
+    finally:
+        _term(p)
+    text = log.read_text()
+    assert f"job {job['id']} of dead worker" in text and "requeued, 1 retries left" in text
