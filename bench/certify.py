@@ -11,6 +11,9 @@ Parts (--parts, comma-separated):
             synthetic scene (--skip-11pll to leave it out: ~4912 points).
   scenes    the solve benchmark's scenes whose status was excess or incomplete (the
             noise-free rows), re-solved (optimal, the benchmark's seed) with certify.
+  theorem6  Theorem 6 certified: per problem (--problems, default all 66) the first
+            random complex instance of results/theorem6.md (seed crc32("0:NAME:0"),
+            witness method), solved with certify: certified distinct solutions.
 
   python bench/certify.py --out results/certify.json
 """
@@ -23,9 +26,10 @@ import numpy as np
 from common import emit, parser
 
 from solver_core import certify as C
+from solver_core.degrees import instance_seed, random_complex_instance
 from solver_core.geometry import canonical_order, synthetic_scene
 from solver_core.payload import parse_payload
-from solver_core.problems import REGISTRY
+from solver_core.problems import PROBLEMS, REGISTRY
 from solver_core.solve import solve, solve_canonical
 from solver_core.start_systems import load_start_system
 from solver_core.witness_set import load_witness_set
@@ -160,9 +164,34 @@ def scenes_part():
     return rows
 
 
+def theorem6_part(names):
+    rows = []
+    for p in ([REGISTRY[n] for n in names] if names else PROBLEMS):
+        seed = instance_seed(0, p, 0)
+        corr = random_complex_instance(p, np.random.default_rng(seed))
+        t0 = time.perf_counter()
+        res = solve_canonical(p, corr, seed=seed, method="witness", time_limit_s=600,
+                              certify=True)
+        st = res.stats["certificates"]
+        row = {"problem": p.name, "degree": p.degree, "seed": seed, "status": res.status,
+               "certified": res.certified, "n": res.n_solutions,
+               "returned": res.stages["distinct"], "distinct": st["distinct"],
+               "unique_zero": st["unique_zero"], "genuine_proven": st["genuine_proven"],
+               "physical": st["physical"], "excluded": st["excluded"],
+               "duplicates_proven": st["duplicates_proven"], "merged": st["merged"],
+               "bits": st["bits"], "certify_s": st["seconds"],
+               "ms_per_point": st["ms_per_point"],
+               "seconds": round(time.perf_counter() - t0, 2)}
+        print(json.dumps(row), flush=True)
+        rows.append(row)
+    return {"problems": len(rows), "certified": sum(bool(r["certified"]) for r in rows),
+            "rows": rows}
+
+
 def main():
     ap = parser(__doc__, parts="points,overhead,scenes", reps=3)
     ap.add_argument("--skip-11pll", action="store_true")
+    ap.add_argument("--problems", nargs="*", default=None, help="theorem6: these only")
     args = ap.parse_args()
     parts = args.parts.split(",")
     result = {}
@@ -172,6 +201,8 @@ def main():
         result["overhead"] = overhead_part(args.reps, args.skip_11pll)
     if "scenes" in parts:
         result["scenes"] = scenes_part()
+    if "theorem6" in parts:
+        result["theorem6"] = theorem6_part(args.problems)
     emit(result, args.out)
 
 
