@@ -215,12 +215,18 @@ class WorkerSupervisor:
     on_death(name, returncode) (recover_dead_worker: retried, or failed with how the
     worker died), not left to rq's maintenance after its heartbeat expires, and a new
     worker is started in its place. Each worker gets its rq name from here (--name), so
-    that its jobs can be found once it is gone."""
+    that its jobs can be found once it is gone.
+
+    With listening(name) given, worker 0 starts alone and the others once it listens
+    (or after STAGGER_MAX_S): it loads and compiles without the others competing for
+    the cores, so the service is ready sooner, and on a cold numba cache only it
+    compiles the kernels (the others load what it cached)."""
 
     POLL_S = 0.2
+    STAGGER_MAX_S = 120.0
 
-    def __init__(self, n: int, env: dict, on_death=None):
-        self.n, self.env, self.on_death = n, env, on_death
+    def __init__(self, n: int, env: dict, on_death=None, listening=None):
+        self.n, self.env, self.on_death, self.listening = n, env, on_death, listening
         self.procs: list[subprocess.Popen | None] = [None] * n
         self.names: list[str] = [""] * n
         self.started: list[float] = [0.0] * n
@@ -241,9 +247,24 @@ class WorkerSupervisor:
                  self.names[i])
 
     def start(self):
-        for i in range(self.n):
+        for i in range(1 if self.listening else self.n):
             self._spawn(i)
         self._thread.start()
+
+    def _start_the_others(self):
+        """The staggered start: workers 1..n-1 once worker 0 listens."""
+        if self.procs[-1] is not None:
+            return
+        waited = time.monotonic() - self.started[0]
+        try:
+            ready = self.listening(self.names[0])
+        except Exception:  # Redis trouble: do not hold the others back
+            ready = True
+        if ready or waited > self.STAGGER_MAX_S:
+            log.info("worker 0 %s after %.1f s; starting the other %d", "listens" if ready
+                     else "is not listening yet", waited, self.n - 1)
+            for i in range(1, self.n):
+                self._spawn(i)
 
     def _recover(self, i: int, p: subprocess.Popen):
         if self.on_death is None:
@@ -262,6 +283,7 @@ class WorkerSupervisor:
 
     def _loop(self):
         while not self._stop.wait(self.POLL_S):
+            self._start_the_others()
             for i, p in enumerate(self.procs):
                 if p is not None and p.poll() is not None and not self._stop.is_set():
                     log.warning("worker %d (pid %d) exited with %s; respawning", i, p.pid,
@@ -294,8 +316,12 @@ class WorkerSupervisor:
                 p.kill()
 
 
-def _recover_with(settings):
-    """on_death for WorkerSupervisor: worker.main.recover_dead_worker on settings' Redis."""
+def _supervision(settings):
+    """on_death and listening for WorkerSupervisor, on settings' Redis: a dead worker's
+    job retried (worker.main.recover_dead_worker); a worker listens once rq has
+    registered it (after its load and warm-up)."""
+    from rq.worker import Worker
+
     from worker.main import recover_dead_worker
 
     from .store import redis_from_url
@@ -305,7 +331,10 @@ def _recover_with(settings):
     def on_death(name, returncode):
         return recover_dead_worker(redis, settings, name, returncode)
 
-    return on_death
+    def listening(name):
+        return bool(redis.exists(Worker.redis_worker_namespace_prefix + name))
+
+    return {"on_death": on_death, "listening": listening}
 
 
 def is_loopback(host: str) -> bool:
@@ -361,7 +390,7 @@ def main(argv=None) -> int:
     # uvicorn restores this handler after its graceful shutdown and re-raises the signal:
     # exiting through SystemExit runs the finally below (workers and Redis stopped)
     signal.signal(signal.SIGTERM, _exit)
-    sup = WorkerSupervisor(args.workers, env, on_death=_recover_with(settings))
+    sup = WorkerSupervisor(args.workers, env, **_supervision(settings))
     sup.start()
     try:
         import uvicorn
