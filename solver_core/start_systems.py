@@ -107,7 +107,70 @@ class StartSystem(PatchedPoints):
         return path
 
 
-def _load(path):
+# The polish of load() (4 Newton steps on every start point) is most of a worker's start
+# (4.3 s of 4.5 s for the 66 systems on a quiet core here): its result is kept in a
+# cache, keyed by the stored arrays' hash and the source of the code that polishes.
+POLISH_SOURCES = ("start_systems.py", "tracker.py", "system.py", "geometry.py",
+                  "kinds.py", "tolerances.py")
+
+
+def polish_cache_dir() -> Path:
+    """$XDG_CACHE_HOME/trifocal/start_systems, else ~/.cache/trifocal/start_systems."""
+    import os
+
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "trifocal" / "start_systems"
+
+
+@lru_cache(maxsize=1)
+def _polish_code_version() -> str:
+    import hashlib
+
+    h = hashlib.sha256(np.__version__.encode())
+    here = Path(__file__).parent
+    for name in POLISH_SOURCES:
+        try:
+            h.update((here / name).read_bytes())
+        except OSError:  # moved: the version still changes
+            h.update(name.encode())
+    return h.hexdigest()[:12]
+
+
+def _polish_cache_path(ss) -> Path:
+    return polish_cache_dir() / f"{ss.name}.{ss.stored_version}.{_polish_code_version()}.npy"
+
+
+def _cached_polish(ss):
+    """The polished points from the cache, or None. They must be the stored points to
+    the stored precision (complex64), so a cache entry of other points is never used."""
+    try:
+        X = np.load(_polish_cache_path(ss), allow_pickle=False)
+    except (OSError, ValueError):
+        return None
+    if X.shape != ss.points.shape or X.dtype != np.complex128 or not np.all(np.isfinite(X)):
+        return None
+    scale = np.maximum(np.abs(ss.points), 1.0)
+    if not np.all(np.abs(X - ss.points) <= 1e-5 * scale):
+        return None
+    return X
+
+
+def _store_polish(ss):
+    import os
+    import tempfile
+
+    path = _polish_cache_path(ss)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        with os.fdopen(fd, "wb") as f:
+            np.save(f, ss.points, allow_pickle=False)
+        os.replace(tmp, path)  # atomic: a concurrent loader sees the whole file or none
+    except OSError:
+        pass  # no cache (read-only home): polish on every load
+
+
+def _load(path, use_cache=True):
     with np.load(path) as f:
         meta = json.loads(str(f["meta"]))
         if meta["format_version"] != FORMAT_VERSION:
@@ -116,12 +179,18 @@ def _load(path):
                          f["alpha"], f["beta"], f["gamma"], int(meta["seed"]),
                          meta["code_version"], meta["certificate"])
     ss.stored_version = ss.version  # before polishing changes the points' low bits
+    X = _cached_polish(ss) if use_cache else None
+    if X is not None:
+        ss.points = X
+        return ss
     ss.points, res = refine(ss.system, stacked_rows(ss.correspondences()), ss.points, iters=4)
     # a sanity check that points and data belong together (the certificate was made
     # at build time); ill-conditioned solutions polish to ~1e-12 only
     if not np.all(res < START_LOAD_RESIDUAL):
         raise ValueError(f"{path}: {int(np.sum(res >= START_LOAD_RESIDUAL))} start points "
                          "do not polish")
+    if use_cache:
+        _store_polish(ss)
     return ss
 
 

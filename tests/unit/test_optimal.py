@@ -227,3 +227,22 @@ def test_physical_mask_separates_genuine_from_non_physical_points(rng):
     iso = isotropy(X[:, 0:4])
     assert np.all((iso[[0, 1, 3]] > 1e-9) & (iso[[0, 1, 3]] < 1e-7))
     assert physical_mask(X, cond).tolist() == [True, False, False, False]
+
+
+def test_polished_start_points_are_cached_and_identical(tmp_path, monkeypatch):
+    """load() polishes the stored complex64 points by Newton once and keeps the result
+    (XDG_CACHE_HOME/trifocal/start_systems): a second load reads the very same points,
+    and a cache entry that is not the stored points (another file, a corrupted one) is
+    not used."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    path = start_systems.start_system_path("1PPP+4PPL")
+    first = start_systems._load(path)
+    [cached] = list((tmp_path / "trifocal" / "start_systems").glob("1PPP+4PPL.*.npy"))
+    again = start_systems._load(path)
+    assert np.array_equal(first.points, again.points)
+    assert np.array_equal(first.points, start_systems._load(path, use_cache=False).points)
+    bad = np.load(cached)
+    bad[0] += 1e-3
+    np.save(cached, bad)
+    assert np.array_equal(start_systems._load(path).points, first.points)  # polished again
+    assert np.array_equal(np.load(cached), first.points)  # and the entry rewritten
