@@ -1,41 +1,41 @@
 """Interval certificates for returned solutions (Krawczyk test in arb/acb ball arithmetic,
 python-flint; Breiding, Rose, Timme, "Certifying zeros of polynomial systems using
-interval arithmetic", as HomotopyContinuation.jl's certify).
+interval arithmetic", as HomotopyContinuation.jl's certify). README, "Certificates".
 
-The systems certified are square, 14 equations in x = (q2, q3, t2, t3):
+The systems certified are square: 11 equations in the 11 reduced coordinates u of an
+affine chart (solver_core.system.Chart: each patch's pivot coordinate is
+offset + Σ fold·u, floats as stored, so the chart is exact),
 
-    F(x) = [M · R · vec(T(x));  α·q2 − 1;  β·q3 − 1;  γ·(t2, t3) − 1]
+    F(u) = M · R · vec(T(x(u))),
 
 R: the exact Prop. 13 rows of the instance's canonical data (each row is an outer
-product of three data-derived 3-vectors; computed in ball arithmetic from the float
-data, so the exact rows of exactly those numbers lie in the balls); M: a fixed float
-matrix, exact as given. Three systems are used:
+product of three data-derived 3-vectors, computed in balls from the float data: the
+exact rows of exactly those numbers lie in the balls); M: a fixed float matrix. Two
+systems are used:
 
-- tracked: M = the problem's complex randomiser, the solver's chart (α, β, γ): the
-  square system the solver tracks (the solver tracks its float rounding). Certified:
-  exactly one zero in a box X around the point; its enclosure K(X) ⊂ X.
-- real (real data only): M a fixed real random matrix, real patches chosen per point.
-  The system has real coefficients, so conj(K(X)) ⊂ X proves its unique zero in X is
-  real, and a K(X) whose imaginary part excludes 0 in some coordinate proves it is not.
-  The tracked system's coefficients are complex (and so are its patches: a real
-  configuration's chart coordinates are complex), so realness means nothing there.
-- genuine (problems without PPP, #PPP = 0): M selects 11 of the rows: each 3-row block
-  ([c]× · ...: PPL, PLP, LLL) satisfies Σ_a c_a · row_a = 0 exactly, so dropping the row
-  of the largest |c_a| keeps the zero set of all the rows. A zero of this system is a
-  point satisfying every stacked row exactly: genuineness is then proven. With real
-  data the patches are real and the same test decides realness.
+- tracked: M = the problem's complex randomiser on the solver's chart: the square
+  system the solver tracks (it tracks the float rounding of it). Certified: exactly one
+  zero in a box X around the point, enclosed in K(X) ⊂ int X. Its coefficients and
+  chart are complex (a real configuration has complex chart coordinates), so realness
+  is not decided on it, but non-realness is: an entry of R(q)/(q·q) or a translation
+  ratio (chart-free) whose ball excludes the real axis.
+- real (real data, for the points not already proven non-real): M = a fixed real random
+  matrix (or, without PPP, the 11 rows of ExactRows.keep), real patches chosen at the
+  point. conj(K(X)) ⊂ X proves its unique zero in X real.
 
-Genuineness otherwise: all stacked rows evaluated over the tracked enclosure K(X): a row
-whose ball excludes 0 proves that the zero is not genuine ("excluded"); otherwise
-"numerical" (with #PPP > 0 the stacked rows number more than the unknowns and no
-interval test can prove that they vanish). Physical: 0 ∉ q·q over K(X) for both
-quaternions proves the zero off the non-physical loci.
+Genuineness: without PPP each 3-row block ([c]× · ...: PPL, PLP, LLL) satisfies
+Σ_a c_a · row_a = 0 exactly, so R = B · R[keep] with B exact in balls; M·B proven
+invertible makes the tracked system's zeros exactly the points satisfying every stacked
+row ("proven"). Otherwise all rows are evaluated over K(X): a row whose ball excludes 0
+proves the zero not genuine ("excluded"); else "numerical" (with #PPP > 0 there are
+more independent rows than unknowns and no interval test proves that they all vanish).
+Physical: 0 ∉ q·q over K(X) for both quaternions.
 
-Distinctness: the tracked enclosures are compared by a sweep over one coordinate (sort,
-then only boxes overlapping there are compared in all 28 real intervals). On a chart
+Distinctness: the tracked enclosures are compared by a sweep (sorted by the lower end
+of one real interval, then only boxes meeting there are compared in all 22). On a chart
 distinct points are distinct configurations (q up to sign and t up to scale are fixed
 by the patches), so disjoint enclosures are distinct solutions. Points whose enclosures
-overlap, or uncertified points within CLUSTER_TOL of another point, form a cluster.
+meet, or uncertified points within CLUSTER_TOL of another point, form a Cluster.
 
 Each test runs at 53 bits, then 106, then 212 (the midpoint refined by Newton's method
 at that precision first).
@@ -59,8 +59,8 @@ BITS = (53, 106, 212)
 # Newton iterations on the midpoint at each precision before the test (the double
 # endpoint is already polished by the solver; higher precisions need a few)
 NEWTON_ITERS = {53: 0, 106: 3, 212: 4}
-# box radius = factor × |C·F(x̃)| (the Newton step): tried in this order; ρ grows with the
-# radius, so a radius with ρ = ‖I − C·J(X)‖ ≥ 1 ends the tries at this precision
+# box radius = factor × |C·F(x̃)| (the Newton step), tried in this order: K(X) ⊂ int X
+# needs r > |C·F| + (width of I − C·J(X)) · r, and that width grows with r
 RADIUS_FACTORS = (4.0, 32.0, 256.0)
 # uncertified points closer than this (chart ∞-norm, relative to max(1, |x|)) to another
 # point cannot be told apart: a cluster (the solver's own DISTINCT_TOL is 1e-6 on the
