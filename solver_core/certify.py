@@ -184,23 +184,6 @@ def tensor(x):
                     for j in range(3) for k in range(3)])
 
 
-def _tensor_jacobian_rows(x):
-    R2, R3 = _rotation(*x[0:4]), _rotation(*x[4:8])
-    dR2, dR3 = _rotation_partials(*x[0:4]), _rotation_partials(*x[4:8])
-    t2, t3 = x[8:11], x[11:14]
-    z = acb(0)
-    out = []
-    for i in range(3):
-        for j in range(3):
-            for k in range(3):
-                row = [dR2[p][j][i] * t3[k] for p in range(4)]
-                row += [-(t2[j] * dR3[p][k][i]) for p in range(4)]
-                row += [-R3[k][i] if jj == j else z for jj in range(3)]
-                row += [R2[j][i] if kk == k else z for kk in range(3)]
-                out.append(row)
-    return out
-
-
 class Rows:
     """The 11 × 27 coefficient balls L of a square system and their midpoints as
     complex doubles (for the approximate inverse)."""
@@ -248,10 +231,39 @@ class Square:
         return self.L.L * tensor(self.full(u))
 
     def jacobian(self, u):
-        """∂F/∂u (11 × 11 acb_mat): the chain rule through the pivots."""
-        J = _tensor_jacobian_rows(self.full(u))
-        Ju = [[r[v] + f * r[p] if p >= 0 else r[v] for v, p, f in self._pairs] for r in J]
-        return self.L.L * acb_mat(Ju)
+        """∂F/∂u (11 × 11 acb_mat): the chain rule through the pivots, folded into the
+        rotation partials (a reduced q-coordinate moves its block's pivot too)."""
+        x = self.full(u)
+        t2, t3 = x[8:11], x[11:14]
+        R2, R3 = _rotation(*x[0:4]), _rotation(*x[4:8])
+        dR2, dR3 = _rotation_partials(*x[0:4]), _rotation_partials(*x[4:8])
+        z = acb(0)
+        # ∂T_ijk/∂x_w for a translation coordinate w: −R3[k][i] (w = t2_j), R2[j][i] (t3_k)
+        cols = []
+        for v, p, f in self._pairs:
+            if v < 8:
+                dR, o = (dR2, 0) if v < 4 else (dR3, 4)
+                G = [[dR[v - o][a][b] + f * dR[p - o][a][b] for b in range(3)]
+                     for a in range(3)]
+                cols.append((0 if v < 4 else 1, G, None))
+            else:
+                cols.append((2, (v, p), f))
+        rows = []
+        for i in range(3):
+            for j in range(3):
+                for k in range(3):
+                    r = []
+                    for kind, G, f in cols:
+                        if kind == 0:
+                            r.append(G[j][i] * t3[k])
+                        elif kind == 1:
+                            r.append(-(t2[j] * G[k][i]))
+                        else:
+                            dv, dp = (-R3[k][i] if w == 8 + j else R2[j][i] if w == 11 + k
+                                      else z for w in G)
+                            r.append(dv + f * dp)
+                    rows.append(r)
+        return self.L.L * acb_mat(rows)
 
     def approx_inverse(self, u):
         """An approximate inverse of ∂F/∂u at the float point u (numpy, double): the
