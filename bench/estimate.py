@@ -78,6 +78,7 @@ import solver_core.problems  # noqa: E402, F401
 import solver_core.solve  # noqa: E402, F401
 from solver_core.estimation import _Data, estimate_request  # noqa: E402
 from solver_core.estimation_input import parse_estimation  # noqa: E402
+from solver_core.provenance import commit as git_commit  # noqa: E402
 from solver_core.refine import refine  # noqa: E402
 from solver_core.scenes import pose_errors_deg, robust_instance  # noqa: E402
 from solver_core.scoring import errors as track_errors  # noqa: E402
@@ -497,8 +498,12 @@ def _pass(items):
 
 def markdown(result):
     p = result["provenance"]
+    at_start = result.get("commit_at_start")
+    commit = p.get("commit")
+    if at_start and at_start != commit:
+        commit = f"{at_start} (sources imported at the start; {commit} when it ended)"
     L = ["# Robust estimation: synthetic scenes with noise and outliers", "",
-         f"Commit {p.get('commit')}, `{p.get('command')}`, {p.get('date')}, "
+         f"Commit {commit}, `{p.get('command')}`, {p.get('date')}, "
          f"{p.get('machine')}, one thread, {result['total_seconds']:.0f} s in all. "
          f"Scene seed {result['seed']} (scene i of a cell: robust_instance(family, "
          f"{result['seed']}, i, ...), RANSAC seed i), noise {result['noise_px']:g} px, "
@@ -644,7 +649,10 @@ def main():
                 markdown="")
     a = ap.parse_args()
     t_start = time.perf_counter()
-    result = {"seed": a.seed, "noise_px": a.noise, "threshold_px": a.threshold,
+    # the commit when the sources were imported (emit records the one at the end: other
+    # work may land meanwhile)
+    result = {"commit_at_start": git_commit(), "seed": a.seed, "noise_px": a.noise,
+              "threshold_px": a.threshold,
               "count": a.count, "heavy_count": a.heavy_count,
               "extra_options": json.loads(a.options),
               "poselib_version": getattr(poselib, "__version__", None) if a.poselib else None,
