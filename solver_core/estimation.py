@@ -45,9 +45,10 @@ answer unless the time limit cuts it short):
    (Measured as above: a model with ≥ 30 % of the best model's inliers became the
    true pose under local optimisation in 65-86 % of cases, and these hits were as
    frequent as the samples that did: 34 / 24 %, 10.5 / 11 %, 11 / 15 %.)
-6. Final refinement: one robust least squares (loss scale τ, REFINE_NFEV evaluations)
-   over the best model's inliers at τ_s, a fixed set, so that its initial and final
-   costs compare (the final is never higher: refine's guarantee). The reported
+6. Final refinement: robust least squares (loss scale τ, REFINE_NFEV evaluations,
+   restarted from where it stopped while that lowers the cost, at most
+   REFINE_RESTARTS times) over the best model's inliers at τ_s, a fixed set, so that
+   its initial and final costs compare (the final is never higher: refine's guarantee). The reported
    inliers and score are at τ = threshold_px, from the final cameras.
 7. A model counts only when at least MIN_SUPPORT tracks beyond its sample's are inliers
    (within τ_s); otherwise the status is no_model, with the best support in warnings.
@@ -87,6 +88,7 @@ FALLBACK_RATE = 0.02
 LO_NFEV = 20
 LO_ROUNDS = 2
 REFINE_NFEV = 200
+REFINE_RESTARTS = 3
 # a model must be confirmed by this many tracks beyond its own sample's (a minimal
 # sample fits itself exactly: on random pixels the best model had 4 inliers, its own)
 MIN_SUPPORT = 5
@@ -455,11 +457,23 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
             # its cost is comparable before and after (and never higher after)
             E0 = track_errors(cams_out[None], data.K, data.x, data.px, data.l, data.seg)[0]
             sel = E0 < tau_s2
-            r = refine(cams_out, data.tracks.subset(sel[:N], sel[N:]), loss=opt["loss"],
-                       scale=tau, max_nfev=REFINE_NFEV)
+            tracks = data.tracks.subset(sel[:N], sel[N:])
+            r = refine(cams_out, tracks, loss=opt["loss"], scale=tau, max_nfev=REFINE_NFEV)
+            first, evaluations = r, r.iterations
+            # restarted from where it stopped while that still lowers the cost: the trust
+            # region's xtol test can end it early (bench/estimate.py: 2-7 of 20 mixed
+            # scenes above the optimum's cost, reached again by a restart)
+            for _ in range(REFINE_RESTARTS):
+                again = refine(r.cams, tracks, loss=opt["loss"], scale=tau,
+                               max_nfev=REFINE_NFEV)
+                evaluations += again.iterations
+                if not again.final_cost < r.final_cost * (1 - 1e-9):
+                    break
+                r = again
             cams_out = normal_form(r.cams)
-            refinement = {**r.to_dict(), "tracks": int(sel.sum()), "loss": opt["loss"],
-                          "scale_px": tau}
+            refinement = {**r.to_dict(), "initial_cost": first.initial_cost,
+                          "iterations": evaluations, "tracks": int(sel.sum()),
+                          "loss": opt["loss"], "scale_px": tau}
             E = track_errors(cams_out[None], data.K, data.x, data.px, data.l, data.seg)[0]
             inl = E < tau2
             score = float(np.minimum(E, tau2).sum())
