@@ -247,7 +247,7 @@ def test_readme_first_ten_minutes_as_written(stack, solved, tmp_path):
                          text=True, timeout=300)
     codes = re.findall(r"^@@ (\S+) (\d+)$", out.stdout, re.M)
     assert len(codes) == 8 and all(c == "0" for _, c in codes), (codes, out.stderr[-2000:])
-    assert re.search(r'"status": "finished"', out.stdout)
+    assert "complete 160 18" in out.stdout  # the curl block's last line
     assert out.stdout.count("solutions  160 (18 real, 142 complex)") == 3  # submit, wait, solve
     pngs = sorted(tmp_path.glob("cams_*.png"))
     assert len(pngs) == 2  # the service's and trifocal plot's
