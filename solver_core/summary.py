@@ -86,6 +86,13 @@ def solve_summary(result: dict, max_rows: int = MAX_ROWS) -> str:
         secs = st.get("seconds")
         lines.append("time       " + (f"{secs:.2f} s" if isinstance(secs, (int, float))
                                       else "-") + (f" ({per})" if len(steps) > 1 else ""))
+    cert = st.get("certificates")
+    if cert:  # options.certify: what the interval certificates proved (README)
+        lines.append(f"certified  {cert['unique_zero']} of {n} unique zeros, pairwise distinct; "
+                     f"{cert['real']} proven real, {cert['non_real']} proven non-real"
+                     + (f", {cert['real_undecided']} undecided" if cert["real_undecided"] else "")
+                     + (f"; {cert['excluded']} excluded" if cert["excluded"] else "")
+                     + ("; complete and certified" if result.get("certified") else ""))
     for w in result.get("warnings") or []:
         lines.append(f"warning    {w}")
     rows = solution_rows(result)

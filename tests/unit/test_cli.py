@@ -228,3 +228,18 @@ def test_estimate_bad_input_exits_2_naming_the_field(tmp_path, capsys):
     assert cli.main(["estimate", str(f), "--quiet"]) == cli.EXIT_INPUT
     err = json.loads(capsys.readouterr().err)
     assert err["errors"][0]["loc"] == "points[4][2]"
+
+
+def test_summary_reports_certificates():
+    """With options.certify the summary says what was proven (the counts of
+    stats.certificates), and nothing of the kind without it."""
+    base = {"problem": "1PPP+4PPL", "degree": 160, "status": "complete", "n_solutions": 160,
+            "n_real": 18, "solutions": [], "warnings": [],
+            "stats": {"method": "witness", "paths": 4912, "seconds": 1.0}}
+    assert "certified" not in summary.solve_summary(base)
+    cert = {"unique_zero": 160, "real": 18, "non_real": 142, "real_undecided": 0,
+            "excluded": 0}
+    text = summary.solve_summary({**base, "certified": True,
+                                  "stats": {**base["stats"], "certificates": cert}})
+    assert ("certified  160 of 160 unique zeros, pairwise distinct; 18 proven real, "
+            "142 proven non-real; complete and certified") in text
