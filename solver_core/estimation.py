@@ -191,12 +191,11 @@ def _cams_from(R2, t2, R3, t3):
 # minimal solvers on samples
 
 
-def _anchor_models(problem, data, ip, il, tries):
+def _anchor_models(aset, data, ip, il, tries):
     """Hypotheses (H, 3, 3, 4) and their sample index (H,), one per sample at most."""
-    from .anchors import LAYOUTS, load_anchor_set, normalise, solve_normalised
+    from .anchors import LAYOUTS, normalise, solve_normalised
 
-    aset = load_anchor_set(problem)
-    lay = LAYOUTS[problem]
+    lay = LAYOUTS[aset.problem]
     pts = data.x[ip] if lay.n_points else np.zeros((len(ip), 0, 3, 3))
     lns = data.l[il] if lay.n_lines else np.zeros((len(il), 0, 3, 3))
     nd, Q, perm = normalise(lay, pts, lns)
@@ -215,7 +214,9 @@ def _canonical_sample(problem, x, l):
     n_p, n_l = ESTIMATION_PROBLEMS[problem]
     corr = []
     for i in range(n_p):
-        if problem in ("3PPP+1PPL",) and i == n_p - 1 or problem == "1PPP+4PPL" and i > 0:
+        # the PPL tracks: 3PPP+1PPL's last point track, 1PPP+4PPL's all but the first
+        is_ppl = (i == n_p - 1) if problem == "3PPP+1PPL" else (problem == "1PPP+4PPL" and i > 0)
+        if is_ppl:
             # a line through the third view's point: the horizontal one
             corr.append(("PPL", (x[i, 0], x[i, 1], np.cross(x[i, 2], [1.0, 0.0, 0.0]))))
         else:
@@ -369,7 +370,7 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
             if aset is None:
                 raise RuntimeError(f"no anchor set stored for {p}")
             versions["anchor_sets"][p] = aset.version
-            cams, own = _anchor_models(p, data, ip, il, opt["anchor_tries"])
+            cams, own = _anchor_models(aset, data, ip, il, opt["anchor_tries"])
             got = np.zeros(B, bool)
             got[own] = True
             window.extend(got.tolist())

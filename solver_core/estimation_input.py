@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .payload import InputError
+from .payload import json_type as _what
 from .settings import Settings, get_settings
 
 __all__ = [
@@ -106,22 +107,6 @@ def applicable_problems(n_points: int, n_lines: int) -> list[str]:
 # ----------------------------------------------------------------------------------
 
 
-def _what(x) -> str:
-    if x is None:
-        return "null"
-    if isinstance(x, bool):
-        return "a boolean"
-    if isinstance(x, (int, float)):
-        return "a number"
-    if isinstance(x, str):
-        return "a string"
-    if isinstance(x, (list, tuple)):
-        return f"a list of {len(x)}"
-    if isinstance(x, dict):
-        return "an object"
-    return f"a {type(x).__name__}"
-
-
 class _Errors(list):
     def add(self, loc, msg):
         if len(self) < MAX_ERRORS:
@@ -140,22 +125,11 @@ def _as_array(obj, tail: tuple[int, ...]):
         return None
     if a.ndim != 1 + len(tail) or a.shape[1:] != tail:
         return None
-    # bools pass np.asarray; JSON true/false are not coordinates
-    if any(isinstance(v, bool) for v in _leaves(obj, 200)):
+    # np.asarray turns JSON true/false into 1.0/0.0: they are not coordinates, and
+    # the element walk names them (one pass over the leaves, ~30 ms per 100k tracks)
+    if any(type(v) is bool for track in obj for view in track for v in view):
         return None
     return a
-
-
-def _leaves(obj, limit):
-    """Up to limit leaves of a nested list (a spot check for booleans)."""
-    out, stack = [], [obj]
-    while stack and len(out) < limit:
-        x = stack.pop()
-        if isinstance(x, (list, tuple)):
-            stack.extend(x)
-        else:
-            out.append(x)
-    return out
 
 
 def _vector_errors(v, n, loc, errs, what):
@@ -177,6 +151,15 @@ def _vector_errors(v, n, loc, errs, what):
             errs.add(loc, f"entry {j} does not fit a float64")
             return False
     return True
+
+
+def _is_track(track, loc, errs) -> bool:
+    """A track is a list of 3 views (A, B, C); otherwise say so at loc."""
+    if isinstance(track, (list, tuple)) and len(track) == 3:
+        return True
+    got = f"{len(track)} views" if isinstance(track, (list, tuple)) else _what(track)
+    errs.add(loc, f"expected a track of 3 views (A, B, C), got {got}")
+    return False
 
 
 def _tracks_list(obj, key, errs):
@@ -203,9 +186,7 @@ def _points(obj, errs):
     n_before = len(errs)
     for i, track in enumerate(obj):
         loc = f"points[{i}]"
-        if not isinstance(track, (list, tuple)) or len(track) != 3:
-            got = f"{len(track)} views" if isinstance(track, (list, tuple)) else _what(track)
-            errs.add(loc, f"expected a track of 3 views (A, B, C), got {got}")
+        if not _is_track(track, loc, errs):
             continue
         for v, x in enumerate(track):
             _vector_errors(x, 2, f"{loc}[{v}]", errs, "a pixel point [x, y]")
@@ -235,9 +216,7 @@ def _lines(obj, errs, K):
     else:
         for i, track in enumerate(obj):
             loc = f"lines[{i}]"
-            if not isinstance(track, (list, tuple)) or len(track) != 3:
-                got = f"{len(track)} views" if isinstance(track, (list, tuple)) else _what(track)
-                errs.add(loc, f"expected a track of 3 views (A, B, C), got {got}")
+            if not _is_track(track, loc, errs):
                 continue
             for v, x in enumerate(track):
                 vl = f"{loc}[{v}]"

@@ -31,6 +31,7 @@ __all__ = [
     "METHODS",
     "MAX_CORRESPONDENCES",
     "InputError",
+    "json_type",
     "Instance",
     "anchor_method_errors",
     "option_override_errors",
@@ -151,7 +152,7 @@ def _data_hash(kinds, views, method, real_only, time_limit_s,
 # ----------------------------------------------------------------------------------
 
 
-def _what(x) -> str:
+def json_type(x) -> str:
     """JSON-ish name of a value's type, for messages (never its repr: it may be huge)."""
     if x is None:
         return "null"
@@ -173,7 +174,7 @@ def _short(s: str, n: int = 40) -> str:
 
 
 def _key_loc(prefix: str, key) -> str:
-    name = key if isinstance(key, str) else f"<{_what(key)} key>"
+    name = key if isinstance(key, str) else f"<{json_type(key)} key>"
     if isinstance(name, str) and len(name) > 40:
         name = name[:40] + "..."
     return f"{prefix}.{name}" if prefix else name
@@ -183,7 +184,7 @@ def _number(x, where: str, loc: str, errs: list):
     """x as a finite float, or None after recording why not."""
     # bool is an int subclass in Python, but true/false are not coordinates.
     if isinstance(x, bool) or not isinstance(x, (int, float)):
-        errs.append({"loc": loc, "msg": f"{where} is {_what(x)}, not a number"})
+        errs.append({"loc": loc, "msg": f"{where} is {json_type(x)}, not a number"})
         return None
     try:
         f = float(x)
@@ -208,7 +209,7 @@ def _vector(x, letter: str | None, loc: str, errs: list):
     """A view's entry as a normalised float64 3-vector, or None. letter is "P", "L" or
     None (unknown type: only the checks common to both are made)."""
     if not isinstance(x, (list, tuple)):
-        errs.append({"loc": loc, "msg": f"expected a list of numbers, got {_what(x)}"})
+        errs.append({"loc": loc, "msg": f"expected a list of numbers, got {json_type(x)}"})
         return None
     n = len(x)
     ok = True
@@ -236,14 +237,14 @@ def _vector(x, letter: str | None, loc: str, errs: list):
 def _intrinsic(x, loc: str, errs: list):
     """(K as float64, K scaled to max |entry| 1) or None; rejects (numerically) singular K."""
     if not isinstance(x, (list, tuple)) or len(x) != 3:
-        got = f"{len(x)} rows" if isinstance(x, (list, tuple)) else _what(x)
+        got = f"{len(x)} rows" if isinstance(x, (list, tuple)) else json_type(x)
         errs.append({"loc": loc, "msg": f"expected a 3x3 matrix (3 rows of 3 numbers), got {got}"})
         return None
     rows = []
     bad = False
     for i, row in enumerate(x):
         if not isinstance(row, (list, tuple)) or len(row) != 3:
-            got = f"{len(row)} entries" if isinstance(row, (list, tuple)) else _what(row)
+            got = f"{len(row)} entries" if isinstance(row, (list, tuple)) else json_type(row)
             errs.append({"loc": loc, "msg": f"row {i}: expected 3 numbers, got {got}"})
             bad = True
             continue
@@ -295,7 +296,8 @@ def _correspondences(obj, errs: list):
     list itself is unusable."""
     loc = "correspondences"
     if not isinstance(obj, (list, tuple)):
-        errs.append({"loc": loc, "msg": f"expected a list of correspondences, got {_what(obj)}"})
+        errs.append({"loc": loc,
+                     "msg": f"expected a list of correspondences, got {json_type(obj)}"})
         return None
     if not obj:
         errs.append({"loc": loc, "msg": "empty: a minimal problem needs correspondences"})
@@ -318,7 +320,8 @@ def _correspondences(obj, errs: list):
             errs.append(
                 {
                     "loc": iloc,
-                    "msg": f"expected an object with keys 'type' and 'views', got {_what(item)}",
+                    "msg": "expected an object with keys 'type' and 'views', got "
+                           f"{json_type(item)}",
                 }
             )
             continue
@@ -330,7 +333,7 @@ def _correspondences(obj, errs: list):
             errs.append({"loc": f"{iloc}.type", "msg": "required field missing"})
         elif not isinstance(item["type"], str):
             errs.append(
-                {"loc": f"{iloc}.type", "msg": f"expected a string, got {_what(item['type'])}"}
+                {"loc": f"{iloc}.type", "msg": f"expected a string, got {json_type(item['type'])}"}
             )
         elif item["type"] not in ALL_KINDS:
             t = item["type"]
@@ -351,7 +354,7 @@ def _correspondences(obj, errs: list):
             continue
         vs = item["views"]
         if not isinstance(vs, (list, tuple)):
-            errs.append({"loc": vloc, "msg": f"expected a list of 3 vectors, got {_what(vs)}"})
+            errs.append({"loc": vloc, "msg": f"expected a list of 3 vectors, got {json_type(vs)}"})
             continue
         if len(vs) != 3:
             errs.append({"loc": vloc, "msg": f"expected 3 vectors (one per view), got {len(vs)}"})
@@ -369,7 +372,7 @@ def _intrinsics(obj, errs: list):
     if obj is None:
         return None
     if not isinstance(obj, (list, tuple)) or len(obj) != 3:
-        got = f"{len(obj)} matrices" if isinstance(obj, (list, tuple)) else _what(obj)
+        got = f"{len(obj)} matrices" if isinstance(obj, (list, tuple)) else json_type(obj)
         errs.append(
             {
                 "loc": "intrinsics",
@@ -391,7 +394,7 @@ def _options(obj, errs: list, settings: Settings) -> dict:
     if obj is None:
         return out
     if not isinstance(obj, dict):
-        errs.append({"loc": "options", "msg": f"expected an object, got {_what(obj)}"})
+        errs.append({"loc": "options", "msg": f"expected an object, got {json_type(obj)}"})
         return out
     for k in obj:
         if k not in _OPTION_KEYS:
@@ -399,7 +402,7 @@ def _options(obj, errs: list, settings: Settings) -> dict:
     m = obj.get("method")
     if m is not None:
         if not isinstance(m, str) or m not in METHODS:
-            shown = _short(m) if isinstance(m, str) else _what(m)
+            shown = _short(m) if isinstance(m, str) else json_type(m)
             errs.append(
                 {
                     "loc": "options.method",
@@ -411,7 +414,7 @@ def _options(obj, errs: list, settings: Settings) -> dict:
     s = obj.get("seed")
     if s is not None:
         if isinstance(s, bool) or not isinstance(s, int):
-            errs.append({"loc": "options.seed", "msg": f"expected an integer, got {_what(s)}"})
+            errs.append({"loc": "options.seed", "msg": f"expected an integer, got {json_type(s)}"})
         elif not 0 <= s < 2**63:
             errs.append({"loc": "options.seed", "msg": "out of range: need 0 <= seed < 2**63"})
         else:
@@ -419,7 +422,8 @@ def _options(obj, errs: list, settings: Settings) -> dict:
     r = obj.get("real_only")
     if r is not None:
         if not isinstance(r, bool):
-            errs.append({"loc": "options.real_only", "msg": f"expected a boolean, got {_what(r)}"})
+            errs.append({"loc": "options.real_only",
+                         "msg": f"expected a boolean, got {json_type(r)}"})
         else:
             out["real_only"] = r
     t = obj.get("time_limit_s")
@@ -438,7 +442,7 @@ def _options(obj, errs: list, settings: Settings) -> dict:
     if a is not None:
         if isinstance(a, bool) or not isinstance(a, int):
             errs.append({"loc": "options.anchor_tries",
-                         "msg": f"expected an integer, got {_what(a)}"})
+                         "msg": f"expected an integer, got {json_type(a)}"})
         elif not 1 <= a <= MAX_ANCHOR_TRIES:
             errs.append({"loc": "options.anchor_tries",
                          "msg": f"out of range: need 1 <= anchor_tries <= {MAX_ANCHOR_TRIES}"})
@@ -449,7 +453,7 @@ def _options(obj, errs: list, settings: Settings) -> dict:
         if not isinstance(c, bool):
             errs.append({"loc": "options.certify",
                          "msg": f"expected a boolean (true: interval certificates of the "
-                                f"solutions), got {_what(c)}"})
+                                f"solutions), got {json_type(c)}"})
         else:
             out["certify"] = c
     return out
@@ -505,7 +509,7 @@ def parse_payload(obj, settings: Settings | None = None) -> Instance:
 
 def _parse(obj, settings: Settings) -> Instance:
     if not isinstance(obj, dict):
-        raise InputError([{"loc": "body", "msg": f"expected a JSON object, got {_what(obj)}"}])
+        raise InputError([{"loc": "body", "msg": f"expected a JSON object, got {json_type(obj)}"}])
     errs: list = []
     for k in obj:
         if k not in _TOP_KEYS:
@@ -575,7 +579,7 @@ def parse_payload_json(text, settings: Settings | None = None) -> Instance:
     """parse_payload(json.loads(text)); undecodable text is InputError at loc "body"."""
     if not isinstance(text, (str, bytes, bytearray)):
         raise InputError(
-            [{"loc": "body", "msg": f"invalid JSON: expected text, got {_what(text)}"}]
+            [{"loc": "body", "msg": f"invalid JSON: expected text, got {json_type(text)}"}]
         )
     try:
         obj = json.loads(text)

@@ -213,3 +213,13 @@ def test_optimal_solver_samples():
     assert res.stats["optimal_samples"] == 2 and res.stats["anchor_samples"] == 0
     assert res.stats["optimal_models"] >= 2  # real, points in front
     assert pose_errors_deg(res.cameras, inst.scene)["max"] < 1.0
+
+
+def test_a_boolean_coordinate_anywhere_is_named():
+    """JSON true/false would pass as 1.0/0.0 through numpy: the 6th of 60 tracks
+    (360 coordinates; a spot check of 200, from the end, missed it)."""
+    req = robust_instance("object", 5, 3, 60, 0, 0.5, 0.0).request
+    req["points"][5][2][1] = True
+    with pytest.raises(InputError) as ei:
+        parse_estimation(req)
+    assert "a boolean" in _locs(ei)["points[5][2]"]
