@@ -76,7 +76,7 @@ from common import emit, parser  # noqa: E402
 import solver_core.anchors  # noqa: E402, F401
 import solver_core.problems  # noqa: E402, F401
 import solver_core.solve  # noqa: E402, F401
-from solver_core.estimation import _Data, estimate_request  # noqa: E402
+from solver_core.estimation import estimate_request, tracks_of  # noqa: E402
 from solver_core.estimation_input import parse_estimation  # noqa: E402
 from solver_core.provenance import commit as git_commit  # noqa: E402
 from solver_core.refine import refine  # noqa: E402
@@ -207,8 +207,8 @@ def truth_reference(inst, threshold, res):
     against ours (lower: RANSAC missed the true pose's basin), and the same refinement
     restarted from our cameras (does ours sit at the optimum, or did it stop short)."""
     inp = parse_estimation(copy.deepcopy(inst.request))
-    data = _Data.of(inp)
-    tracks = data.tracks.subset(~inst.outlier_points, ~inst.outlier_lines)
+    data = tracks_of(inp)
+    tracks = data.subset(~inst.outlier_points, ~inst.outlier_lines)
     true = np.stack(inst.scene.cams)
     t0 = time.perf_counter()
     r = refine(true, tracks, loss=inp.options["loss"], scale=threshold, max_nfev=REFINE_NFEV)

@@ -78,7 +78,7 @@ from .estimation_input import (
 from .refine import Tracks, normal_form, optimal_structure, refine, residuals_of
 from .scoring import errors as track_errors
 
-__all__ = ["EstimationResult", "estimate", "estimate_request"]
+__all__ = ["EstimationResult", "estimate", "estimate_request", "tracks_of"]
 
 BATCH = 32
 SAMPLE_THRESHOLD_FACTOR = 2.0
@@ -140,29 +140,18 @@ class EstimationResult:
 # data
 
 
-@dataclass
-class _Data:
-    K: np.ndarray
-    px: np.ndarray  # (N, 3, 2)
-    x: np.ndarray  # (N, 3, 3) calibrated, z = 1
-    seg: np.ndarray  # (M, 3, 2, 2)
-    l: np.ndarray  # (M, 3, 3) calibrated, unit
-
-    @classmethod
-    def of(cls, inp: EstimationInput):
-        Kinv = np.linalg.inv(inp.K)
-        h = np.concatenate([inp.points, np.ones(inp.points.shape[:2] + (1,))], axis=-1)
-        x = np.einsum("vij,nvj->nvi", Kinv, h)
-        x = x / x[..., 2:3]
-        l = np.einsum("vji,mvj->mvi", inp.K, inp.lines)  # K^T l
-        l = l / np.linalg.norm(l, axis=-1, keepdims=True)
-        return cls(np.ascontiguousarray(inp.K), np.ascontiguousarray(inp.points),
-                   np.ascontiguousarray(x), np.ascontiguousarray(inp.segments),
-                   np.ascontiguousarray(l))
-
-    @property
-    def tracks(self):
-        return Tracks(self.K, self.px, self.x, self.seg, self.l)
+def tracks_of(inp: EstimationInput) -> Tracks:
+    """A request's tracks as scoring and refinement take them: pixels, K, calibrated
+    points (z = 1) and unit calibrated lines (Kᵀ l)."""
+    Kinv = np.linalg.inv(inp.K)
+    h = np.concatenate([inp.points, np.ones(inp.points.shape[:2] + (1,))], axis=-1)
+    x = np.einsum("vij,nvj->nvi", Kinv, h)
+    x = x / x[..., 2:3]
+    l = np.einsum("vji,mvj->mvi", inp.K, inp.lines)
+    l = l / np.linalg.norm(l, axis=-1, keepdims=True)
+    return Tracks(np.ascontiguousarray(inp.K), np.ascontiguousarray(inp.points),
+                  np.ascontiguousarray(x), np.ascontiguousarray(inp.segments),
+                  np.ascontiguousarray(l))
 
 
 def _draw(rng, n, m, count):
@@ -286,7 +275,7 @@ def _local_optimisation(cams, data, tau, loss, nfev, rounds, scale):
         N = len(data.x)
         if inl.sum() < 6:
             break
-        r = refine(cams, data.tracks.subset(inl[:N], inl[N:]), loss=loss, scale=scale,
+        r = refine(cams, data.subset(inl[:N], inl[N:]), loss=loss, scale=scale,
                    max_nfev=nfev)
         first = first or r
         E2 = track_errors(r.cams[None], data.K, data.x, data.px, data.l, data.seg)[0]
@@ -331,7 +320,7 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
     t0 = time.perf_counter()
     opt = inp.options
     deadline = time.monotonic() + opt["time_limit_s"]
-    data = _Data.of(inp)
+    data = tracks_of(inp)
     N, M = len(data.x), len(data.l)
     tau = float(opt["threshold_px"])
     tau2 = tau * tau
@@ -458,7 +447,7 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
             # its cost is comparable before and after (and never higher after)
             E0 = track_errors(cams_out[None], data.K, data.x, data.px, data.l, data.seg)[0]
             sel = E0 < tau_s2
-            tracks = data.tracks.subset(sel[:N], sel[N:])
+            tracks = data.subset(sel[:N], sel[N:])
             r = refine(cams_out, tracks, loss=opt["loss"], scale=tau, max_nfev=REFINE_NFEV)
             first, evaluations = r, r.iterations
             # restarted from where it stopped while that still lowers the cost: the trust
@@ -504,7 +493,7 @@ def _rms_per_view(cams, data, inl):
     point's reprojection distance, a line's two endpoint distances), with each track's
     optimal 3D feature for the cameras (refine.optimal_structure)."""
     N = len(data.x)
-    tr = data.tracks.subset(inl[:N], inl[N:])
+    tr = data.subset(inl[:N], inl[N:])
     if len(tr) == 0:
         return None
     X, P0, D = optimal_structure(cams, tr)

@@ -31,7 +31,7 @@ from ..errors import ApiError
 from ..responses import error_responses, raw_json, raw_or_none
 from ..schemas import JobPublic
 from ..store import JobView, Store
-from .jobs import submit_one
+from .jobs import cancel_and_report, submit_one
 
 router = APIRouter(tags=["estimations"])
 
@@ -148,19 +148,8 @@ def get_estimation(est_id: str, store: StoreDep, scope: ScopeDep, result: bool =
     return raw_json(v.public(result=raw_or_none(store.result_json(v)) if result else None))
 
 
-def _cancel(store: Store, est_id: str, scope: str) -> JobView:
-    v = _get(store, est_id, scope)
-    if v.status in ("finished", "failed"):
-        raise ApiError(409, f"estimation {est_id} has already ended ({v.status})")
-    store.cancel(v)
-    return v
-
-
 @router.delete("/v1/estimations/{est_id}", operation_id="cancel_estimation",
                response_model=JobPublic, responses=error_responses(401, 404, 409, 422, 503))
 async def cancel_estimation(est_id: str, store: StoreDep, scope: ScopeDep):
     """Cancel a queued or running estimation; a finished or failed one is a 409."""
-    v = await run_in_threadpool(_cancel, store, est_id, scope)
-    await store.wait(est_id, scope, 2.0 if v.status == "running" else 0.0)
-    v = await run_in_threadpool(store.fetch, est_id, scope) or v
-    return v.public()
+    return await cancel_and_report(store, est_id, scope, _get, "estimation")

@@ -68,12 +68,22 @@ def get_job(job_id: str, store: StoreDep, scope: ScopeDep,
                              if result else None))
 
 
-def _cancel(store: Store, job_id: str, scope: str) -> JobView:
-    v = _get(store, job_id, scope)
+def _cancel(store: Store, job_id: str, scope: str, get, noun: str) -> JobView:
+    v = get(store, job_id, scope)
     if v.status in ("finished", "failed"):
-        raise ApiError(409, f"job {job_id} has already ended ({v.status})")
+        raise ApiError(409, f"{noun} {job_id} has already ended ({v.status})")
     store.cancel(v)
     return v
+
+
+async def cancel_and_report(store: Store, job_id: str, scope: str, get=None,
+                            noun: str = "job") -> dict:
+    """Cancel a queued or running job (get: how the resource finds it, default a job of
+    any kind), wait briefly for a running one to stop, and report it."""
+    v = await run_in_threadpool(_cancel, store, job_id, scope, get or _get, noun)
+    await store.wait(job_id, scope, 2.0 if v.status == "running" else 0.0)
+    v = await run_in_threadpool(store.fetch, job_id, scope) or v
+    return v.public()
 
 
 @router.delete("/v1/jobs/{job_id}", operation_id="cancel_job", response_model=JobPublic,
@@ -81,10 +91,7 @@ def _cancel(store: Store, job_id: str, scope: str) -> JobView:
 async def cancel_job(job_id: str, store: StoreDep, scope: ScopeDep):
     """Cancel a queued or running job (a running solve is stopped). Cancelling a
     cancelled job is a no-op; a finished or failed one is a 409."""
-    v = await run_in_threadpool(_cancel, store, job_id, scope)
-    await store.wait(job_id, scope, 2.0 if v.status == "running" else 0.0)
-    v = await run_in_threadpool(store.fetch, job_id, scope) or v
-    return v.public()
+    return await cancel_and_report(store, job_id, scope)
 
 
 @router.get("/v1/jobs/{job_id}/solutions", operation_id="list_solutions",

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import solver_core
-from solver_core.estimation import _Data, estimate_request
+from solver_core.estimation import estimate_request, tracks_of
 from solver_core.estimation_input import parse_estimation, parse_estimation_json
 from solver_core.payload import InputError
 from solver_core.refine import optimal_structure, refine, residuals_of, rodrigues
@@ -100,7 +100,7 @@ def test_homogeneous_lines_get_synthetic_endpoints(small_request):
 @pytest.fixture(scope="module")
 def exact():
     inst = robust_instance("sideways", 5, 1, 30, 10, 0.0, 0.0)
-    return inst, _Data.of(parse_estimation(inst.request))
+    return inst, tracks_of(parse_estimation(inst.request))
 
 
 def test_true_cameras_score_zero_and_mirror_is_rejected(exact):
@@ -121,21 +121,21 @@ def test_true_cameras_score_zero_and_mirror_is_rejected(exact):
 def test_optimal_structure_reprojects_exactly(exact):
     inst, d = exact
     cams = np.array(inst.scene.cams)
-    X, P0, D = optimal_structure(cams, d.tracks)
-    assert np.abs(residuals_of(cams, d.tracks, X, P0, D)).max() < 1e-6
+    X, P0, D = optimal_structure(cams, d)
+    assert np.abs(residuals_of(cams, d, X, P0, D)).max() < 1e-6
 
 
 def test_refinement_reaches_the_noise_floor_and_never_raises_the_cost():
     inst = robust_instance("object", 5, 2, 150, 30, 1.0, 0.0)
-    d = _Data.of(parse_estimation(inst.request))
+    d = tracks_of(parse_estimation(inst.request))
     truth = np.array(inst.scene.cams)
-    floor = refine(truth, d.tracks)  # the optimum near the truth: the noise floor
+    floor = refine(truth, d)  # the optimum near the truth: the noise floor
     rng = np.random.default_rng(3)
     start = truth.copy()
     for v in (1, 2):
         start[v, :, :3] = start[v, :, :3] @ rodrigues(rng.normal(0, 0.02, 3))
     start[2, :, 3] += rng.normal(0, 0.02, 3)
-    r = refine(start, d.tracks)
+    r = refine(start, d)
     assert r.final_cost <= r.initial_cost
     assert r.final_cost <= floor.final_cost * (1 + 1e-6)
     err = pose_errors_deg(r.cams, inst.scene)["max"]
@@ -157,8 +157,8 @@ def test_estimate_recovers_the_cameras_with_outliers(family, n_points, n_lines):
     res = estimate_request(inst.request)
     assert res.status == "ok"
     # the noise floor: the refinement from the true cameras over the true inliers
-    d = _Data.of(parse_estimation(inst.request))
-    floor = refine(np.array(inst.scene.cams), d.tracks.subset(~inst.outlier_points,
+    d = tracks_of(parse_estimation(inst.request))
+    floor = refine(np.array(inst.scene.cams), d.subset(~inst.outlier_points,
                                                               ~inst.outlier_lines))
     err_floor = pose_errors_deg(floor.cams, inst.scene)["max"]
     err = pose_errors_deg(res.cameras, inst.scene)
