@@ -33,7 +33,7 @@ answer unless the time limit cuts it short):
    minimal models with the best's local optimisation instead, as the first version
    did, let a wrong basin win: on small objects far away, the depth-reversed
    configuration fits every inlier within τ_s, and once locally optimised no noisy
-   minimal model of the true one beat it: 9 of 180 point scenes ended 60-170° off.)
+   minimal model of the true one beat it: 8 of 180 point scenes ended 64-173° off.)
 5. Stopping, as PoseLib's RANSAC: after at least min_iterations samples, once
    k = log(1 − success_prob) / log(1 − q) samples have been drawn, or at
    max_iterations, or at the time limit. q is the chance that one sample gives the
