@@ -22,7 +22,7 @@ Building (connectivity, greedy cover, labels) is solver_core.anchor_build.
 
 import json
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -513,8 +513,9 @@ class AnchorSet:
     def n_anchors(self):
         return len(self.x)
 
-    @property
+    @cached_property
     def version(self):
+        """Content hash of the set (computed once: the arrays are not changed)."""
         return content_version(FORMAT_VERSION, (self.data, self.x, self.train_features,
                                                 self.train_labels))
 
@@ -882,17 +883,19 @@ def solve_correspondences(problem, corr, tries=DEFAULT_TRIES, options=None,
     if aset is None:
         return None
     data, Q, perm, _ = normalise_correspondences(problem, corr)
-    order = aset.ranked_anchors(data, tries)
-    sols, tried, reached = [], 0, 0
-    for j in range(order.shape[1]):  # every ranked anchor: all real solutions reached
-        if order[0, j] < 0:
-            break
-        tried += 1
-        r = solve_normalised(aset, data, Q, perm, tries=1, options=options,
-                             order=order[:, j:j + 1])
-        if r.ok[0]:
-            reached += 1
-            sols.append((r.R2[0], r.t2[0], r.R3[0], r.t3[0], int(r.info[0, 1])))
+    ranked = aset.ranked_anchors(data, tries)[0]
+    ranked = ranked[:np.argmax(ranked < 0)] if np.any(ranked < 0) else ranked
+    tried = len(ranked)
+    # every ranked anchor's path (all real solutions reached), in one call: the sample
+    # repeated once per anchor, each copy with its own anchor
+    sols = []
+    if tried:
+        r = solve_normalised(aset, np.repeat(data, tried, axis=0),
+                             np.repeat(Q, tried, axis=0), np.repeat(perm, tried, axis=0),
+                             tries=1, options=options, order=ranked[:, None])
+        sols = [(r.R2[j], r.t2[j], r.R3[j], r.t3[j], int(r.info[j, 1]))
+                for j in np.flatnonzero(r.ok)]
+    reached = len(sols)
     stats = {"anchors_tried": tried, "anchors_reached": reached,
              "anchor_set": aset.version, "anchors": aset.n_anchors}
     return sols, stats

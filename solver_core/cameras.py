@@ -177,23 +177,27 @@ def epipole_warnings(R2, R3, t, correspondences):
             np.concatenate([R2, t[:, :3, None]], axis=2),
             np.concatenate([R3, t[:, 3:, None]], axis=2)]
     Z = centres(R2, R3, t)
+    kinds = [k for k, _ in correspondences]
     out = [[] for _ in range(N)]
-    for ci, (kind, views) in enumerate(correspondences):
-        for v in range(3):
-            feat = _unit(views[v])
-            for w in range(3):
-                if w == v:
-                    continue
-                e = np.einsum("nij,nj->ni", cams[v], Z[:, w])
-                ne = np.linalg.norm(e, axis=1)
-                ne = np.where(ne > 0, ne, np.inf)
-                if kind[v] == "L":
-                    close = np.abs(e @ feat) / ne < EPIPOLE_TOL
-                    what = "a line through"
-                else:
-                    close = np.linalg.norm(np.cross(e, feat), axis=1) / ne < EPIPOLE_TOL
-                    what = "a point at"
-                for n in np.flatnonzero(close):
-                    out[n].append(f"correspondence {ci} ({kind}): {what} the epipole of "
-                                  f"view {w} in view {v} (Lemma 10's converse may not apply)")
+    for v in range(3):
+        # every correspondence's feature in view v at once: (C, 3) unit vectors
+        feats = np.array([_unit(vs[v]) for _, vs in correspondences])
+        is_line = np.array([k[v] == "L" for k in kinds])
+        for w in range(3):
+            if w == v:
+                continue
+            e = np.einsum("nij,nj->ni", cams[v], Z[:, w])  # (N, 3) epipole of w in v
+            ne = np.linalg.norm(e, axis=1)
+            ne = np.where(ne > 0, ne, np.inf)[:, None]
+            through = np.abs(e @ feats.T) / ne  # lines: |l·e| / |e|
+            at = np.linalg.norm(np.cross(e[:, None, :], feats[None]), axis=2) / ne
+            close = np.where(is_line[None], through, at) < EPIPOLE_TOL  # (N, C)
+            for n, ci in zip(*np.nonzero(close)):
+                what = "a line through" if is_line[ci] else "a point at"
+                out[n].append(f"correspondence {ci} ({kinds[ci]}): {what} the epipole "
+                              f"of view {w} in view {v} (Lemma 10's converse may not "
+                              "apply)")
+    # in the order of the correspondences, as they are read
+    for n in range(N):
+        out[n].sort(key=lambda m: int(m.split(" ", 2)[1]))
     return out

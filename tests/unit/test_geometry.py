@@ -501,3 +501,34 @@ def test_make_correspondence_structure(rng, kind):
     assert tight_residual(kind, views2, *sc.cams) <= 1e-12
     with pytest.raises(ValueError):
         make_correspondence("PXL", sc.cams, rng)
+
+
+def test_epipole_warnings_name_the_features_at_an_epipole():
+    """Lemma 10's check, for N configurations at once: a point placed at an epipole of
+    one configuration (or a line through one) warns for that configuration only, in
+    the order of the correspondences."""
+    from solver_core.cameras import centres, epipole_warnings
+    from solver_core.geometry import quaternion_to_rotation
+
+    rng = np.random.default_rng(1)
+    n = 5
+    rot = [np.array([quaternion_to_rotation(q / np.linalg.norm(q))
+                     for q in rng.standard_normal((n, 4))]).astype(complex) for _ in range(2)]
+    R2, R3 = rot
+    t = rng.standard_normal((n, 6)).astype(complex)
+    Z = centres(R2, R3, t)
+    B = np.concatenate([R2, t[:, :3, None]], axis=2)
+    e_b_in_a = Z[0, 1, :3].real  # configuration 0: centre of B seen by A = [I|0]
+    e_a_in_b = (B[0] @ Z[0, 0]).real
+    e_c_in_b = (B[2] @ Z[2, 2]).real  # configuration 2
+    free = lambda: rng.standard_normal(3)  # noqa: E731
+    corr = [("PPP", (e_b_in_a, free(), free())),
+            ("PLL", (free(), np.cross(e_a_in_b, free()), free())),
+            ("LLL", (free(), np.cross(e_c_in_b, free()), free())),
+            ("PPL", (e_b_in_a, e_c_in_b, free()))]
+    w = epipole_warnings(R2, R3, t, corr)
+    said = [[(int(m.split()[1]), m.split("(")[1].split(")")[0]) for m in ws] for ws in w]
+    assert said[0] == [(0, "PPP"), (1, "PLL"), (3, "PPL")]
+    assert said[2] == [(2, "LLL"), (3, "PPL")]
+    assert said[1] == said[3] == said[4] == []
+    assert "a line through the epipole of view 0 in view 1" in w[0][1]
