@@ -31,12 +31,26 @@ exit status:
   {EXIT_PIPE}  stdout was closed early (e.g. | head): the output stops, no traceback
 """
 DEFAULT_URL = "http://127.0.0.1:8000"  # what trifocal serve listens on
+# witness --component: a non-physical subvariety of Prop. 23 instead of T_cal (the
+# names of solver_core.components.COMPONENTS, spelled out so that --help imports no numba)
+COMPONENT_NAMES = ("01", "10", "00")
+COMPONENT_HELP = ("a non-physical subvariety (Prop. 23) instead of T_cal: 01 = T^{0,1} "
+                  "(q2·q2 = 0), 10 = T^{1,0} (q3·q3 = 0), 00 = T^{0,0} (both)")
 
 
 def _witness_build(args):
     from tqdm import tqdm
 
-    from .witness_set import DEFAULT_PATH, build_witness_set
+    if args.component:
+        from functools import partial
+
+        from .components import COMPONENTS, build_component
+
+        default_out = COMPONENTS[args.component].path
+        build = partial(build_component, args.component)
+    else:
+        from .witness_set import DEFAULT_PATH as default_out
+        from .witness_set import build_witness_set as build
 
     bar = tqdm(desc="monodromy", unit=" paths", disable=args.quiet, file=sys.stderr)
 
@@ -46,25 +60,34 @@ def _witness_build(args):
 
     t0 = time.perf_counter()
     try:
-        ws = build_witness_set(seed=args.seed, threads=args.threads, progress=progress)
+        ws = build(seed=args.seed, threads=args.threads, progress=progress)
     finally:
         bar.close()
-    out = args.out or DEFAULT_PATH
+    out = args.out or default_out
     ws.save(out)
+    stats = ws if args.component else ws.build_stats
     summary = {"degree": ws.degree, "paths": ws.paths,
-               "failed_paths": ws.build_stats.failed, "loops": ws.build_stats.loops,
+               "failed_paths": stats.failed, "loops": stats.loops,
                "seconds": round(time.perf_counter() - t0, 2),
                "trace_test_residual": ws.trace_residual, "seed": ws.seed,
                "witness_set": ws.version, "path": str(out)}
+    if args.component:
+        summary = {"component": args.component, **summary}
     print(json.dumps(summary, indent=2))
     return 0
 
 
 def _witness_verify(args):
-    from .witness_set import DEFAULT_PATH, load_witness_set, verify_witness_set
+    if args.component:
+        from .components import load_component, verify_component
 
-    ws = load_witness_set(args.path or DEFAULT_PATH)
-    out = verify_witness_set(ws, threads=args.threads)
+        out = verify_component(load_component(args.component, args.path),
+                               threads=args.threads)
+    else:
+        from .witness_set import DEFAULT_PATH, load_witness_set, verify_witness_set
+
+        ws = load_witness_set(args.path or DEFAULT_PATH)
+        out = verify_witness_set(ws, threads=args.threads)
     if args.json:
         print(json.dumps(out))
     else:
@@ -449,11 +472,15 @@ def build_parser():
     b.add_argument("--out", default=None, help="output .npz (default: the packaged file)")
     b.add_argument("--threads", type=int, default=None)
     b.add_argument("--quiet", action="store_true", help="no progress bar")
+    b.add_argument("--component", choices=COMPONENT_NAMES, default=None,
+                   help=COMPONENT_HELP)
     b.set_defaults(func=_witness_build)
     v = wsub.add_parser("verify", help="recompute residuals, distinctness and the trace test")
     v.add_argument("--json", action="store_true")
     v.add_argument("--path", default=None)
     v.add_argument("--threads", type=int, default=None)
+    v.add_argument("--component", choices=COMPONENT_NAMES, default=None,
+                   help=COMPONENT_HELP)
     v.set_defaults(func=_witness_verify)
 
     s = sub.add_parser("solve", help="solve one payload (JSON file) here and print a summary "
@@ -583,7 +610,10 @@ def main(argv=None):
         _exec_serve(argv[1:])
     args = build_parser().parse_args(argv)
     if args.command == "witness" and getattr(args, "seed", 0) is None:
-        from .witness_set import DEFAULT_SEED
+        if args.component:
+            from .components import DEFAULT_SEED
+        else:
+            from .witness_set import DEFAULT_SEED
 
         args.seed = DEFAULT_SEED
     try:
