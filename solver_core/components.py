@@ -19,6 +19,8 @@ a monodromy that leaves some rows in place.)
 
 import argparse
 import json
+import shlex
+import sys
 import time
 from dataclasses import dataclass
 from functools import lru_cache
@@ -505,9 +507,11 @@ def main(argv=None):
                    help="rebuild the three sets (and overwrite the packaged files)")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--out", default=None, help="write OUT.md and OUT.json")
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = p.parse_args(argv)
     rows, main_dim = report(args.build, args.threads)
     prov = provenance()
+    prov["command"] = shlex.join(["python", "-m", "solver_core.components", *argv])
     md = markdown(rows, main_dim, prov)
     print(md)
     if args.out:
