@@ -13,6 +13,8 @@ service adds, under its key prefix (Keys names every one of them):
                                        only a marker, so no serializer parses them)
   {p}:metrics:outcomes    → hash       jobs ended per outcome (worker/tasks.py)
   {p}:metrics:solve_seconds → hash     the solve-time histogram (worker/tasks.py)
+  {p}:metrics:item_seconds → hash      mean solve seconds per "problem:method" of the
+                                       chunked batch items (service/chunks.py)
 
 Waits (Store.wait, Store.appears) run on redis.asyncio, so a waiting request holds no
 thread; everything else is rq's, on the synchronous client.
@@ -42,6 +44,7 @@ from rq.serializers import JSONSerializer
 from rq.utils import utcformat
 from rq.worker_registration import get_keys as worker_keys
 
+from . import chunks
 from .config import SOLVE_TASK, Settings
 
 # rq keeps running a job this long past its solver time limit before killing the horse:
@@ -93,6 +96,10 @@ class Keys:
     @property
     def solve_seconds(self) -> str:
         return f"{self.prefix}:metrics:solve_seconds"
+
+    @property
+    def item_seconds(self) -> str:
+        return f"{self.prefix}:metrics:item_seconds"
 
 
 def heartbeat_period_s(settings: Settings) -> int:
@@ -299,6 +306,23 @@ def _api_status(s: JobStatus | None, meta: dict) -> str:
     return "queued"  # created, queued, deferred, scheduled, or no status written yet
 
 
+def _job_status(raw: bytes | None) -> JobStatus | None:
+    """A job hash's raw status field; None when there is no such job."""
+    if raw is None:
+        return None
+    try:
+        return JobStatus(raw.decode())
+    except ValueError:
+        return JobStatus.QUEUED  # an unknown status: treat the chunk as not ended
+
+
+def _row_chunk(status: bytes | None, meta: bytes | None) -> str | None:
+    """The chunk id of a chunked item's raw job fields, when the item has not ended."""
+    if status not in (b"queued", b"started") or not meta:
+        return None
+    return JSONSerializer.loads(meta).get("chunk")
+
+
 def _row_status(status: bytes | None, meta: bytes | None, scope: str) -> str | None:
     """The API status from a job hash's raw status and meta fields (no payload or result
     read); None when there is no such job in this scope."""
@@ -312,12 +336,50 @@ def _row_status(status: bytes | None, meta: bytes | None, scope: str) -> str | N
     return _api_status(s, meta)
 
 
-def public_status(job: Job, attempts: int = 0) -> tuple[str, str | None]:
-    """(API status, failure reason) of an rq job."""
+_OPEN = (JobStatus.QUEUED, JobStatus.STARTED)
+_UNSET = object()
+
+
+def _open_chunk(job: Job | None) -> str | None:
+    """The chunk id of a chunked batch item that has not ended (service/chunks.py)."""
+    if job is None or not job.meta.get("chunk"):
+        return None
+    try:
+        return job.meta["chunk"] if job.get_status(refresh=False) in _OPEN else None
+    except InvalidJobOperation:
+        return None
+
+
+def chunk_outcome(chunk_status: JobStatus | None, chunk: Job | None = None,
+                  attempts: int = 0) -> tuple[str, str | None] | None:
+    """(API status, reason) of a chunked item that is still queued or started, when its
+    chunk job has ended without running it (chunk_status None: the chunk is gone); None
+    while the chunk is queued or running. With the chunk's Job, the reason is rq's
+    failure of the chunk in the item's words."""
+    if chunk_status in _CANCELLED:
+        return "cancelled", None
+    if chunk_status == JobStatus.FAILED:
+        why = _failure_reason(chunk, attempts) if chunk is not None else None
+        return "failed", why or "its chunk job failed; see the worker log"
+    if chunk_status is None:
+        return "failed", "lost: the chunk job that held this batch item is gone"
+    if chunk_status == JobStatus.FINISHED:
+        return "failed", "not run: its chunk job ended without it; see the worker log"
+    return None
+
+
+def public_status(job: Job, attempts: int = 0, chunk=_UNSET) -> tuple[str, str | None]:
+    """(API status, failure reason) of an rq job; chunk: the Job (or None: gone) of a
+    chunked item's chunk, when the item has not ended (_open_chunk)."""
     try:
         s = job.get_status(refresh=False)
     except InvalidJobOperation:
         s = None
+    if chunk is not _UNSET:
+        ended = chunk_outcome(None if chunk is None else chunk.get_status(refresh=False),
+                              chunk, attempts)
+        if ended is not None:
+            return ended
     status = _api_status(s, job.meta)
     if status != "failed":
         return status, None
@@ -348,13 +410,26 @@ class Store:
             job = Job.fetch(job_id, connection=self.redis, serializer=JSONSerializer)
         except NoSuchJobError:
             return None
-        return self._view(job, scope, self.redis.get(self.keys.attempts(job_id)))
+        return self._view(job, scope, self.redis.get(self.keys.attempts(job_id)),
+                          self._chunks([job]))
 
-    def _view(self, job: Job | None, scope: str, attempts) -> JobView | None:
+    def _chunks(self, jobs: list[Job | None]) -> dict[str, Job | None]:
+        """The chunk jobs of the chunked items among jobs that have not ended."""
+        ids = list(dict.fromkeys(c for c in map(_open_chunk, jobs) if c))
+        if not ids:
+            return {}
+        return dict(zip(ids, Job.fetch_many(ids, connection=self.redis,
+                                            serializer=JSONSerializer)))
+
+    def _view(self, job: Job | None, scope: str, attempts, chunks_of=None) -> JobView | None:
         if job is None or job.meta.get("scope") != scope:
             return None
         attempts = int(attempts or 0)
-        status, err = public_status(job, attempts)
+        cid = _open_chunk(job)
+        if cid is not None and chunks_of is not None:
+            status, err = public_status(job, attempts, chunks_of.get(cid))
+        else:
+            status, err = public_status(job, attempts)
         return JobView(job.id, status, job.meta, _iso(job.created_at), _iso(job.started_at),
                        _iso(job.ended_at) if status in ("finished", "failed", "cancelled")
                        else None, job.retries_left, err, job, attempts)
@@ -364,7 +439,8 @@ class Store:
             return []
         jobs = Job.fetch_many(ids, connection=self.redis, serializer=JSONSerializer)
         att = self.redis.mget([self.keys.attempts(i) for i in ids])
-        return [self._view(j, scope, a) for j, a in zip(jobs, att)]
+        chunks_of = self._chunks(jobs)
+        return [self._view(j, scope, a, chunks_of) for j, a in zip(jobs, att)]
 
     def result(self, view: JobView) -> dict | None:
         """The stored solve result of a finished (or time-limited) job, decoded."""
@@ -496,17 +572,15 @@ class Store:
                             client=pipe)
                 claims.append((k, jid))
             winners = pipe.execute() if claims else []
-        datas = []
+        new = []
         for (k, jid), w in zip(claims, winners):
             w = w.decode() if isinstance(w, bytes) else w
             if w == jid:
-                payload, inst = first[k]
-                datas.append(self._job_data(jid, payload, inst, scope, k, batch_id))
+                new.append((k, jid))
                 job_of[k] = (jid, False)
             else:  # an identical submission running concurrently claimed the key first
                 job_of[k] = (w, True)
-        if datas:
-            self.queue.enqueue_many(datas)
+        self._enqueue(new, first, scope, batch_id)
         seen = set()
         out = []
         for k in keys:
@@ -515,10 +589,50 @@ class Store:
             seen.add(k)
         return out
 
+    def _enqueue(self, new, first, scope, batch_id):
+        """Queue the new jobs [(dedup key, job id)]: a batch's small items in chunk jobs
+        (service/chunks.py), everything else as a job of its own."""
+        if not new:
+            return
+        insts = [first[k][1] for k, _ in new]
+        solo, groups = list(range(len(new))), []
+        if batch_id is not None and len(new) > 1:
+            solo, groups = chunks.plan(chunks.expected_seconds(self.redis, self.keys, insts),
+                                       self.settings)
+        datas = [self._job_data(new[i][1], *first[new[i][0]], scope, new[i][0], batch_id)
+                 for i in solo]
+        if not groups:
+            self.queue.enqueue_many(datas)
+            return
+        with self.redis.pipeline() as pipe:
+            chunk_datas = []
+            for g in groups:
+                cid = new_id()
+                items = []
+                for i in g:
+                    k, jid = new[i]
+                    d = self._job_data(jid, *first[k], scope, k, batch_id)
+                    d.meta["chunk"] = cid
+                    d.meta["estimate"] = chunks.estimate_key(insts[i])
+                    items.append(d)
+                chunks.save_items(self.queue, items, pipe)
+                chunk_datas.append(chunks.chunk_data(
+                    self.queue, cid, [new[i][1] for i in g],
+                    [float(insts[i].time_limit_s) for i in g], batch_id, self.settings,
+                    JOB_TIMEOUT_MARGIN_S))
+            # the items' hashes are written before their chunks can be dequeued
+            self.queue.enqueue_many(datas + chunk_datas, pipeline=pipe)
+            pipe.execute()
+
     def cancel(self, view: JobView) -> str:
         """Cancel a queued or running job; returns its status before. A queued job ends
         here (ended_at, stage "cancelled"); a running one is stopped by its worker,
-        which records the same (worker/main.py)."""
+        which records the same (worker/main.py). A running chunked batch item (a small
+        solve, service/chunks.py) is not stopped: it finishes."""
+        if view.meta.get("chunk"):
+            if view.status == "queued":
+                self.cancel_items([view])
+            return view.status
         if view.status == "queued":
             try:
                 view.job.cancel()
@@ -533,11 +647,31 @@ class Store:
                 pass
         return view.status
 
+    def cancel_items(self, views: list[JobView]) -> int:
+        """Cancel queued chunked items in one round trip (chunks.CANCEL: only those still
+        queued); returns how many were cancelled."""
+        if not views:
+            return 0
+        script = self.redis.register_script(chunks.CANCEL)
+        ended = utcformat(datetime.now(timezone.utc))
+        with self.redis.pipeline(transaction=False) as pipe:
+            for v in views:
+                meta = {**v.meta, "progress": {"stage": "cancelled"}}
+                script(keys=[Job.key_for(v.id)], args=[ended, JSONSerializer.dumps(meta)],
+                       client=pipe)
+            return sum(int(x) for x in pipe.execute())
+
     # -- waits (redis.asyncio: a waiting request holds no thread)
     async def status(self, job_id: str, scope: str) -> str | None:
         """The job's API status (None: no such job in this scope), from two hash fields."""
         status, meta = await self.aredis.hmget(Job.key_for(job_id), "status", "meta")
-        return _row_status(status, meta, scope)
+        st = _row_status(status, meta, scope)
+        cid = _row_chunk(status, meta) if st in ("queued", "running") else None
+        if cid:
+            ended = chunk_outcome(_job_status(await self.aredis.hget(Job.key_for(cid),
+                                                                     "status")))
+            st = ended[0] if ended else st
+        return st
 
     async def wait(self, job_id: str, scope: str, timeout_s: float) -> None:
         """Until the job has ended or is gone, or timeout_s has passed. Blocks on the
@@ -606,6 +740,20 @@ class Store:
                 for j in ids[i:i + 500]:
                     pipe.hmget(Job.key_for(j), "status", "meta")
                 rows = pipe.execute()
-            for status, meta in rows:
-                counts[_row_status(status, meta, scope) or "expired"] += 1
+            states = [_row_status(status, meta, scope) for status, meta in rows]
+            # chunked items still queued or started whose chunk has ended (chunk_outcome)
+            open_chunks = {i: _row_chunk(*row) for i, (row, st) in enumerate(zip(rows, states))
+                           if st in ("queued", "running")}
+            open_chunks = {i: c for i, c in open_chunks.items() if c}
+            if open_chunks:
+                cids = list(dict.fromkeys(open_chunks.values()))
+                with self.redis.pipeline(transaction=False) as pipe:
+                    for c in cids:
+                        pipe.hget(Job.key_for(c), "status")
+                    cstat = dict(zip(cids, map(_job_status, pipe.execute())))
+                for i, c in open_chunks.items():
+                    ended = chunk_outcome(cstat[c])
+                    states[i] = ended[0] if ended else states[i]
+            for st in states:
+                counts[st or "expired"] += 1
         return counts

@@ -67,7 +67,15 @@ class Settings(BaseSettings):
     # -- the API
     max_body_bytes: int = Field(default=8 * 1024 * 1024, ge=1024,
                                 description="largest request body accepted (413 above)")
-    max_batch_items: int = Field(default=1000, ge=1, description="instances per batch")
+    max_batch_items: int = Field(default=10_000, ge=1, description="instances per batch")
+    batch_chunk_s: float = Field(
+        default=1.0, gt=0, allow_inf_nan=False,
+        description="a batch's small instances (expected solve under half this) are run "
+                    "in chunk jobs of about this many solver seconds each")
+    batch_chunk_items: int = Field(
+        default=0, ge=0, le=10_000,
+        description="small instances per chunk job; 0: sized by batch_chunk_s and each "
+                    "method's measured solve time; 1: every instance its own job")
     max_queue: int = Field(default=100_000, ge=1,
                            description="queued jobs above which submissions get 429")
     solve_wait_s: float = Field(default=10.0, ge=0,

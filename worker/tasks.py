@@ -1,11 +1,14 @@
-"""The job function rq runs (enqueued by the API as "worker.tasks.solve_job")."""
+"""The job functions rq runs, by dotted path: solve_job and estimate_job (one job each),
+and solve_chunk (a batch's small items, service/chunks.py)."""
 
 from __future__ import annotations
 
 import json
 import logging
 import time
+from dataclasses import dataclass
 
+import numpy as np
 from rq import get_current_job
 
 from service.metrics import bucket
@@ -88,47 +91,171 @@ def _paths_progress(job):
     return progress
 
 
-def solve_job(payload: dict) -> dict:
-    """Solve one validated payload. In a job, the pinned solve JSON is stored as bytes
-    (store.Keys.result) and {"stored": true} returned; called directly, it returns
-    {"result": pinned solve JSON}.
+@dataclass
+class SolveOutcome:
+    """One solve's end: the pinned solve JSON (None when it failed before a result), the
+    reason it failed (None: it did not), the outcome counted in /metrics, seconds."""
+
+    out: dict | None
+    error: str | None
+    outcome: str
+    seconds: float | None
+
+
+def run_solve(payload: dict, job_id: str = "-", progress=None) -> SolveOutcome:
+    """Solve one validated payload, no Redis I/O: what solve_job and solve_chunk store.
 
     A solve that ends at its time limit, on input the API should have refused, or with
-    an exception of the solver is a failed job with the reason in meta["error"] (not an
-    exception: rq would retry it, and retries are for dead workers); the traceback goes
-    to the worker log. The partial result of a time limit is kept.
+    an exception of the solver is a failure with its reason (not an exception: rq would
+    retry it, and retries are for dead workers); the traceback goes to the worker log.
+    The partial result of a time limit is kept.
     """
-    job = get_current_job()
-    if job is not None:  # (the worker counted this attempt before forking: worker/main.py)
-        job.meta.pop("error", None)
-    _progress(job, "solving")
     t0 = time.perf_counter()
     try:
         inst = parse_payload(payload)
         # solve() refuses what this worker cannot do (an anchor set not stored here)
-        res = solve(inst, threads=get_settings().threads, progress=_paths_progress(job))
+        res = solve(inst, threads=get_settings().threads, progress=progress)
     except InputError as e:
-        return _failed(job, f"invalid input: {e}", "invalid")
+        return SolveOutcome(None, f"invalid input: {e}", "invalid", None)
     except Exception as e:
         # a bug, not a dead worker: rerunning the same solve would fail the same way
-        log.exception("job %s: the solver raised", job.id if job is not None else "-")
-        return _failed(job, f"internal error in the solver: {exception_words(e)}", "error")
+        log.exception("job %s: the solver raised", job_id)
+        return SolveOutcome(None, f"internal error in the solver: {exception_words(e)}",
+                            "error", None)
     out = res.to_json()
     seconds = time.perf_counter() - t0
+    error = None
+    if out["status"] == "time_limit":
+        error = (f"time limit: the solve stopped after its time limit of "
+                 f"{inst.time_limit_s:g} s ({out['n_solutions']} of "
+                 f"{out['degree']} solutions found)")
+    outcome = "time_limit" if out["status"] == "time_limit" else out["status"]
+    return SolveOutcome(out, error, outcome, seconds)
+
+
+def solve_job(payload: dict) -> dict:
+    """Solve one validated payload (run_solve). In a job, the pinned solve JSON is stored
+    as bytes (store.Keys.result) and {"stored": true} returned; called directly, it
+    returns {"result": pinned solve JSON}. A failure ends the job with its reason in
+    meta["error"]."""
+    job = get_current_job()
+    if job is not None:  # (the worker counted this attempt before forking: worker/main.py)
+        job.meta.pop("error", None)
+    _progress(job, "solving")
+    r = run_solve(payload, job.id if job is not None else "-", _paths_progress(job))
+    if r.out is None:
+        return _failed(job, r.error, r.outcome)
     if job is not None:
-        if out["status"] == "time_limit":
-            job.meta["error"] = (f"time limit: the solve stopped after its time limit of "
-                                 f"{inst.time_limit_s:g} s ({out['n_solutions']} of "
-                                 f"{out['degree']} solutions found)")
-        job.meta["progress"] = {"stage": "done", "paths": out["stats"].get("paths")}
+        if r.error:
+            job.meta["error"] = r.error
+        job.meta["progress"] = {"stage": "done", "paths": r.out["stats"].get("paths")}
         job.save_meta()
-    _record(job, "time_limit" if out["status"] == "time_limit" else out["status"], seconds,
-            out)
-    log.info("solved %s: %s, %d solutions in %.3f s", inst.problem.name, out["status"],
-             out["n_solutions"], seconds)
+    _record(job, r.outcome, r.seconds, r.out)
+    log.info("solved %s: %s, %d solutions in %.3f s", r.out["problem"], r.out["status"],
+             r.out["n_solutions"], r.seconds)
     # outside a job (a direct call) the result is returned; in one, it is stored as bytes
     # above, and rq's serializer gets only a marker
-    return {"result": out} if job is None else {"stored": True}
+    return {"result": r.out} if job is None else {"stored": True}
+
+
+# a chunk's window: items marked started together and stored together (one pipeline
+# each), about this many seconds of solving, at most WINDOW_MAX items
+WINDOW_S = 0.25
+WINDOW_MAX = 64
+
+
+def solve_chunk(item_ids: list[str]) -> dict:
+    """Run a chunk job's batch items (service/chunks.py) in windows: one pipeline marks a
+    window's items started (START: items already finished or cancelled are skipped, so
+    a retried chunk resumes), each is solved as solve_job would (run_solve), one
+    pipeline stores their results and ends them (END). Returns counts."""
+    from rq.job import Job
+    from rq.serializers import JSONSerializer
+    from rq.utils import now, utcformat
+
+    from service.chunks import END, START
+
+    job = get_current_job()
+    conn = job.connection
+    s = get_settings()
+    keys = Keys(s.key_prefix)
+    start, end = conn.register_script(START), conn.register_script(END)
+    worker = job.worker_name or ""
+    ran = skipped = 0
+    per_item = 0.005  # seconds, the running mean that sizes the windows
+    pos = 0
+    while pos < len(item_ids):
+        size = max(1, min(WINDOW_MAX, int(WINDOW_S / max(per_item, 1e-6))))
+        ids = item_ids[pos:pos + size]
+        pos += len(ids)
+        items = Job.fetch_many(ids, connection=conn, serializer=JSONSerializer)
+        items = [it for it in items if it is not None]
+        with conn.pipeline(transaction=False) as pipe:
+            for it in items:
+                meta = {**it.meta, "progress": {"stage": "solving"}}
+                start(keys=[it.key, keys.attempts(it.id)],
+                      args=[utcformat(now()), worker, s.result_ttl_s,
+                            json.dumps(meta, separators=(",", ":"))], client=pipe)
+            started = pipe.execute()
+        todo = [it for it, ok in zip(items, started) if ok]
+        skipped += len(items) - len(todo)
+        t0 = time.perf_counter()
+        done = [(it, run_solve(it.args[0], it.id)) for it in todo]
+        if done:
+            per_item = 0.5 * per_item + 0.5 * (time.perf_counter() - t0) / len(done)
+        _store_items(conn, keys, s, end, done)
+        ran += len(done)
+    log.info("chunk %s: %d items solved, %d skipped (ended or cancelled)", job.id, ran,
+             skipped)
+    return {"stored": True, "items": ran, "skipped": skipped}
+
+
+def _store_items(conn, keys, s, end, done):
+    """One pipeline: each item's result and end (END), the window's outcome counts and
+    solve-time histogram, the measured seconds per problem and method (item_seconds),
+    and the item's batch and dedup keys kept as long as its result. The measured seconds
+    are the window's median per item_seconds field (meta "estimate")."""
+    from rq.utils import now, utcformat
+
+    if not done:
+        return
+    ended = utcformat(now())
+    outcomes, buckets, total = {}, {}, 0.0
+    seconds_of = {}
+    ttl = s.result_ttl_s
+    with conn.pipeline(transaction=False) as pipe:
+        for it, r in done:
+            meta = dict(it.meta)
+            meta.pop("error", None)
+            if r.error:
+                meta["error"] = r.error
+            paths = r.out["stats"].get("paths") if r.out is not None else None
+            meta["progress"] = {"stage": "done", "paths": paths}
+            enc = encode_result(r.out) if r.out is not None else {"full": b"", "real": b""}
+            end(keys=[it.key, keys.result(it.id)],
+                args=[ended, json.dumps(meta, separators=(",", ":")), enc["full"],
+                      enc["real"], ttl], client=pipe)
+            outcomes[r.outcome] = outcomes.get(r.outcome, 0) + 1
+            if r.seconds is not None:
+                buckets[bucket(r.seconds)] = buckets.get(bucket(r.seconds), 0) + 1
+                total += r.seconds
+                if meta.get("estimate"):
+                    seconds_of.setdefault(meta["estimate"], []).append(r.seconds)
+            if meta.get("dedup"):
+                pipe.expire(keys.dedup(meta["scope"], meta["dedup"]), ttl)
+        for o, n in outcomes.items():
+            pipe.hincrby(keys.outcomes, o, n)
+        for b, n in buckets.items():
+            pipe.hincrby(keys.solve_seconds, b, n)
+        if total:
+            pipe.hincrbyfloat(keys.solve_seconds, "sum", total)
+        for k, xs in seconds_of.items():
+            pipe.hset(keys.item_seconds, k, repr(float(np.median(xs))))
+        batches = {it.meta.get("batch") for it, _ in done} - {None}
+        for b in batches:
+            pipe.expire(keys.batch(b), ttl)
+            pipe.expire(keys.batch_jobs(b), ttl)
+        pipe.execute()
 
 
 def estimate_job(payload: dict) -> dict:

@@ -79,7 +79,10 @@ def cancel_batch(batch_id: str, store: StoreDep, scope: ScopeDep):
     b = _get(store, batch_id, scope)
     ids = store.batch_job_ids(batch_id)
     for i in range(0, len(ids), 500):
-        for v in store.fetch_many(ids[i:i + 500], scope):
-            if v is not None and v.status == "queued" and v.meta.get("batch") == batch_id:
+        mine = [v for v in store.fetch_many(ids[i:i + 500], scope)
+                if v is not None and v.status == "queued" and v.meta.get("batch") == batch_id]
+        store.cancel_items([v for v in mine if v.meta.get("chunk")])
+        for v in mine:
+            if not v.meta.get("chunk"):
                 store.cancel(v)
     return {**b, "counts": store.batch_counts(batch_id, scope)}
