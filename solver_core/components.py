@@ -454,9 +454,7 @@ def report(build=False, threads=None, seed=DEFAULT_SEED):
                                                 zip(("q2·q2 = 0", "q3·q3 = 0"),
                                                     comp.isotropic) if iso),
                      "paper_dimension": comp.paper_dim, "paper_degree": comp.paper_degree,
-                     **{f"rank_{k}": dim[k] for k in ("tangent_dim", "rank", "sigma_rank",
-                                                       "sigma_next")},
-                     "dimension": dim["dimension"], "singular_values": dim["singular_values"],
+                     **dim,
                      "degree": ws.degree, "build_trace_residual": ws.trace_residual,
                      "loops": ws.loops, "paths": ws.paths, "failed_paths": ws.failed,
                      "build_seconds": round(ws.seconds, 1), "seed": ws.seed, **v})
@@ -484,9 +482,9 @@ def markdown(rows, main_dim, prov):
     ]
     for r in rows:
         lines.append(
-            f"| {r['label']} | {r['constraint']} | {r['dimension']} ({r['rank_rank']} of "
-            f"{r['rank_tangent_dim']}; paper {r['paper_dimension']}) | "
-            f"{r['rank_sigma_rank']:.1e} / {r['rank_sigma_next']:.1e} | {r['degree']} "
+            f"| {r['label']} | {r['constraint']} | {r['dimension']} ({r['rank']} of "
+            f"{r['tangent_dim']}; paper {r['paper_dimension']}) | "
+            f"{r['sigma_rank']:.1e} / {r['sigma_next']:.1e} | {r['degree']} "
             f"({r['paper_degree']}) | {r['build_trace_residual']:.1e} / "
             f"{r['trace_test_residual']:.1e} | {r['min_tensor_distance']:.2e} | "
             f"{r['max_residual']:.1e} | {r['loops']} / {r['paths']} / {r['failed_paths']} | "
