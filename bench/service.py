@@ -9,6 +9,10 @@ On a live loopback stack (own redis-server, the API under uvicorn, real workers)
      instances, one thread each) gives the baseline; the ratio is the target (≥ 0.8).
   3. submit latency: --submit-jobs individual POST /v1/jobs (new instances) from
      --clients threads, then cancelled.
+  4. anchor_batch: --anchor-jobs 3PPP+1PPL anchor-method instances (the three scene
+     families) in batches of --anchor-batch-size on 2 workers, end to end (submit, wait,
+     read every result page); the same instances through solve() in 2 forked warmed
+     processes give the raw throughput; anchor_ratio is the target (≥ 0.8).
 Prints one JSON object (and writes it to --out).
 
   python bench/service.py --jobs 1000 --out results/service.json
@@ -22,6 +26,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import httpx
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
@@ -117,6 +122,93 @@ def raw(payloads, procs=2):
             "complete": sum(s == "complete" for _, s in out)}
 
 
+ANCHOR_PROBLEM = "3PPP+1PPL"
+
+
+def anchor_instances(n, seed):
+    """n anchor-method instances (method "anchor", an explicit seed each) from the
+    anchor sets' scene families in turn (solver_core.scenes)."""
+    from solver_core import anchors as an
+
+    kinds = an.LAYOUTS[ANCHOR_PROBLEM].kinds
+    fams = ("object", "forward", "sideways")
+    out = []
+    for f, fam in enumerate(fams):
+        m = n // len(fams) + (f < n % len(fams))
+        S = an.scene_samples(ANCHOR_PROBLEM, (fam,), m, seed=seed + f, noise_px=0.0)
+        out += [{"correspondences": [{"type": k, "views": [[float(x) for x in v]
+                                                            for v in S.data[i][c]]}
+                                     for c, k in enumerate(kinds)],
+                 "options": {"method": "anchor", "seed": seed + len(out) + i}}
+                for i in range(m)]
+    return out
+
+
+def anchor_batch(stack, payloads, batch_size):
+    """Submit payloads in batches, wait until every item ended, then read every result
+    page (limit 200): end-to-end instances per second, and what came back."""
+    t0 = time.perf_counter()
+    bids, submit_ms = [], []
+    with httpx.Client(base_url=stack.url, timeout=120) as c:
+        for i in range(0, len(payloads), batch_size):
+            tb = time.perf_counter()
+            r = c.post("/v1/batches", json={"items": payloads[i:i + batch_size]})
+            submit_ms.append(1e3 * (time.perf_counter() - tb))
+            assert r.status_code == 202, r.text[:500]
+            bids.append(r.json()["id"])
+        t_submitted = time.perf_counter()
+        while time.perf_counter() - t0 < 3600:
+            counts = [c.get(f"/v1/batches/{b}").json()["counts"] for b in bids]
+            if sum(k["queued"] + k["running"] for k in counts) == 0:
+                break
+            time.sleep(0.2)
+        t_done = time.perf_counter()
+        statuses, solved, results = {}, 0, 0
+        for b in bids:
+            cursor = 0
+            while cursor is not None:
+                page = c.get(f"/v1/batches/{b}/results",
+                             params={"cursor": cursor, "limit": 200}).json()
+                for it in page["items"]:
+                    statuses[it["status"]] = statuses.get(it["status"], 0) + 1
+                    if it["result"] is not None:
+                        results += 1
+                        solved += it["result"]["n_solutions"] > 0
+                cursor = page["next_cursor"] and int(page["next_cursor"])
+    wall = time.perf_counter() - t0
+    n = len(payloads)
+    return {"instances": n, "batch_size": batch_size, "batches": len(bids),
+            "statuses": statuses, "lost": n - sum(statuses.values()),
+            "results": results, "with_a_solution": solved,
+            "submit_ms_per_batch_median": _pct(submit_ms, 50),
+            "submit_s": round(t_submitted - t0, 2), "solved_s": round(t_done - t0, 2),
+            "wall_s": round(wall, 2), "instances_per_s": round(n / wall, 1)}
+
+
+def _raw_many(ps):
+    from solver_core.solve import solve
+
+    return [solve(p, threads=1).n_solutions > 0 for p in ps]
+
+
+def raw_anchor(payloads, procs=2, chunk=100):
+    """The same instances solved by solve() in procs forked processes, warmed as a
+    worker is: the solver's own throughput on these cores."""
+    import multiprocessing as mp
+
+    from worker.main import warm
+
+    warm()
+    ctx = mp.get_context("fork")
+    parts = [payloads[i:i + chunk] for i in range(0, len(payloads), chunk)]
+    t0 = time.perf_counter()
+    with ctx.Pool(procs) as pool:
+        out = [x for part in pool.map(_raw_many, parts) for x in part]
+    wall = time.perf_counter() - t0
+    return {"instances": len(out), "procs": procs, "wall_s": round(wall, 2),
+            "instances_per_s": round(len(out) / wall, 1), "with_a_solution": int(sum(out))}
+
+
 def submit_latency(stack, payloads, clients):
     with stack.client() as c:
         def one(p):
@@ -139,9 +231,13 @@ def main():
     ap.add_argument("--overhead-modes", nargs="*", default=["fork", "simple"],
                     help="worker modes whose per-job overhead is measured")
     ap.add_argument("--throughput-mode", default="fork")
-    ap.add_argument("--parts", nargs="*", default=["overhead", "throughput"],
-                    choices=["overhead", "throughput"],
-                    help="what to measure (throughput includes submit latency and raw)")
+    ap.add_argument("--parts", nargs="*", default=["overhead", "throughput", "anchor_batch"],
+                    choices=["overhead", "throughput", "anchor_batch"],
+                    help="what to measure (throughput includes submit latency and raw; "
+                         "anchor_batch: --anchor-jobs anchor instances in batches)")
+    ap.add_argument("--anchor-jobs", type=int, default=10_000)
+    ap.add_argument("--anchor-batch-size", type=int, default=2500)
+    ap.add_argument("--anchor-mode", default="fork")
     args = ap.parse_args()
 
     out = {"problem": PROBLEM, "seed": args.seed}
@@ -154,6 +250,18 @@ def main():
                    env={"TRIFOCAL_WORKER_MODE": mode}) as stack:
             out["overhead"][mode] = overhead(stack, pay[:a])
         print(mode, json.dumps(out["overhead"][mode]), file=sys.stderr)
+    if "anchor_batch" in args.parts:
+        anchor = anchor_instances(args.anchor_jobs, args.seed)
+        with Stack(work / "anchor", workers=2,
+                   env={"TRIFOCAL_WORKER_MODE": args.anchor_mode}) as stack:
+            out["anchor_batch"] = {"problem": ANCHOR_PROBLEM, "mode": args.anchor_mode,
+                                   "workers": 2,
+                                   **anchor_batch(stack, anchor, args.anchor_batch_size)}
+        print(json.dumps(out["anchor_batch"]), file=sys.stderr)
+        out["anchor_raw"] = raw_anchor(anchor)
+        out["anchor_ratio"] = round(out["anchor_batch"]["instances_per_s"]
+                                    / out["anchor_raw"]["instances_per_s"], 3)
+        print(json.dumps(out["anchor_raw"]), out["anchor_ratio"], file=sys.stderr)
     if "throughput" not in args.parts:
         emit(out, args.out)
         return

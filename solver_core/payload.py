@@ -227,11 +227,12 @@ def _vector(x, letter: str | None, loc: str, errs: list):
         return None
     if n == 2:
         vals.append(1.0)  # a 2-vector is an affine point (x, y), w = 1
-    v = np.array(vals, dtype=np.float64)
-    if not np.any(v):
+    m = max(abs(v) for v in vals)
+    if m == 0.0:
         errs.append({"loc": loc, "msg": "zero vector (a homogeneous vector must be nonzero)"})
         return None
-    return _scale_max(v)
+    # _scale_max in plain floats (the same IEEE divisions; numpy costs ~5 µs a vector)
+    return np.array([v / m + 0.0 for v in vals])
 
 
 def _intrinsic(x, loc: str, errs: list):

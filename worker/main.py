@@ -31,7 +31,8 @@ def warm() -> dict:
     for name in names:
         load_start_system(name)
     t1 = time.perf_counter()
-    log.info("loaded in %.1f s; warming up (compiling the kernels with one solve)", t1 - t0)
+    log.info("loaded in %.1f s; warming up (compiling the kernels: one solve, one per "
+             "anchor set)", t1 - t0)
     # the job's own path once (validation, settings, optimal solve, output): every forked
     # horse starts from this process, so nothing it does first is paid again per job
     from solver_core.settings import get_settings
@@ -45,9 +46,19 @@ def warm() -> dict:
                                    for k, vs in (scene.correspondence(k, rng) for k in p.kinds)]}
     res = solve(payload, threads=1)
     res.to_json()
+    # the anchor method's sets and kernels too (a batch's chunks run them by the
+    # thousand: a horse must not load them per chunk); random data compile the same code
+    from solver_core.anchors import available_anchor_sets
+
+    anchor_sets = available_anchor_sets()
+    for name in anchor_sets:
+        corr = [{"type": k, "views": [rng.standard_normal(3).tolist() for _ in range(3)]}
+                for k in REGISTRY[name].kinds]
+        solve({"correspondences": corr, "options": {"method": "anchor"}}).to_json()
     t2 = time.perf_counter()
-    info = {"start_systems": len(names), "load_s": round(t1 - t0, 2),
-            "warm_solve_s": round(t2 - t1, 2), "warm_status": res.status}
+    info = {"start_systems": len(names), "anchor_sets": len(anchor_sets),
+            "load_s": round(t1 - t0, 2), "warm_solve_s": round(t2 - t1, 2),
+            "warm_status": res.status}
     log.info("warm in %.1f s (load %.1f s, first solve %.1f s): %s", t2 - t0, t1 - t0,
              t2 - t1, info)
     return info

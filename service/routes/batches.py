@@ -31,7 +31,11 @@ def create_batch(body: BatchCreate, store: StoreDep, settings: SettingsDep, scop
     bid, jobs = store.create_batch(items, scope)
     response.headers["Location"] = f"/v1/batches/{bid}"
     b = store.batch(bid, scope)
-    counts = store.batch_counts(bid, scope)
+    if any(dedup for _, dedup in jobs):  # earlier jobs may have run: read every status
+        counts = store.batch_counts(bid, scope)
+    else:  # every item is a new job, just queued
+        counts = {**dict.fromkeys(("running", "finished", "failed", "cancelled",
+                                   "expired"), 0), "queued": len(jobs)}
     return {**b, "counts": counts, "job_ids": [j for j, _ in jobs]}
 
 
