@@ -289,7 +289,7 @@ def load_component(name=None, path=None):
         if name is not None and comp.name != name:
             raise ValueError(f"{path} holds component {comp.name}, not {name}")
         flat = f["patches"]
-        patches = tuple(flat[a - comp.blocks[0][0]:b] for a, b in comp.blocks)
+        patches = tuple(flat[a:b] for a, b in comp.blocks)  # blocks tile 0..14
         return ComponentWitnessSet(comp.name, f["points"], f["L"], patches,
                                    int(meta["seed"]), meta["code_version"],
                                    float(meta["trace_residual"]), int(meta["paths"]),
