@@ -9,6 +9,7 @@ patches, the seed, the code version and the trace-test certificate; everything e
 import json
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -55,9 +56,10 @@ class WitnessSet(PatchedPoints):
     paths: int
     seconds: float
 
-    @property
+    @cached_property
     def version(self):
-        """Content hash: identifies exactly which points and slice produced an answer."""
+        """Content hash: identifies exactly which points and slice produced an answer
+        (hashed once per loaded set: ~2 ms, which every solve would pay)."""
         return content_version(FORMAT_VERSION,
                                (self.points, self.L, self.alpha, self.beta, self.gamma))
 

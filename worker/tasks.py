@@ -3,12 +3,12 @@ and solve_chunk (a batch's small items, service/chunks.py)."""
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from dataclasses import dataclass
 
 import numpy as np
+import orjson
 from rq import get_current_job
 
 from service.metrics import bucket
@@ -29,9 +29,10 @@ def _progress(job, stage, **extra):
 
 def encode_result(out: dict) -> dict[str, bytes]:
     """The result as JSON bytes, whole and with its real solutions only: what the API
-    sends as it is (store.Keys.result)."""
-    return {"full": json.dumps(out, separators=(",", ":")).encode(),
-            "real": json.dumps(real_only(out), separators=(",", ":")).encode()}
+    sends as it is (store.Keys.result). orjson: 0.3 ms for Example 5's 160 solutions,
+    where json.dumps took 12 ms of every job (a non-finite float becomes null, which
+    is valid JSON; json.dumps wrote NaN, which is not)."""
+    return {"full": orjson.dumps(out), "real": orjson.dumps(real_only(out))}
 
 
 def _record(job, outcome: str, seconds: float | None, result: dict | None = None):
@@ -195,7 +196,7 @@ def solve_chunk(item_ids: list[str]) -> dict:
                 meta = {**it.meta, "progress": {"stage": "solving"}}
                 start(keys=[it.key, keys.attempts(it.id)],
                       args=[utcformat(now()), worker, s.result_ttl_s,
-                            json.dumps(meta, separators=(",", ":"))], client=pipe)
+                            orjson.dumps(meta)], client=pipe)
             started = pipe.execute()
         todo = [it for it, ok in zip(items, started) if ok]
         skipped += len(items) - len(todo)
@@ -233,7 +234,7 @@ def _store_items(conn, keys, s, end, done):
             meta["progress"] = {"stage": "done", "paths": paths}
             enc = encode_result(r.out) if r.out is not None else {"full": b"", "real": b""}
             end(keys=[it.key, keys.result(it.id)],
-                args=[ended, json.dumps(meta, separators=(",", ":")), enc["full"],
+                args=[ended, orjson.dumps(meta), enc["full"],
                       enc["real"], ttl], client=pipe)
             outcomes[r.outcome] = outcomes.get(r.outcome, 0) + 1
             if r.seconds is not None:
