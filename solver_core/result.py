@@ -71,16 +71,29 @@ class SolveResult:
             out[user_view] = cams[k]
         return out
 
+    def _user_cameras_all(self, sols):
+        """(n, 3, 3, 4) complex: every solution's cameras in the user's view order, in
+        one array (to_json converts them with one tolist)."""
+        P = np.zeros((len(sols), 3, 3, 4), complex)
+        P[:, 0, :, :3] = np.eye(3)
+        P[:, 1, :, :3] = [s.R2 for s in sols]
+        P[:, 1, :, 3] = [s.t2 for s in sols]
+        P[:, 2, :, :3] = [s.R3 for s in sols]
+        P[:, 2, :, 3] = [s.t3 for s in sols]
+        out = np.empty_like(P)
+        out[:, list(self.view_order)] = P
+        return out
+
     def to_json(self):
+        kept = [s for s in self.solutions if s.real or not self.real_only]
+        cams = self._user_cameras_all(kept) if kept else np.zeros((0, 3, 3, 4), complex)
+        re, im = cams.real.tolist(), cams.imag.tolist()
         sols = []
-        for s in self.solutions:
-            if self.real_only and not s.real:
-                continue
-            cams = self.user_cameras(s)
+        for s, r, i in zip(kept, re, im):
             sols.append({
                 "real": bool(s.real),
-                "cameras": [np.real(P).tolist() for P in cams],
-                "cameras_imag": None if s.real else [np.imag(P).tolist() for P in cams],
+                "cameras": r,
+                "cameras_imag": None if s.real else i,
                 "residual": float(s.residual),
                 "cheiral": s.cheiral,
                 "warnings": list(s.warnings),
