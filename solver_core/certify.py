@@ -47,17 +47,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from flint import acb, acb_mat, arb, ctx
+from threadpoolctl import ThreadpoolController
 
-from .system import (
-    KIND_TRIFOCAL,
-    convert_chart,
-    residual_and_jacobian,
-    trifocal_system,
-)
+from .system import convert_chart, trifocal_system
 
 BITS = (53, 106, 212)
-# Newton iterations on the midpoint at each precision before the test (the double
-# endpoint is already polished by the solver; higher precisions need a few)
+# Newton iterations (at most) on the midpoint at each precision before the test (the
+# double endpoint is already polished by the solver; higher precisions need a few)
 NEWTON_ITERS = {53: 0, 106: 3, 212: 4}
 # box radius = factor × |C·F(x̃)| (the Newton step), tried in this order: K(X) ⊂ int X
 # needs r > |C·F| + (width of I − C·J(X)) · r, and that width grows with r
@@ -159,7 +155,18 @@ def exact_rows(corr, prec):
 
 
 # ----------------------------------------------------------------------------------
-# the square system and its Jacobian in ball arithmetic
+# vec(T) and its Jacobian: constant integer matrices times monomials of x
+#
+# T_ijk = R2[j,i]·t3[k] − t2[j]·R3[k,i] is linear in t = (t2, t3) and each R quadratic
+# in its quaternion, so ∂vec(T)/∂x_c = Z_c · (monomials of x) with Z_c a fixed integer
+# 27 × n matrix: for a q2 coordinate the 12 monomials q2_c'·t3_k, for q3 the 12
+# q3_c'·t2_j, for a translation the 20 quadratics of q2 and q3; and vec(T) = Z_T times
+# the 60 cubics q2_a q2_b t3_k, q3_a q3_b t2_j. L·Z_c is formed once per system (balls,
+# at its precision): a Jacobian over a box is then three ball matrix-vector products in C
+# instead of 27 × 11 entries built in Python.
+
+_QUAD = tuple((a, b) for a in range(4) for b in range(a, 4))  # the quadratics of q
+_BLOCK_MONOMIALS = (12, 12, 20)  # monomials of a q2, q3, translation coordinate's column
 
 
 def _rotation(a, b, c, d):
@@ -168,48 +175,242 @@ def _rotation(a, b, c, d):
             [2 * (b * d - a * c), 2 * (c * d + a * b), a * a - b * b - c * c + d * d]]
 
 
-def _rotation_partials(a, b, c, d):
-    """∂R/∂(a, b, c, d), as system.rotation_partials."""
-    return [[[2 * a, -2 * d, 2 * c], [2 * d, 2 * a, -2 * b], [-2 * c, 2 * b, 2 * a]],
-            [[2 * b, 2 * c, 2 * d], [2 * c, -2 * b, -2 * a], [2 * d, 2 * a, -2 * b]],
-            [[-2 * c, 2 * b, 2 * a], [2 * b, 2 * c, 2 * d], [-2 * a, 2 * d, -2 * c]],
-            [[-2 * d, -2 * a, 2 * b], [2 * a, -2 * d, 2 * c], [2 * b, 2 * c, 2 * d]]]
+def _rotation_forms():
+    """(coef, hess): R(q)[r][s] = Σ_m coef[r][s][m]·q_a q_b over _QUAD, and
+    ∂R[r][s]/∂q_c = Σ_c' hess[r][s][c][c']·q_c' (integers, from _rotation)."""
+    e = [[int(i == a) for i in range(4)] for a in range(4)]
+    R = [_rotation(*v) for v in e]
+    coef = [[[0] * 10 for _ in range(3)] for _ in range(3)]
+    hess = [[[[0] * 4 for _ in range(4)] for _ in range(3)] for _ in range(3)]
+    for m, (a, b) in enumerate(_QUAD):
+        Rab = _rotation(*[e[a][i] + e[b][i] for i in range(4)]) if a != b else None
+        for r in range(3):
+            for s in range(3):
+                c = R[a][r][s] if a == b else Rab[r][s] - R[a][r][s] - R[b][r][s]
+                coef[r][s][m] = c
+                hess[r][s][a][b] += c
+                hess[r][s][b][a] += c
+    return coef, hess
+
+
+def _vec_index(i, j, k):
+    return 9 * i + 3 * j + k
+
+
+_Z_CACHE = {}
+
+
+def _z_matrices():
+    """(Z_c for the 14 chart coordinates, Z_T): integer numpy arrays (see above; the
+    monomial orders are those of _monomials and _cubics)."""
+    if "z" not in _Z_CACHE:
+        coef, hess = _rotation_forms()
+        cols = [np.zeros((27, _BLOCK_MONOMIALS[0 if c < 4 else 1 if c < 8 else 2]), np.int64)
+                for c in range(14)]
+        ZT = np.zeros((27, 60), np.int64)
+        for i in range(3):
+            for j in range(3):
+                for k in range(3):
+                    r = _vec_index(i, j, k)
+                    for c in range(4):
+                        for c2 in range(4):
+                            # ∂/∂q2_c: ∂R2[j,i]/∂q2_c · t3_k; ∂/∂q3_c: −t2_j · ∂R3[k,i]/∂q3_c
+                            cols[c][r, 3 * c2 + k] += hess[j][i][c][c2]
+                            cols[4 + c][r, 3 * c2 + j] -= hess[k][i][c][c2]
+                    for m in range(10):
+                        cols[11 + k][r, m] += coef[j][i][m]  # ∂/∂t3_k: R2[j,i]
+                        cols[8 + j][r, 10 + m] -= coef[k][i][m]  # ∂/∂t2_j: −R3[k,i]
+                        ZT[r, 3 * m + k] += coef[j][i][m]
+                        ZT[r, 30 + 3 * m + j] -= coef[k][i][m]
+        _Z_CACHE["z"] = (cols, ZT)
+    return _Z_CACHE["z"]
+
+
+def _contractions():
+    """The ball products behind every L·Z_c and L·Z_T, grouped so that no product
+    multiplies by Z's zeros: with L_k (rows k·nrows + a) the columns 9i + 3j + k of L
+    (as 3i + j) and L_j the columns 9i + 3j + k (as 3i + k),
+        L_k · G2: [a, 4c + c'] = ∂²R2[j,i]/∂q_c∂q_c' contracted: L·Z_{q2_c}[a, 3c' + k];
+                  [a, 16 + m] = L·Z_{t3_k}[a, m] = L·Z_T[a, 3m + k]
+        L_j · G3: the same for q3 and t2 (L·Z_{q3_c}[a, 3c' + j], L·Z_{t2_j}[a, 10 + m],
+                  L·Z_T[a, 30 + 3m + j]).
+    (G2, G3) as exact integer acb_mats, q columns first (16) then t (10)."""
+    if "g" not in _Z_CACHE:
+        coef, hess = _rotation_forms()
+        G2 = [[hess[j][i][c][c2] for c in range(4) for c2 in range(4)] + coef[j][i]
+              for i in range(3) for j in range(3)]
+        G3 = [[-hess[k][i][c][c2] for c in range(4) for c2 in range(4)]
+              + [-v for v in coef[k][i]] for i in range(3) for k in range(3)]
+        _Z_CACHE["g"] = tuple((acb_mat([r[:16] for r in G]), acb_mat([r[16:] for r in G]))
+                              for G in (G2, G3))
+    return _Z_CACHE["g"]
+
+
+def _monomials(x):
+    """The monomials of the chart point x (14 acb) the Jacobian columns are linear in:
+    (q2_c·t3_k, q3_c·t2_j, quadratics of q2 then q3), as lists."""
+    q2, q3, t2, t3 = x[0:4], x[4:8], x[8:11], x[11:14]
+    return ([a * b for a in q2 for b in t3], [a * b for a in q3 for b in t2],
+            [q2[a] * q2[b] for a, b in _QUAD] + [q3[a] * q3[b] for a, b in _QUAD])
+
+
+def _cubics(x):
+    """The 60 cubics vec(T(x)) is linear in (Z_T's columns), as a 60 × 1 acb_mat."""
+    q2, q3, t2, t3 = x[0:4], x[4:8], x[8:11], x[11:14]
+    out = []
+    for q, t in ((q2, t3), (q3, t2)):
+        for a, b in _QUAD:
+            p = q[a] * q[b]
+            out += (p * t[0], p * t[1], p * t[2])
+    return acb_mat(60, 1, out)
 
 
 def tensor(x):
     """vec(T(x)) as a 27 × 1 acb_mat (DESIGN §3: T_ijk = R2[j,i] t3[k] − t2[j] R3[k,i])."""
-    R2, R3 = _rotation(*x[0:4]), _rotation(*x[4:8])
-    t2, t3 = x[8:11], x[11:14]
-    return acb_mat([[R2[j][i] * t3[k] - t2[j] * R3[k][i]] for i in range(3)
-                    for j in range(3) for k in range(3)])
+    return acb_mat(_z_matrices()[1].tolist()) * _cubics(x)
+
+
+def _column(v):
+    return acb_mat(len(v), 1, v)
 
 
 class Rows:
-    """The 11 × 27 coefficient balls L of a square system and their midpoints as
-    complex doubles (for the approximate inverse)."""
+    """k linear forms in vec(T): coefficient balls L (k × 27) made at `bits`, and,
+    formed when first needed (at `bits`): L·Z_T, L·Z_c per chart coordinate (also as
+    complex doubles), and per chart the Jacobian blocks with the chart's folds."""
 
-    def __init__(self, L):
+    def __init__(self, L, bits=None):
         self.L = L
-        self.mid = np.array([[complex(L[a, b].mid()) for b in range(27)] for a in range(11)])
+        self.bits = ctx.prec if bits is None else bits
+        self._grouped = {}
+        self._cubic = None
+        self._cols = None
+        self._mids = None
+        self._blocks = {}
+
+    def _products(self, part):
+        """Entries of L_k·G2 and L_j·G3 (_contractions), q (part 0) or t (part 1)."""
+        if part not in self._grouped:
+            n = self.L.nrows()
+            e = self.L.entries()
+            Lk = acb_mat(3 * n, 9, [e[27 * a + 9 * i + 3 * j + k] for k in range(3)
+                                    for a in range(n) for i in range(3) for j in range(3)])
+            Lj = acb_mat(3 * n, 9, [e[27 * a + 9 * i + 3 * j + k] for j in range(3)
+                                    for a in range(n) for i in range(3) for k in range(3)])
+            (G2q, G2t), (G3q, G3t) = _contractions()
+            G2, G3 = (G2q, G3q) if part == 0 else (G2t, G3t)
+            self._grouped[part] = _at(self.bits, lambda: ((Lk * G2).entries(),
+                                                          (Lj * G3).entries()))
+        return self._grouped[part]
+
+    @property
+    def cubic(self):
+        """L·Z_T (k × 60): L·vec(T(x)) = cubic · _cubics(x)."""
+        if self._cubic is None:
+            n = self.L.nrows()
+            W2, W3 = self._products(1)
+            self._cubic = acb_mat(n, 60, [W[(s * n + a) * 10 + m] for a in range(n)
+                                          for W in (W2, W3) for m in range(10)
+                                          for s in range(3)])
+        return self._cubic
+
+    def columns(self):
+        """Entries (row-major) of L·Z_c for the 14 chart coordinates c (k × 12, 12, 20)."""
+        if self._cols is None:
+            n = self.L.nrows()
+            (Q2, Q3), (T2, T3) = self._products(0), self._products(1)
+            z = acb(0)
+            q = [[W[(s * n + a) * 16 + 4 * c + c2] for a in range(n) for c2 in range(4)
+                  for s in range(3)] for W in (Q2, Q3) for c in range(4)]
+            t2 = [[e for a in range(n) for e in [z] * 10 + T3[(j * n + a) * 10:][:10]]
+                  for j in range(3)]
+            t3 = [[e for a in range(n) for e in T2[(k * n + a) * 10:][:10] + [z] * 10]
+                  for k in range(3)]
+            self._cols = q + t2 + t3
+        return self._cols
+
+    def column_mids(self):
+        """L·Z_c as complex doubles, one matrix (44 × 14·k): the monomials of a point
+        (_monomials, concatenated) times it are ∂F_a/∂x_c at column k·c + a."""
+        if self._mids is None:
+            Lm = np.array([complex(e.mid()) for e in self.L.entries()]).reshape(-1, 27)
+            n = len(Lm)
+            A = np.zeros((44, 14 * n), np.complex128)
+            for c, Z in enumerate(_z_matrices()[0]):
+                off = (0, 12, 24)[0 if c < 4 else 1 if c < 8 else 2]
+                A[off:off + Z.shape[1], n * c:n * (c + 1)] = (Lm @ Z).T
+            self._mids = A
+        return self._mids
+
+    def jacobian_blocks(self, chart):
+        """(blocks, select): three stacked matrices (the q2, q3 and translation block)
+        whose products with the monomials of x (_monomials), concatenated, hold row
+        (v, a) = ∂F_a/∂u_v at position select[11 v + a] (in order where select is None).
+        A chart without folds (coordinate patches) takes the 14 coordinates' columns as
+        they are, shared by all such charts; a chart with folds gets L·Z_v + fold_v ·
+        L·Z_pivot(v) per reduced coordinate v, formed once per chart."""
+        fold = bool(np.any(chart.fold_coef != 0))
+        key = (chart.red_index.tobytes(), chart.pivot_of.tobytes(),
+               chart.fold_coef.tobytes()) if fold else None
+        if key not in self._blocks:
+            self._blocks[key] = _at(self.bits, self._stack, chart if fold else None)
+        blocks, order = self._blocks[key]
+        if fold:
+            return blocks, None
+        sel = self._blocks.get(chart.red_index.tobytes())
+        if sel is None:
+            pos = {va: i for i, va in enumerate(order)}
+            sel = [pos[v, a] for v in chart.red_index.tolist() for a in range(self.L.nrows())]
+            self._blocks[chart.red_index.tobytes()] = sel
+        return blocks, sel
+
+    def _stack(self, chart):
+        cols = self.columns()
+        if chart is None:  # every coordinate, in order
+            coords = [(v, -1, 0) for v in range(14)]
+        else:
+            coords = zip(chart.red_index.tolist(), chart.pivot_of.tolist(),
+                         chart.fold_coef.tolist())
+        n = self.L.nrows()
+        mats = {}
+
+        def mat(c):  # L·Z_c as a matrix, for the folds' whole-matrix operations
+            if c not in mats:
+                mats[c] = acb_mat(n, len(cols[c]) // n, cols[c])
+            return mats[c]
+
+        groups = ([], [], [])
+        for v, p, f in coords:
+            e = cols[v]
+            if p >= 0 and f != 0:
+                e = (mat(v) + mat(p) * acb(f.real, f.imag)).entries()
+            groups[0 if v < 4 else 1 if v < 8 else 2].append((v, e))
+        blocks, order = [], []
+        for b, group in enumerate(groups):
+            blocks.append(acb_mat(n * len(group), _BLOCK_MONOMIALS[b],
+                                  [x for _, e in group for x in e]))
+            order += [(v, a) for v, _ in group for a in range(n)]
+        return blocks, order
 
 
 class Square:
     """L·vec(T(x(u))) = 0 on an affine chart: x(u) puts the 11 reduced coordinates u
     at chart.red_index and each block's pivot at offset + Σ fold·u (solver_core.system
     Chart: exactly the solver's chart, floats as stored), so the system is 11 × 11 in
-    u. L = M·R in balls at the precision the Square was made at."""
+    u. L = M·R in balls at the precision the Rows were made at."""
 
     def __init__(self, L, chart, real):
         self.L = L if isinstance(L, Rows) else Rows(L)
+        self.bits = self.L.bits
         self.chart = chart
         self.real = real  # every coefficient real (M, R and the chart)
-        self._fold = [acb(complex(c)) for c in chart.fold_coef]
+        self._blocks, self._select = self.L.jacobian_blocks(chart)
         self._offset = {int(p): acb(complex(o)) for p, o in zip(chart.pivots,
                                                                 chart.pivot_offset)}
         # plain ints: numpy scalars in the per-entry loops cost more than the ball ops
-        self._red = [int(v) for v in chart.red_index]
-        self._piv = [int(v) for v in chart.pivot_of]
-        self._pairs = list(zip(self._red, self._piv, self._fold))
+        self._pairs = [(v, p, acb(complex(f)) if p >= 0 and f != 0 else None)
+                       for v, p, f in zip(chart.red_index.tolist(), chart.pivot_of.tolist(),
+                                          chart.fold_coef.tolist())]
 
     def full(self, u):
         """x(u): the 14 chart coordinates (acb) of reduced coordinates u."""
@@ -218,7 +419,7 @@ class Square:
             x[p] = o
         for (v, p, f), uc in zip(self._pairs, u):
             x[v] = uc
-            if p >= 0:
+            if f is not None:
                 x[p] = x[p] + f * uc
         return x
 
@@ -228,61 +429,43 @@ class Square:
 
     def value(self, u):
         """F(u) as an 11 × 1 acb_mat."""
-        return self.L.L * tensor(self.full(u))
+        return self.L.cubic * _cubics(self.full(u))
 
     def jacobian(self, u):
-        """∂F/∂u (11 × 11 acb_mat): the chain rule through the pivots, folded into the
-        rotation partials (a reduced q-coordinate moves its block's pivot too)."""
-        x = self.full(u)
-        t2, t3 = x[8:11], x[11:14]
-        R2, R3 = _rotation(*x[0:4]), _rotation(*x[4:8])
-        dR2, dR3 = _rotation_partials(*x[0:4]), _rotation_partials(*x[4:8])
-        z = acb(0)
-        # ∂T_ijk/∂x_w for a translation coordinate w: −R3[k][i] (w = t2_j), R2[j][i] (t3_k)
-        cols = []
-        for v, p, f in self._pairs:
-            if v < 8:
-                dR, o = (dR2, 0) if v < 4 else (dR3, 4)
-                G = [[dR[v - o][a][b] + f * dR[p - o][a][b] for b in range(3)]
-                     for a in range(3)]
-                cols.append((0 if v < 4 else 1, G, None))
-            else:
-                cols.append((2, (v, p), f))
-        rows = []
-        for i in range(3):
-            for j in range(3):
-                for k in range(3):
-                    r = []
-                    for kind, G, f in cols:
-                        if kind == 0:
-                            r.append(G[j][i] * t3[k])
-                        elif kind == 1:
-                            r.append(-(t2[j] * G[k][i]))
-                        else:
-                            dv, dp = (-R3[k][i] if w == 8 + j else R2[j][i] if w == 11 + k
-                                      else z for w in G)
-                            r.append(dv + f * dp)
-                    rows.append(r)
-        return self.L.L * acb_mat(rows)
+        """∂F/∂u (11 × 11 acb_mat) over the box u: the chart's Jacobian blocks times
+        the monomials of x(u) (Rows.jacobian_blocks)."""
+        flat = []
+        for A, m in zip(self._blocks, _monomials(self.full(u))):
+            flat += (A * _column(m)).entries()
+        if self._select is not None:
+            flat = [flat[i] for i in self._select]
+        return acb_mat(11, 11, flat).transpose()
+
+    def float_jacobians(self, U):
+        """∂F/∂u at points U (n, 11) of reduced coordinates, complex doubles (n, 11, 11),
+        from the midpoints of L·Z_c: for approximate inverses and estimates only."""
+        U = np.atleast_2d(np.asarray(U, np.complex128))
+        ch = self.chart
+        X = np.zeros((len(U), 14), np.complex128)
+        X[:, ch.red_index] = U
+        X[:, ch.pivots] = ch.pivot_offset
+        folds = ch.pivot_of >= 0
+        for c in np.flatnonzero(folds):
+            X[:, ch.pivot_of[c]] += ch.fold_coef[c] * U[:, c]
+        q2, q3, t2, t3 = X[:, 0:4], X[:, 4:8], X[:, 8:11], X[:, 11:14]
+        ia, ib = np.array(_QUAD).T
+        mono = np.hstack([(q2[:, :, None] * t3[:, None, :]).reshape(-1, 12),
+                          (q3[:, :, None] * t2[:, None, :]).reshape(-1, 12),
+                          q2[:, ia] * q2[:, ib], q3[:, ia] * q3[:, ib]])
+        Jx = (mono @ self.L.column_mids()).reshape(len(U), 14, -1).transpose(0, 2, 1)
+        Ju = Jx[:, :, ch.red_index]
+        Ju[:, :, folds] += Jx[:, :, ch.pivot_of[folds]] * ch.fold_coef[folds]
+        return Ju
 
     def approx_inverse(self, u):
         """An approximate inverse of ∂F/∂u at the float point u (numpy, double): the
         Krawczyk operator's C may be any matrix; a good one makes K(X) small."""
-        ch = self.chart
-        x = np.zeros(14, np.complex128)
-        x[ch.red_index] = u
-        x[ch.pivots] = ch.pivot_offset
-        np.add.at(x, ch.pivot_of, ch.fold_coef * u)
-        phi = np.empty(27, np.complex128)
-        F = np.empty(11, np.complex128)
-        Jx = np.empty((11, 14), np.complex128)
-        work = np.empty(27 * 14 + 200, np.complex128)
-        residual_and_jacobian(KIND_TRIFOCAL, _NO_EXPONENTS, self.L.mid, x, phi, F, Jx, work)
-        Ju = Jx[:, ch.red_index] + Jx[:, ch.pivot_of] * ch.fold_coef[None, :]
-        return np.linalg.inv(Ju)
-
-
-_NO_EXPONENTS = np.zeros((0, 0), np.int64)
+        return np.linalg.inv(self.float_jacobians(u)[0])
 
 
 def tracked_square(randomizer, rows, system):
@@ -298,17 +481,19 @@ def real_randomizer(name, k):
     return rng.standard_normal((11, k))
 
 
-def _real_patches(x):
-    """Real patches well conditioned at x: each block's own direction, rotated to real."""
-    out = []
-    for blk in (x[0:4], x[4:8]):
-        v = blk * np.exp(-1j * np.angle(blk[np.argmax(np.abs(blk))]))
-        out.append(v.real / np.dot(v.real, v.real))
-    # the translations after moving the quaternions onto their real patches
-    y = convert_chart(x[None], trifocal_system(out[0], out[1], np.ones(6)))[0]
-    t = y[8:14] * np.exp(-1j * np.angle(y[8 + np.argmax(np.abs(y[8:14]))]))
-    out.append(t.real / np.dot(t.real, t.real))
-    return tuple(out)
+def _real_system(x):
+    """A trifocal system on real patches at the chart point x: in each block its
+    largest coordinate set to 1 (coordinate patches: real, and the chart has no folds,
+    so every real system shares the rows' Jacobian columns)."""
+    def unit(n, p):
+        e = np.zeros(n)
+        e[p] = 1.0
+        return e
+
+    p2, p3 = int(np.argmax(np.abs(x[0:4]))), int(np.argmax(np.abs(x[4:8])))
+    # the translations once the quaternions are on their patches (convert_chart)
+    t = np.abs(np.concatenate([x[8:11] * x[4 + p3] ** 2, x[11:14] * x[p2] ** 2]))
+    return trifocal_system(unit(4, p2), unit(4, p3), unit(6, int(np.argmax(t))))
 
 
 def on_chart(x, chart):
@@ -353,53 +538,79 @@ def _abs_up(z):
     return float(z.abs_upper())
 
 
-def _attempt(sq, u0, bits):
+_EYE = acb_mat([[acb(int(i == j)) for j in range(11)] for i in range(11)])
+
+
+def _ball_matrix(C):
+    """The complex double matrix C as an exact acb_mat."""
+    return acb_mat([[acb(a.real, a.imag) for a in r] for r in C.tolist()])
+
+
+def _attempt(sq, u0, bits, C0=None):
     """One Krawczyk test at `bits` around u0 (11 reduced coordinates): a Box or None.
 
     K(X) = ũ − C·F(ũ) + (I − C·J(X))·(X − ũ) ⊂ int X proves exactly one zero in X
     (Rump 1983: the inclusion alone implies C and every J in J(X) nonsingular, i.e.
-    the ‖I − C·J(X)‖ < 1 of Krawczyk's original test is not needed separately)."""
+    the ‖I − C·J(X)‖ < 1 of Krawczyk's original test is not needed separately).
+    At 53 bits ũ = u0 and C = C0 (a double inverse of the Jacobian at u0); above, ũ
+    is u0 after Newton steps at `bits` (the test after each, until one succeeds) and C
+    the inverse of the last step."""
     ctx.prec = bits
-    n = len(u0)
-    x = [acb(complex(c)) for c in u0]
+    x = [acb(c.real, c.imag) for c in np.asarray(u0).tolist()]
+    scale = max(1.0, float(np.abs(u0).max()))
     try:
-        for _ in range(NEWTON_ITERS[bits]):
-            dx = sq.jacobian(x).solve(sq.value(x))
-            x = [(x[i] - dx[i, 0]).mid() for i in range(n)]
-        F = sq.value(x)
         if bits <= 53:  # double precision is all C can use here: numpy's inverse
-            Cn = sq.approx_inverse(np.array([complex(v) for v in x]))
+            Cn = sq.approx_inverse(u0) if C0 is None else C0
             if not np.all(np.isfinite(Cn)):
                 return None
-            C = acb_mat([[acb(a.real, a.imag) for a in r] for r in Cn.tolist()])
-        else:
-            C = sq.jacobian(x).mid().inv().mid()
+            return _inclusion(sq, x, _ball_matrix(Cn), sq.value(x), bits, scale)
+        F = sq.value(x)
+        for _ in range(NEWTON_ITERS[bits]):
+            C = sq.jacobian(x).mid().solve(_EYE, algorithm="approx")  # no bounds needed
+            if not all(e.is_finite() for e in C.entries()):
+                return None
+            dx = C * F
+            x = [(v - d).mid() for v, d in zip(x, dx.entries())]
+            if max(abs(complex(v) - c) for v, c in zip(x, u0)) > POINT_TOL * scale:
+                return None  # Newton went elsewhere: no certificate for this point
+            F = sq.value(x)
+            box = _inclusion(sq, x, C, F, bits, scale)
+            if box is not None:
+                return box
+            if max(_abs_up(d) for d in dx.entries()) <= 16.0 * scale * 2.0 ** -bits:
+                return None  # converged at this precision: more steps only add rounding
     except (ZeroDivisionError, np.linalg.LinAlgError):  # singular at this precision
         return None
-    scale = max(1.0, max(_abs_up(v) for v in x))
-    if max(abs(complex(v) - c) for v, c in zip(x, u0)) > POINT_TOL * scale:
-        return None  # Newton went elsewhere: no certificate for this point
-    y = C * F
-    ynorm = max(_abs_up(y[i, 0]) for i in range(n))
-    eye = acb_mat([[acb(1) if i == j else acb(0) for j in range(n)] for i in range(n)])
-    for factor in RADIUS_FACTORS:
-        r = max(factor * ynorm, 16.0 * scale * 2.0 ** -bits)
-        X = [acb(arb(v.real, r), arb(v.imag, r)) for v in x]
-        D = acb_mat([[X[i] - x[i]] for i in range(n)])
-        MD = (eye - C * sq.jacobian(X)) * D
-        K = [x[i] - y[i, 0] + MD[i, 0] for i in range(n)]
-        if all(Xi.contains_interior(Ki) for Xi, Ki in zip(X, K)):
-            return Box(x, r, X, K, bits)
     return None
 
 
-def krawczyk(sq, u0, bits=BITS):
+def _inclusion(sq, x, C, F, bits, scale):
+    """K(X) ⊂ int X for boxes X = x ± r, r = factor·|C·F| (RADIUS_FACTORS): the
+    Box of the first that passes, or None. A larger box is not tried once I − C·J(X)
+    spreads D = X − x over a radius ≥ r: J(X) only widens with X, so it fails too."""
+    y = C * F
+    ynorm = max(_abs_up(v) for v in y.entries())
+    for factor in RADIUS_FACTORS:
+        r = max(factor * ynorm, 16.0 * scale * 2.0 ** -bits)
+        X = [acb(arb(v.real, r), arb(v.imag, r)) for v in x]
+        D = acb_mat([[Xi - xi] for Xi, xi in zip(X, x)])
+        MD = ((_EYE - C * sq.jacobian(X)) * D).entries()
+        K = [xi - yi + m for xi, yi, m in zip(x, y.entries(), MD)]
+        if all(Xi.contains_interior(Ki) for Xi, Ki in zip(X, K)):
+            return Box(x, r, X, K, bits)
+        if max(max(float(m.real.rad()), float(m.imag.rad())) for m in MD) >= r:
+            return None
+    return None
+
+
+def krawczyk(sq, u0, bits=BITS, C0=None):
     """Certify a zero of sq near u0 (reduced chart coordinates): the first precision
-    of `bits` that succeeds gives the Box; None if none does."""
+    of `bits` that succeeds gives the Box; None if none does. C0: a double
+    approximate inverse of the Jacobian at u0 (for 53 bits), computed if not given."""
     old = ctx.prec
     try:
         for b in bits:
-            box = _attempt(sq, u0, b)
+            box = _attempt(sq, u0, b, C0)
             if box is not None:
                 return box
         return None
@@ -409,12 +620,13 @@ def krawczyk(sq, u0, bits=BITS):
 
 def rows_exclude(rows, x, bits):
     """True when some exact stacked row's value over the chart box x (14 acb) excludes
-    0 (no point of the box satisfies all the rows: the zero is not genuine)."""
+    0 (no point of the box satisfies all the rows: the zero is not genuine). rows: a
+    Rows made at `bits`."""
     old = ctx.prec
     ctx.prec = bits
     try:
-        v = rows * tensor(x)
-        return any(not v[a, 0].contains(0) for a in range(v.nrows()))
+        v = rows.cubic * _cubics(x)
+        return any(not e.contains(0) for e in v.entries())
     finally:
         ctx.prec = old
 
@@ -436,14 +648,14 @@ def physical_proven(x, bits):
 
 
 def _intervals(box):
-    """(2n, 2) float bounds of K (real, imaginary parts), widened one ulp outwards."""
-    b = np.empty((2 * len(box.K), 2))
-    for i, k in enumerate(box.K):
-        for j, part in enumerate((k.real, k.imag)):
-            b[2 * i + j] = (float(part.lower()), float(part.upper()))
-    b[:, 0] = np.nextafter(b[:, 0], -np.inf)
-    b[:, 1] = np.nextafter(b[:, 1], np.inf)
-    return b
+    """(2n, 2) float bounds of K (real, imaginary parts), outwards: midpoint ± radius
+    (acb.rad bounds both parts), widened by 8 ulps of their size for the roundings of
+    the conversions and of the float sums."""
+    m = np.array([complex(k.mid()) for k in box.K])
+    mid = np.column_stack([m.real, m.imag]).ravel()
+    rad = np.repeat([float(k.rad()) for k in box.K], 2)
+    pad = 8 * np.finfo(float).eps * (np.abs(mid) + rad) + np.finfo(float).tiny
+    return np.column_stack([mid - rad - pad, mid + rad + pad])
 
 
 def overlapping_pairs(bounds):
@@ -560,13 +772,18 @@ def configuration_not_real(x, bits):
         n3 = sum((x[i] * x[i] for i in range(4, 8)), acb(0))
         if n2.contains(0) or n3.contains(0):
             return False
-        ents = [e / n2 for r in _rotation(*x[0:4]) for e in r]
-        ents += [e / n3 for r in _rotation(*x[4:8]) for e in r]
-        t = [x[8 + i] / n2 for i in range(3)] + [x[11 + i] / n3 for i in range(3)]
-        m = max(range(6), key=lambda i: abs(complex(t[i].mid())))
-        if not t[m].contains(0):
-            ents += [ti / t[m] for ti in t]
-        return any(not e.imag.contains(0) for e in ents)
+
+        def entries():  # lazily: the first entry usually decides a complex point
+            for q, n in ((x[0:4], n2), (x[4:8], n3)):
+                for r in _rotation(*q):
+                    for e in r:
+                        yield e / n
+            t = [x[8 + i] / n2 for i in range(3)] + [x[11 + i] / n3 for i in range(3)]
+            m = max(range(6), key=lambda i: abs(complex(t[i].mid())))
+            if not t[m].contains(0):
+                yield from (ti / t[m] for ti in t)
+
+        return any(not e.imag.contains(0) for e in entries())
     finally:
         ctx.prec = old
 
@@ -574,21 +791,33 @@ def configuration_not_real(x, bits):
 def certify_points(problem, corr, system, X, bits=BITS):
     """Certificates of the chart points X (n, 14) of `system` (the solver's chart)
     for the canonical correspondences `corr` of `problem`."""
+    # BLAS on one thread: the float estimates are small products, which a second
+    # thread only slows down (4× in CPU time on two busy cores)
+    if not _BLAS:
+        _BLAS.append(ThreadpoolController())  # finding the libraries takes milliseconds
+    with _BLAS[0].limit(limits=1):
+        return _certify_points(problem, corr, system, X, bits)
+
+
+_BLAS = []
+
+
+def _certify_points(problem, corr, system, X, bits):
     t_all = time.perf_counter()
     X = np.array(np.atleast_2d(X), np.complex128)
     # exactly on the chart the Square parametrises (the pivots from the others)
     X = np.array([on_chart(x, system.chart) for x in system.chart.project(X)]).reshape(-1, 14)
-    ex = {b: exact_rows(corr, b) for b in bits}
-    rows_all = {b: e.rows for b, e in ex.items()}
+    ex = _Lazy(lambda b: exact_rows(corr, b))  # each precision when first needed
+    rows_all = _Lazy(lambda b: Rows(ex[b].rows, b))
     genuine_rows = ex[bits[0]].keep
     real_data = all(np.all(np.imag(np.asarray(v)) == 0) for _, vs in corr for v in vs)
-    k = rows_all[bits[0]].nrows()
-    tracked = {b: _at(b, tracked_square, problem.randomizer(), rows_all[b], system)
-               for b in bits}
+    k = rows_all[bits[0]].L.nrows()
+    randomizer = problem.randomizer()
+    tracked = _Sq(lambda b: tracked_square(randomizer, rows_all[b].L, system), system.chart)
     # without PPP the tracked rows are M·B·rows[keep]: M·B proven invertible makes the
     # tracked system's zeros exactly those of every stacked row (genuine)
     tracked_genuine = ex[bits[0]].B is not None and _at(
-        bits[0], _invertible, problem.randomizer(), ex[bits[0]].B)
+        bits[0], _invertible, randomizer, ex[bits[0]].B)
     if genuine_rows is not None:
         sel = np.zeros((11, k))
         sel[np.arange(11), genuine_rows] = 1.0
@@ -597,24 +826,24 @@ def certify_points(problem, corr, system, X, bits=BITS):
         second_M = real_randomizer(problem.name, k)
     else:
         second_M = None
-    second_L = None if second_M is None else {
-        b: _at(b, lambda M, R: Rows(acb_mat([[acb(float(c)) for c in r] for r in M]) * R),
-               second_M, rows_all[b]) for b in bits}
+    second_L = None if second_M is None else _Lazy(lambda b: Rows(acb_mat(
+        [[acb(float(c)) for c in r] for r in second_M]) * rows_all[b].L, b))
 
+    U = tracked.reduce(X)
+    C0 = _float_inverses(tracked.at(bits[0]), U) if bits[0] <= 53 else [None] * len(U)
     certs = []
-    for x in X:
+    for x, u, c0 in zip(X, U, C0):
         t0 = time.perf_counter()
-        sq = _Sq(tracked)
-        box = krawczyk(sq, sq.reduce(x), bits)
+        box = krawczyk(tracked, u, bits, c0)
         real = None
         genuine = "numerical"
         physical = None
         if box is not None:
-            xb = _at(box.bits, sq.by_bits[box.bits].full, box.K)
-            if rows_exclude(rows_all[box.bits], xb, box.bits):
-                genuine = "excluded"
-            elif tracked_genuine:
+            xb = _at(box.bits, tracked.at(box.bits).full, box.K)
+            if tracked_genuine:  # every zero of the tracked system is genuine
                 genuine = "proven"
+            elif rows_exclude(rows_all[box.bits], xb, box.bits):
+                genuine = "excluded"
             physical = physical_proven(xb, box.bits) or None
             if configuration_not_real(xb, box.bits):
                 real = False
@@ -623,13 +852,13 @@ def certify_points(problem, corr, system, X, bits=BITS):
         need_real = real_data and real is None
         need_genuine = genuine_rows is not None and genuine == "numerical"
         if second_L is not None and genuine != "excluded" and (need_real or need_genuine):
-            chart = trifocal_system(*_real_patches(x)).chart if real_data else system.chart
-            y = on_chart(convert_chart(x[None], trifocal_system(
-                *(c for _, _, c in chart.blocks)))[0], chart)
+            second = _real_system(x) if real_data else system
+            chart = second.chart
+            y = on_chart(convert_chart(x[None], second)[0], chart)
             if real_data:
                 scale = max(1.0, float(np.abs(y).max()))
                 y = np.where(np.abs(y.imag) <= REAL_MIDPOINT_TOL * scale, y.real + 0j, y)
-            sq2 = _Sq({b: _at(b, Square, second_L[b], chart, real_data) for b in bits})
+            sq2 = _Sq(lambda b, chart=chart: Square(second_L[b], chart, real_data), chart)
             box2 = krawczyk(sq2, sq2.reduce(y), bits)
             if box2 is not None:
                 if need_real:
@@ -679,27 +908,56 @@ def _at(bits, f, *args):
         ctx.prec = old
 
 
+class _Lazy(dict):
+    """make(bits), made at that precision when first asked for."""
+
+    def __init__(self, make):
+        super().__init__()
+        self._make = make
+
+    def __missing__(self, bits):
+        self[bits] = v = _at(bits, self._make, bits)
+        return v
+
+
 class _Sq:
     """A square system per precision (its coefficient balls computed at that
-    precision), looked up by the precision set in the ball context."""
+    precision, when first needed), looked up by the precision set in the ball context."""
 
-    def __init__(self, by_bits):
-        self.by_bits = by_bits
+    def __init__(self, make, chart):
+        self.by_bits = _Lazy(make)
+        self.chart = chart
 
-    def _cur(self):
-        return self.by_bits[ctx.prec]
+    def at(self, bits):
+        return self.by_bits[bits]
 
     def value(self, x):
-        return self._cur().value(x)
+        return self.at(ctx.prec).value(x)
 
     def jacobian(self, x):
-        return self._cur().jacobian(x)
+        return self.at(ctx.prec).jacobian(x)
 
     def approx_inverse(self, x):
-        return self._cur().approx_inverse(x)
+        return self.at(ctx.prec).approx_inverse(x)
 
     def reduce(self, x):
-        return next(iter(self.by_bits.values())).reduce(x)
+        return np.asarray(x)[..., self.chart.red_index]
+
+
+def _float_inverses(sq, U):
+    """Double inverses of sq's Jacobian at the points U (n, 11), in one batch; NaN
+    where singular."""
+    J = sq.float_jacobians(U)
+    try:
+        return np.linalg.inv(J)
+    except np.linalg.LinAlgError:
+        out = np.full_like(J, np.nan)
+        for i, Ji in enumerate(J):
+            try:
+                out[i] = np.linalg.inv(Ji)
+            except np.linalg.LinAlgError:
+                pass
+        return out
 
 
 # ----------------------------------------------------------------------------------
