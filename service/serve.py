@@ -37,6 +37,8 @@ from pathlib import Path
 from .config import get_settings
 
 log = logging.getLogger("trifocal.serve")
+# the worker mode of `trifocal serve`'s workers when TRIFOCAL_WORKER_MODE is not set
+SUPERVISED_WORKER_MODE = "simple"
 
 
 def redis_server_binary() -> str | None:
@@ -362,6 +364,13 @@ def main(argv=None) -> int:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if not is_loopback(args.host) and not settings.keys():
         ap.error(f"binding {args.host} (not loopback) needs TRIFOCAL_API_KEYS set")
+    # supervised workers run jobs in their own process: no fork per job (~15 ms and
+    # more); a dead one is seen at once and its job retried (WorkerSupervisor), and a
+    # stop takes effect at the solve's next step (worker.main._StopBetweenSteps)
+    if "TRIFOCAL_WORKER_MODE" not in os.environ:
+        os.environ["TRIFOCAL_WORKER_MODE"] = SUPERVISED_WORKER_MODE
+        get_settings.cache_clear()
+        settings = get_settings()
     env = dict(os.environ)
     embedded = lock = None
     if not settings.redis_url:

@@ -95,8 +95,10 @@ class Settings(BaseSettings):
     worker_maintenance_interval_s: int = Field(
         default=15, ge=1, description="how often a live worker looks for abandoned jobs")
     worker_mode: Literal["fork", "simple"] = Field(
-        default="fork", description="fork: a process per job (isolated, stoppable); "
-                                    "simple: jobs run in the worker (no fork cost)")
+        default="fork",
+        description="fork: a process per job (isolated); simple: jobs run in the worker "
+                    "(no fork cost; a stop acts at the solve's next step). Unset, "
+                    "`trifocal serve` runs its supervised workers simple")
 
     log_level: Literal["CRITICAL", "ERROR", "WARNING", "INFO", "DEBUG"] = Field(
         default="INFO", description="log level of `trifocal serve`, the API and the workers")

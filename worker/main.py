@@ -124,28 +124,62 @@ class _CountAttempts:
 class _HeartbeatWhileSolving:
     """A SimpleWorker runs the job in its own thread and sends no heartbeat meanwhile
     (a forking worker beats while it waits for the horse): a thread beats instead, so
-    that /readyz (store.live_workers) counts a worker busy with a long solve."""
+    that /readyz (store.live_workers) counts a worker busy with a long solve. One thread
+    for the worker's life, beating while a job runs (a thread per job cost ~1.7 ms of
+    every job to start and join)."""
 
-    def execute_job(self, job, queue):
+    _solving = None  # threading.Event: set while a job runs
+
+    def _start_beating(self):
         from redis.exceptions import RedisError
         from rq.utils import now, utcformat
 
-        stop = threading.Event()
+        self._solving = threading.Event()
 
         def beat():
-            while not stop.wait(self.job_monitoring_interval):
+            while True:
+                self._solving.wait()
+                time.sleep(self.job_monitoring_interval)
+                if not self._solving.is_set():
+                    continue
                 try:
                     self.connection.hset(self.key, "last_heartbeat", utcformat(now()))
                 except RedisError:
                     pass  # the job's own Redis errors are the worker's to handle
 
-        t = threading.Thread(target=beat, name="heartbeat", daemon=True)
-        t.start()
+        threading.Thread(target=beat, name="heartbeat", daemon=True).start()
+
+    def execute_job(self, job, queue):
+        if self._solving is None:
+            self._start_beating()
+        self._solving.set()
         try:
             return super().execute_job(job, queue)
         finally:
-            stop.set()
-            t.join(1)
+            self._solving.clear()
+
+
+class _StopBetweenSteps:
+    """A SimpleWorker has no horse to kill when rq asks it to stop the running job
+    (DELETE of a running job): it sets worker.tasks.STOP instead, and the solve stops at
+    its next progress call (StopJob); rq then records the job stopped and
+    _CountAttempts.handle_job_failure records the end, as for a killed horse."""
+
+    def execute_job(self, job, queue):
+        from worker.tasks import STOP
+
+        STOP.clear()
+        try:
+            return super().execute_job(job, queue)
+        finally:
+            STOP.clear()
+
+    def kill_horse(self, sig=None):
+        from worker.tasks import STOP
+
+        STOP.set()
+        log.info("job %s: stop requested; the solve stops at its next step",
+                 getattr(self, "_stopped_job_id", None))
 
 
 def _prctl():
@@ -179,14 +213,15 @@ class _HorseDiesWithWorker:
 
 def _worker_class(mode: str):
     """fork: a work horse per job (isolation: a crash or a stop kills only the horse;
-    costs a fork per job). simple: jobs run in the worker process itself (no fork;
-    a running job cannot be stopped, and a crash takes the worker, which `trifocal
-    serve` respawns and rq's maintenance then retries the job)."""
+    costs a fork per job, 15 ms and more for a warmed worker). simple: jobs run in the
+    worker process itself (no fork; a stop takes effect at the solve's next progress
+    step, and a crash takes the worker, which `trifocal serve` respawns, retrying its
+    job at once; elsewhere rq's maintenance retries it)."""
     from rq import SimpleWorker, Worker
 
     mixins = (_BoundedUnsubscribe, _CountAttempts)
     if mode == "simple":
-        mixins += (_HeartbeatWhileSolving,)
+        mixins += (_HeartbeatWhileSolving, _StopBetweenSteps)
     else:
         mixins += (_HorseDiesWithWorker,)
     base = SimpleWorker if mode == "simple" else Worker

@@ -4,6 +4,7 @@ and solve_chunk (a batch's small items, service/chunks.py)."""
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from dataclasses import dataclass
 
@@ -19,6 +20,21 @@ from solver_core.solve import solve
 
 log = logging.getLogger("trifocal.worker")
 PROGRESS_PERIOD_S = 0.5  # a running job writes its progress at most this often
+
+# Set by a worker that runs jobs in its own process (simple mode, worker/main.py) when
+# rq asks it to stop the running job: the solve's progress callback raises StopJob at
+# its next call (every 128 paths, or every estimation batch), so a stop needs no fork.
+STOP = threading.Event()
+
+
+class StopJob(BaseException):
+    """The running job was asked to stop (a BaseException: no `except Exception` of the
+    solver or of run_solve takes it for a solver error)."""
+
+
+def _check_stop():
+    if STOP.is_set():
+        raise StopJob("stopped on request")
 
 
 def _progress(job, stage, **extra):
@@ -78,6 +94,7 @@ def _paths_progress(job):
     state = {"strategy": None, "t0": 0.0, "last": 0.0}
 
     def progress(strategy, done, total):
+        _check_stop()
         now = time.perf_counter()
         if strategy != state["strategy"]:
             state.update(strategy=strategy, t0=now, last=0.0)
@@ -275,6 +292,7 @@ def estimate_job(payload: dict) -> dict:
     last = [0.0]
 
     def progress(done, needed, inliers):
+        _check_stop()
         now = time.perf_counter()
         if job is not None and now - last[0] >= PROGRESS_PERIOD_S:
             last[0] = now

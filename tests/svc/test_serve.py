@@ -24,10 +24,11 @@ def _env(data_dir):
     return env
 
 
-def _serve(data_dir, port, workers=1, log=None):
+def _serve(data_dir, port, workers=1, log=None, env=None):
     out = open(log, "ab") if log else subprocess.DEVNULL
     p = subprocess.Popen([sys.executable, "-m", "solver_core.cli", "serve", "--port", str(port),
-                          "--workers", str(workers)], cwd=ROOT, env=_env(data_dir),
+                          "--workers", str(workers)], cwd=ROOT,
+                         env={**_env(data_dir), **(env or {})},
                          stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     end = time.monotonic() + 120
@@ -170,15 +171,29 @@ def _at(stamp):
     return datetime.fromisoformat(stamp.replace("Z", "+00:00"))
 
 
+def _cpu_ticks(pid):
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return int(fields[11]) + int(fields[12])  # utime + stime
+
+
+def _busiest(pids):
+    """The process among pids that used the most CPU over 0.3 s (the one solving)."""
+    before = {q: _cpu_ticks(q) for q in pids}
+    time.sleep(0.3)
+    return max(pids, key=lambda q: _cpu_ticks(q) - before[q])
+
+
 @pytest.mark.faults
-@pytest.mark.parametrize("workers", [1, 2])
-def test_serve_requeues_a_killed_workers_job_at_once(tmp_path, example5, workers):
-    """kill -9 of a worker and its horse mid-solve under trifocal serve: the supervisor
-    reaps the worker and retries its job at once (not after rq's heartbeat TTL, ~80 s),
-    so it finishes within 15 s + its solve time of the kill. With one worker the rerun
-    waits for the new worker's start; with two the idle one takes it."""
+@pytest.mark.parametrize("workers,mode", [(1, None), (2, None), (2, "fork")])
+def test_serve_requeues_a_killed_workers_job_at_once(tmp_path, example5, workers, mode):
+    """kill -9 of a worker (and its horse in fork mode) mid-solve under trifocal serve
+    (its default worker mode, simple, and fork): the supervisor reaps the worker and
+    retries its job at once (not after rq's heartbeat TTL, ~80 s), so it finishes
+    within 15 s + its solve time of the kill. With one worker the rerun waits for the
+    new worker's start; with two the idle one takes it."""
     log = tmp_path / "serve.log"
-    p, url = _serve(tmp_path / "data", free_port(), workers=workers, log=log)
+    p, url = _serve(tmp_path / "data", free_port(), workers=workers, log=log,
+                    env={"TRIFOCAL_WORKER_MODE": mode} if mode else None)
     try:
         with httpx.Client(base_url=url, timeout=30) as c:
             payload = dict(example5, options={"method": "witness", "seed": 31 + workers})
@@ -189,12 +204,17 @@ def test_serve_requeues_a_killed_workers_job_at_once(tmp_path, example5, workers
                 assert time.monotonic() < end, "never ran"
                 time.sleep(0.05)
             busy, horses = [], []
-            while not horses:  # the worker whose horse runs the job
-                assert time.monotonic() < end, "no work horse"
-                busy = [w for w in _workers(p) if children(w)]
-                horses = children(busy[0]) if busy else []
-                time.sleep(0.05)
-            time.sleep(0.5)  # mid-solve (the witness method takes seconds here)
+            if mode == "fork":
+                while not horses:  # the worker whose horse runs the job
+                    assert time.monotonic() < end, "no work horse"
+                    busy = [w for w in _workers(p) if children(w)]
+                    horses = children(busy[0]) if busy else []
+                    time.sleep(0.05)
+                time.sleep(0.5)  # mid-solve (the witness method takes seconds here)
+            else:  # the job runs in the worker itself: the one using the CPU
+                busy = [_busiest(_workers(p))]
+                assert not children(busy[0]), "simple mode forked a horse"
+                time.sleep(0.2)
             t_kill = time.monotonic()
             for pid in (busy[0], *horses):
                 os.kill(pid, signal.SIGKILL)

@@ -100,17 +100,22 @@ def test_killed_work_horse_is_retried(client, live_worker, example5):
     assert w.poll() is None  # the worker itself survived
 
 
-def test_cancel_stops_a_running_solve(client, live_worker, example5):
-    """DELETE of a running job: its horse is stopped, the job ends cancelled with its
-    end time and final stage, and the worker solves on."""
+@pytest.mark.parametrize("mode", ["fork", "simple"])
+def test_cancel_stops_a_running_solve(client, live_worker, example5, monkeypatch, mode):
+    """DELETE of a running job: its horse is stopped (fork), or the solve stops at its
+    next progress step (simple: no horse); the job ends cancelled with its end time and
+    final stage, and the worker solves on."""
+    monkeypatch.setenv("TRIFOCAL_WORKER_MODE", mode)
     w = live_worker()
     payload = dict(example5, options={"method": "witness", "seed": 13})
     job = client.post("/v1/jobs", json=payload).json()
     _wait(client, job["id"], lambda j: j["status"] == "running", 120)
     r = client.delete(f"/v1/jobs/{job['id']}")
     assert r.status_code == 200, r.text
+    t_delete = time.monotonic()
     done = _wait(client, job["id"], lambda j: j["status"] != "running", 30)
     assert done["status"] == "cancelled", done
+    assert time.monotonic() - t_delete < 10  # not the whole solve (tens of seconds)
     assert done["ended_at"] and done["ended_at"] >= done["started_at"], done
     assert done["progress"]["stage"] == "cancelled", done
     nxt = client.post("/v1/jobs", json=example5).json()
