@@ -33,7 +33,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from common import emit, parser  # noqa: E402
 
-from tests.svc.stack import Stack, instance, rss_kib, wait_terminal  # noqa: E402
+from tests.svc.stack import Stack, cpu_s, instance, rss_kib, wait_terminal  # noqa: E402
 
 PROBLEM = "1PPP+4PPL"
 
@@ -47,19 +47,38 @@ def instances(n, seed):
     return [instance(rng, PROBLEM)[0] for _ in range(n)]
 
 
+def _stamp(s):
+    from datetime import datetime
+
+    return datetime.fromisoformat(s.replace("Z", "+00:00")).timestamp()
+
+
 def overhead(stack, payloads):
-    rows = []
+    """Sequential POST /v1/solve; overhead = wall − the solver's seconds, and where it
+    goes, from the job's own timestamps (same clock: loopback): submit (POST to the
+    job's created_at: validation, dedup, enqueue), dequeue (created_at to started_at),
+    in_worker (started_at to ended_at minus the solver's seconds: parse, encode, store,
+    rq's bookkeeping), answer (ended_at to the response's last byte)."""
+    rows, phases = [], []
     with stack.client() as c:
         for p in payloads:
-            t0 = time.perf_counter()
+            t0 = time.time()
             r = c.post("/v1/solve", json=p, params={"wait_s": 60})
-            wall = time.perf_counter() - t0
+            t1 = time.time()
             j = r.json()
             assert r.status_code == 200 and j["status"] == "finished", j
-            rows.append((wall, j["result"]["stats"]["seconds"]))
+            solve = j["result"]["stats"]["seconds"]
+            rows.append((t1 - t0, solve))
+            created, started, ended = (_stamp(j[k]) for k in
+                                       ("created_at", "started_at", "ended_at"))
+            phases.append((created - t0, started - created, ended - started - solve,
+                           t1 - ended))
     over = [1e3 * (w - s) for w, s in rows]
+    names = ("submit", "dequeue", "in_worker", "answer")
     return {"jobs": len(rows), "overhead_ms_median": _pct(over, 50),
             "overhead_ms_p95": _pct(over, 95),
+            "phases_ms_median": {n: round(1e3 * _pct([ph[i] for ph in phases], 50), 2)
+                                 for i, n in enumerate(names)},
             "solve_s_median": _pct([s for _, s in rows], 50),
             "wall_s_median": _pct([w for w, _ in rows], 50)}
 
@@ -146,7 +165,11 @@ def anchor_instances(n, seed):
 
 def anchor_batch(stack, payloads, batch_size):
     """Submit payloads in batches, wait until every item ended, then read every result
-    page (limit 200): end-to-end instances per second, and what came back."""
+    page (limit 200): end-to-end instances per second, what came back, and the CPU
+    seconds each process of the stack spent on it."""
+    procs = {"api": [stack.api.pid], "workers": [w.pid for w in stack.workers],
+             "redis": [stack.redis.pid]}
+    cpu0 = {k: sum(cpu_s(p) for p in v) for k, v in procs.items()}
     t0 = time.perf_counter()
     bids, submit_ms = [], []
     with httpx.Client(base_url=stack.url, timeout=120) as c:
@@ -161,7 +184,7 @@ def anchor_batch(stack, payloads, batch_size):
             counts = [c.get(f"/v1/batches/{b}").json()["counts"] for b in bids]
             if sum(k["queued"] + k["running"] for k in counts) == 0:
                 break
-            time.sleep(0.2)
+            time.sleep(1.0)  # each poll reads every item's status: as a client would
         t_done = time.perf_counter()
         statuses, solved, results = {}, 0, 0
         for b in bids:
@@ -176,8 +199,10 @@ def anchor_batch(stack, payloads, batch_size):
                         solved += it["result"]["n_solutions"] > 0
                 cursor = page["next_cursor"] and int(page["next_cursor"])
     wall = time.perf_counter() - t0
+    cpu = {k: round(sum(cpu_s(p) for p in v) - cpu0[k], 2) for k, v in procs.items()}
     n = len(payloads)
     return {"instances": n, "batch_size": batch_size, "batches": len(bids),
+            "cpu_s": cpu, "worker_cpu_ms_per_instance": round(1e3 * cpu["workers"] / n, 3),
             "statuses": statuses, "lost": n - sum(statuses.values()),
             "results": results, "with_a_solution": solved,
             "submit_ms_per_batch_median": _pct(submit_ms, 50),
@@ -189,6 +214,12 @@ def _raw_many(ps):
     from solver_core.solve import solve
 
     return [solve(p, threads=1).n_solutions > 0 for p in ps]
+
+
+def _raw_many_cpu(ps):
+    t = time.process_time()
+    out = _raw_many(ps)
+    return out, time.process_time() - t
 
 
 def raw_anchor(payloads, procs=2, chunk=100):
@@ -203,10 +234,13 @@ def raw_anchor(payloads, procs=2, chunk=100):
     parts = [payloads[i:i + chunk] for i in range(0, len(payloads), chunk)]
     t0 = time.perf_counter()
     with ctx.Pool(procs) as pool:
-        out = [x for part in pool.map(_raw_many, parts) for x in part]
+        got = pool.map(_raw_many_cpu, parts)
     wall = time.perf_counter() - t0
+    out = [x for part, _ in got for x in part]
+    cpu = sum(c for _, c in got)
     return {"instances": len(out), "procs": procs, "wall_s": round(wall, 2),
-            "instances_per_s": round(len(out) / wall, 1), "with_a_solution": int(sum(out))}
+            "instances_per_s": round(len(out) / wall, 1), "with_a_solution": int(sum(out)),
+            "cpu_ms_per_instance": round(1e3 * cpu / len(out), 3)}
 
 
 def submit_latency(stack, payloads, clients):
@@ -237,7 +271,8 @@ def main():
                          "anchor_batch: --anchor-jobs anchor instances in batches)")
     ap.add_argument("--anchor-jobs", type=int, default=10_000)
     ap.add_argument("--anchor-batch-size", type=int, default=2500)
-    ap.add_argument("--anchor-mode", default="fork")
+    ap.add_argument("--anchor-mode", default="simple",
+                    help="worker mode of the anchor batch (simple: trifocal serve's)")
     args = ap.parse_args()
 
     out = {"problem": PROBLEM, "seed": args.seed}
@@ -252,7 +287,7 @@ def main():
         print(mode, json.dumps(out["overhead"][mode]), file=sys.stderr)
     if "anchor_batch" in args.parts:
         anchor = anchor_instances(args.anchor_jobs, args.seed)
-        with Stack(work / "anchor", workers=2,
+        with Stack(work / "anchor", workers=2, appendfsync="everysec",
                    env={"TRIFOCAL_WORKER_MODE": args.anchor_mode}) as stack:
             out["anchor_batch"] = {"problem": ANCHOR_PROBLEM, "mode": args.anchor_mode,
                                    "workers": 2,

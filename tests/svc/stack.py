@@ -37,7 +37,7 @@ def redis_binary() -> str:
 
 class Stack:
     def __init__(self, directory: Path, workers: int = 1, env: dict | None = None,
-                 quiet: bool = True):
+                 quiet: bool = True, appendfsync: str = "always"):
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.redis_port, self.api_port = free_port(), free_port()
@@ -53,6 +53,9 @@ class Stack:
         self.env.update(env or {})
         self.n_workers = workers
         self.quiet = quiet
+        # always: a kill -9 of Redis loses nothing (the fault tests); everysec is
+        # trifocal serve's embedded Redis (the benchmarks)
+        self.appendfsync = appendfsync
         self.redis: subprocess.Popen | None = None
         self.api: subprocess.Popen | None = None
         self.workers: list[subprocess.Popen] = []
@@ -67,7 +70,7 @@ class Stack:
     def start_redis(self):
         self.redis = self._popen(
             [redis_binary(), "--port", str(self.redis_port), "--bind", "127.0.0.1",
-             "--dir", str(self.dir), "--appendonly", "yes", "--appendfsync", "always",
+             "--dir", str(self.dir), "--appendonly", "yes", "--appendfsync", self.appendfsync,
              "--save", ""], "redis.log")
         import redis
 
@@ -148,6 +151,12 @@ def _stop(p, sig=signal.SIGTERM, timeout_s=20):
 def children(pid: int) -> list[int]:
     out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout
     return [int(x) for x in out.split()]
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a live process so far."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def rss_kib(pid: int) -> int:
