@@ -166,6 +166,8 @@ def exact_rows(corr, prec):
 # instead of 27 × 11 entries built in Python.
 
 _QUAD = tuple((a, b) for a in range(4) for b in range(a, 4))  # the quadratics of q
+# the quadratics of q2 then q3 as index pairs into x (float_jacobians)
+_QUAD_A, _QUAD_B = (np.array([o + p[i] for o in (0, 4) for p in _QUAD]) for i in (0, 1))
 _BLOCK_MONOMIALS = (12, 12, 20)  # monomials of a q2, q3, translation coordinate's column
 
 
@@ -411,6 +413,12 @@ class Square:
         self._pairs = [(v, p, acb(complex(f)) if p >= 0 and f != 0 else None)
                        for v, p, f in zip(chart.red_index.tolist(), chart.pivot_of.tolist(),
                                           chart.fold_coef.tolist())]
+        # the folded columns in doubles (float_jacobians): (44, 11·k), [:, k·v + a]
+        k = self.L.L.nrows()
+        A = self.L.column_mids().reshape(44, 14, k)
+        fold = np.where(chart.pivot_of >= 0, chart.fold_coef, 0)  # no pivot: fold 0
+        A = A[:, chart.red_index] + A[:, np.maximum(chart.pivot_of, 0)] * fold[:, None]
+        self._mid_blocks = A.reshape(44, -1)
 
     def full(self, u):
         """x(u): the 14 chart coordinates (acb) of reduced coordinates u."""
@@ -441,31 +449,25 @@ class Square:
             flat = [flat[i] for i in self._select]
         return acb_mat(11, 11, flat).transpose()
 
-    def float_jacobians(self, U):
-        """∂F/∂u at points U (n, 11) of reduced coordinates, complex doubles (n, 11, 11),
-        from the midpoints of L·Z_c: for approximate inverses and estimates only."""
-        U = np.atleast_2d(np.asarray(U, np.complex128))
-        ch = self.chart
-        X = np.zeros((len(U), 14), np.complex128)
-        X[:, ch.red_index] = U
-        X[:, ch.pivots] = ch.pivot_offset
-        folds = ch.pivot_of >= 0
-        for c in np.flatnonzero(folds):
-            X[:, ch.pivot_of[c]] += ch.fold_coef[c] * U[:, c]
+    def float_jacobians(self, X):
+        """∂F/∂u at chart points X (n, 14), complex doubles (n, 11, 11), from the
+        midpoints of L·Z_c: for approximate inverses and estimates only."""
+        X = np.atleast_2d(X)
         q2, q3, t2, t3 = X[:, 0:4], X[:, 4:8], X[:, 8:11], X[:, 11:14]
-        ia, ib = np.array(_QUAD).T
-        mono = np.hstack([(q2[:, :, None] * t3[:, None, :]).reshape(-1, 12),
-                          (q3[:, :, None] * t2[:, None, :]).reshape(-1, 12),
-                          q2[:, ia] * q2[:, ib], q3[:, ia] * q3[:, ib]])
-        Jx = (mono @ self.L.column_mids()).reshape(len(U), 14, -1).transpose(0, 2, 1)
-        Ju = Jx[:, :, ch.red_index]
-        Ju[:, :, folds] += Jx[:, :, ch.pivot_of[folds]] * ch.fold_coef[folds]
-        return Ju
+        mono = np.concatenate([(q2[:, :, None] * t3[:, None, :]).reshape(-1, 12),
+                               (q3[:, :, None] * t2[:, None, :]).reshape(-1, 12),
+                               X[:, _QUAD_A] * X[:, _QUAD_B]], axis=1)
+        return (mono @ self._mid_blocks).reshape(len(X), 11, -1).transpose(0, 2, 1)
 
     def approx_inverse(self, u):
         """An approximate inverse of ∂F/∂u at the float point u (numpy, double): the
         Krawczyk operator's C may be any matrix; a good one makes K(X) small."""
-        return np.linalg.inv(self.float_jacobians(u)[0])
+        ch = self.chart
+        x = np.zeros(14, np.complex128)
+        x[ch.red_index] = u
+        x[ch.pivots] = ch.pivot_offset
+        np.add.at(x, ch.pivot_of[ch.pivot_of >= 0], (ch.fold_coef * u)[ch.pivot_of >= 0])
+        return np.linalg.inv(self.float_jacobians(x)[0])
 
 
 def tracked_square(randomizer, rows, system):
@@ -493,14 +495,21 @@ def _real_system(x):
     p2, p3 = int(np.argmax(np.abs(x[0:4]))), int(np.argmax(np.abs(x[4:8])))
     # the translations once the quaternions are on their patches (convert_chart)
     t = np.abs(np.concatenate([x[8:11] * x[4 + p3] ** 2, x[11:14] * x[p2] ** 2]))
-    return trifocal_system(unit(4, p2), unit(4, p3), unit(6, int(np.argmax(t))))
+    key = (p2, p3, int(np.argmax(t)))
+    if key not in _REAL_SYSTEMS:
+        _REAL_SYSTEMS[key] = trifocal_system(unit(4, p2), unit(4, p3), unit(6, key[2]))
+    return _REAL_SYSTEMS[key]
+
+
+_REAL_SYSTEMS = {}
 
 
 def on_chart(x, chart):
-    """x (14,) with its pivots recomputed from the others: exactly on `chart`."""
+    """x (..., 14) with its pivots recomputed from the others: exactly on `chart`."""
     y = np.array(x, np.complex128)
-    y[chart.pivots] = chart.pivot_offset
-    np.add.at(y, chart.pivot_of, chart.fold_coef * y[chart.red_index])
+    y[..., chart.pivots] = chart.pivot_offset
+    for c in np.flatnonzero(chart.pivot_of >= 0):  # in Chart's order, as the solver sums
+        y[..., chart.pivot_of[c]] += chart.fold_coef[c] * y[..., chart.red_index[c]]
     return y
 
 
@@ -518,6 +527,7 @@ class Box:
     X: list  # acb: the box (made at `bits`: rebuilt at a lower precision it would move)
     K: list  # acb enclosure of the zero
     bits: int
+    approx: np.ndarray = field(default=None, repr=False)  # mid in doubles (≤ 1 ulp off)
 
     def real_status(self):
         """True: conj(K) ⊂ X (the zero is real; only for real systems); False: some
@@ -543,7 +553,7 @@ _EYE = acb_mat([[acb(int(i == j)) for j in range(11)] for i in range(11)])
 
 def _ball_matrix(C):
     """The complex double matrix C as an exact acb_mat."""
-    return acb_mat([[acb(a.real, a.imag) for a in r] for r in C.tolist()])
+    return acb_mat(*C.shape, list(map(acb, C.real.ravel().tolist(), C.imag.ravel().tolist())))
 
 
 def _attempt(sq, u0, bits, C0=None):
@@ -563,18 +573,20 @@ def _attempt(sq, u0, bits, C0=None):
             Cn = sq.approx_inverse(u0) if C0 is None else C0
             if not np.all(np.isfinite(Cn)):
                 return None
-            return _inclusion(sq, x, _ball_matrix(Cn), sq.value(x), bits, scale)
+            return _inclusion(sq, x, _ball_matrix(Cn), sq.value(x), bits, scale,
+                              np.array(u0, np.complex128))
         F = sq.value(x)
         for _ in range(NEWTON_ITERS[bits]):
             C = sq.jacobian(x).mid().solve(_EYE, algorithm="approx")  # no bounds needed
-            if not all(e.is_finite() for e in C.entries()):
-                return None
             dx = C * F
+            if not all(d.is_finite() for d in dx.entries()):
+                return None  # (numerically) singular: C is not finite
             x = [(v - d).mid() for v, d in zip(x, dx.entries())]
-            if max(abs(complex(v) - c) for v, c in zip(x, u0)) > POINT_TOL * scale:
+            approx = np.array([complex(v) for v in x])
+            if np.abs(approx - u0).max() > POINT_TOL * scale:
                 return None  # Newton went elsewhere: no certificate for this point
             F = sq.value(x)
-            box = _inclusion(sq, x, C, F, bits, scale)
+            box = _inclusion(sq, x, C, F, bits, scale, approx)
             if box is not None:
                 return box
             if max(_abs_up(d) for d in dx.entries()) <= 16.0 * scale * 2.0 ** -bits:
@@ -584,7 +596,7 @@ def _attempt(sq, u0, bits, C0=None):
     return None
 
 
-def _inclusion(sq, x, C, F, bits, scale):
+def _inclusion(sq, x, C, F, bits, scale, approx):
     """K(X) ⊂ int X for boxes X = x ± r, r = factor·|C·F| (RADIUS_FACTORS): the
     Box of the first that passes, or None. A larger box is not tried once I − C·J(X)
     spreads D = X − x over a radius ≥ r: J(X) only widens with X, so it fails too."""
@@ -593,11 +605,11 @@ def _inclusion(sq, x, C, F, bits, scale):
     for factor in RADIUS_FACTORS:
         r = max(factor * ynorm, 16.0 * scale * 2.0 ** -bits)
         X = [acb(arb(v.real, r), arb(v.imag, r)) for v in x]
-        D = acb_mat([[Xi - xi] for Xi, xi in zip(X, x)])
+        D = acb_mat(len(x), 1, [acb(arb(0, r), arb(0, r))] * len(x))  # = X − x exactly
         MD = ((_EYE - C * sq.jacobian(X)) * D).entries()
         K = [xi - yi + m for xi, yi, m in zip(x, y.entries(), MD)]
         if all(Xi.contains_interior(Ki) for Xi, Ki in zip(X, K)):
-            return Box(x, r, X, K, bits)
+            return Box(x, r, X, K, bits, approx)
         if max(max(float(m.real.rad()), float(m.imag.rad())) for m in MD) >= r:
             return None
     return None
@@ -627,18 +639,6 @@ def rows_exclude(rows, x, bits):
     try:
         v = rows.cubic * _cubics(x)
         return any(not e.contains(0) for e in v.entries())
-    finally:
-        ctx.prec = old
-
-
-def physical_proven(x, bits):
-    """0 ∉ q2·q2 and 0 ∉ q3·q3 over the chart box x (the zero is off the
-    non-physical loci)."""
-    old = ctx.prec
-    ctx.prec = bits
-    try:
-        return all(not sum((x[i] * x[i] for i in blk), acb(0)).contains(0)
-                   for blk in (range(0, 4), range(4, 8)))
     finally:
         ctx.prec = old
 
@@ -760,30 +760,40 @@ class Certification:
     seconds: float
 
 
-def configuration_not_real(x, bits):
-    """True when the configuration of every point of the chart box x (14 acb) is
-    proven non-real: an entry of R2 = R(q2)/(q2·q2) or R3, or a ratio of the camera
-    translations (t2/(q2·q2), t3/(q3·q3)) to their largest, has an imaginary part that
-    excludes 0 (all are independent of the chart; a real configuration has them real)."""
+def configuration_facts(x, bits):
+    """(physical, non_real) for every point of the chart box x (14 acb). physical:
+    0 ∉ q2·q2 and 0 ∉ q3·q3 (off the non-physical loci). non_real: an entry of R2 =
+    R(q2)/(q2·q2) or R3, or a ratio of the camera translations (t2/(q2·q2),
+    t3/(q3·q3)) to their largest, has an imaginary part that excludes 0 (all are
+    independent of the chart; a real configuration has them real). The entries are
+    tried one at a time: the first usually decides a complex point."""
     old = ctx.prec
     ctx.prec = bits
     try:
-        n2 = sum((x[i] * x[i] for i in range(0, 4)), acb(0))
-        n3 = sum((x[i] * x[i] for i in range(4, 8)), acb(0))
+        squares = [v * v for v in x[0:8]]
+        n2 = squares[0] + squares[1] + squares[2] + squares[3]
+        n3 = squares[4] + squares[5] + squares[6] + squares[7]
         if n2.contains(0) or n3.contains(0):
-            return False
+            return False, False
 
-        def entries():  # lazily: the first entry usually decides a complex point
-            for q, n in ((x[0:4], n2), (x[4:8], n3)):
-                for r in _rotation(*q):
-                    for e in r:
-                        yield e / n
+        def entries():
+            for (a, b, c, d), (aa, bb, cc, dd), n in ((x[0:4], squares[0:4], n2),
+                                                        (x[4:8], squares[4:8], n3)):
+                yield (aa + bb - cc - dd) / n  # _rotation's entries, one at a time
+                yield 2 * (b * c - a * d) / n
+                yield 2 * (b * d + a * c) / n
+                yield 2 * (b * c + a * d) / n
+                yield (aa - bb + cc - dd) / n
+                yield 2 * (c * d - a * b) / n
+                yield 2 * (b * d - a * c) / n
+                yield 2 * (c * d + a * b) / n
+                yield (aa - bb - cc + dd) / n
             t = [x[8 + i] / n2 for i in range(3)] + [x[11 + i] / n3 for i in range(3)]
             m = max(range(6), key=lambda i: abs(complex(t[i].mid())))
             if not t[m].contains(0):
                 yield from (ti / t[m] for ti in t)
 
-        return any(not e.imag.contains(0) for e in entries())
+        return True, any(not e.imag.contains(0) for e in entries())
     finally:
         ctx.prec = old
 
@@ -806,7 +816,7 @@ def _certify_points(problem, corr, system, X, bits):
     t_all = time.perf_counter()
     X = np.array(np.atleast_2d(X), np.complex128)
     # exactly on the chart the Square parametrises (the pivots from the others)
-    X = np.array([on_chart(x, system.chart) for x in system.chart.project(X)]).reshape(-1, 14)
+    X = on_chart(system.chart.project(X), system.chart)
     ex = _Lazy(lambda b: exact_rows(corr, b))  # each precision when first needed
     rows_all = _Lazy(lambda b: Rows(ex[b].rows, b))
     genuine_rows = ex[bits[0]].keep
@@ -830,8 +840,9 @@ def _certify_points(problem, corr, system, X, bits):
         [[acb(float(c)) for c in r] for r in second_M]) * rows_all[b].L, b))
 
     U = tracked.reduce(X)
-    C0 = _float_inverses(tracked.at(bits[0]), U) if bits[0] <= 53 else [None] * len(U)
+    C0 = _float_inverses(tracked.at(bits[0]), X) if bits[0] <= 53 else [None] * len(U)
     certs = []
+    second_squares = {}  # the second system's squares, by chart (coordinate patches repeat)
     for x, u, c0 in zip(X, U, C0):
         t0 = time.perf_counter()
         box = krawczyk(tracked, u, bits, c0)
@@ -844,8 +855,9 @@ def _certify_points(problem, corr, system, X, bits):
                 genuine = "proven"
             elif rows_exclude(rows_all[box.bits], xb, box.bits):
                 genuine = "excluded"
-            physical = physical_proven(xb, box.bits) or None
-            if configuration_not_real(xb, box.bits):
+            physical, non_real = configuration_facts(xb, box.bits)
+            physical = physical or None
+            if non_real:
                 real = False
         # the second system: realness of real-data points not already proven non-real,
         # genuineness without PPP when M·B was not proven invertible
@@ -858,8 +870,13 @@ def _certify_points(problem, corr, system, X, bits):
             if real_data:
                 scale = max(1.0, float(np.abs(y).max()))
                 y = np.where(np.abs(y.imag) <= REAL_MIDPOINT_TOL * scale, y.real + 0j, y)
-            sq2 = _Sq(lambda b, chart=chart: Square(second_L[b], chart, real_data), chart)
-            box2 = krawczyk(sq2, sq2.reduce(y), bits)
+            key = chart.red_index.tobytes() + chart.pivots.tobytes()
+            if key not in second_squares:
+                second_squares[key] = _Sq(lambda b, chart=chart: Square(second_L[b], chart,
+                                                                 real_data), chart)
+            sq2 = second_squares[key]
+            c2 = _float_inverses(sq2.at(bits[0]), y)[0] if bits[0] <= 53 else None
+            box2 = krawczyk(sq2, sq2.reduce(y), bits, c2)
             if box2 is not None:
                 if need_real:
                     real = box2.real_status()
@@ -872,12 +889,35 @@ def _certify_points(problem, corr, system, X, bits):
             seconds=time.perf_counter() - t0, box=box))
 
     # distinctness: overlapping enclosures, and uncertified points near another point
+    # (the sweep on float bounds of the boxes X ⊃ K finds every pair whose enclosures
+    # might meet; flint's overlaps decides)
     ok = [i for i, c in enumerate(certs) if c.box is not None]
-    bounds = np.array([_intervals(certs[i].box) for i in ok]).reshape(len(ok), 22, 2)
-    pairs = [(ok[i], ok[j]) for i, j in overlapping_pairs(bounds)]
+    bounds = _outer_bounds([certs[i].box for i in ok])
+    pairs = [(ok[i], ok[j]) for i, j in overlapping_pairs(bounds)
+             if _at(max(certs[ok[i]].bits, certs[ok[j]].bits), _meet,
+                    certs[ok[i]].box.K, certs[ok[j]].box.K)]
     pairs += _near_pairs(X, [i for i, c in enumerate(certs) if c.box is None])
     clusters = [_cluster(group, certs) for group in _components(len(X), pairs)]
     return Certification(certs, clusters, time.perf_counter() - t_all)
+
+
+def _outer_bounds(boxes):
+    """(n, 22, 2) float bounds holding each box X, hence its K (real, imaginary parts):
+    mid ± radius, the radius as X's balls hold it (rounded up to 30 bits) and widened by
+    8 ulps of the bounds' size for the midpoint's (approx: within an ulp) and the float
+    sums' roundings."""
+    if not boxes:
+        return np.zeros((0, 22, 2))
+    m = np.array([b.approx for b in boxes])
+    m = np.stack([m.real, m.imag], axis=2).reshape(len(boxes), 22)
+    r = np.array([b.radius for b in boxes])[:, None] * (1.0 + 2.0 ** -28)
+    pad = 8 * np.finfo(float).eps * (np.abs(m) + r) + np.finfo(float).tiny
+    return np.stack([m - r - pad, m + r + pad], axis=2)
+
+
+def _meet(K1, K2):
+    """Whether the enclosures K1 and K2 (acb boxes) intersect."""
+    return all(a.overlaps(b) for a, b in zip(K1, K2))
 
 
 def _invertible(M, B):
@@ -944,10 +984,10 @@ class _Sq:
         return np.asarray(x)[..., self.chart.red_index]
 
 
-def _float_inverses(sq, U):
-    """Double inverses of sq's Jacobian at the points U (n, 11), in one batch; NaN
-    where singular."""
-    J = sq.float_jacobians(U)
+def _float_inverses(sq, X):
+    """Double inverses of sq's Jacobian at the chart points X (n, 14), in one batch;
+    NaN where singular."""
+    J = sq.float_jacobians(X)
     try:
         return np.linalg.inv(J)
     except np.linalg.LinAlgError:
