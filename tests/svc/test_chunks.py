@@ -4,6 +4,7 @@ cancellation, a retried chunk resuming, and a chunk that ends without running it
 items making them failed (never lost)."""
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -169,6 +170,19 @@ def test_items_of_a_chunk_that_ended_without_them_are_failed(client, settings, r
     assert ("killed by signal 9" in j["error"]) if end == "failed" else ("lost" in j["error"])
     page = client.get(f"/v1/batches/{b['id']}/results").json()
     assert [it["status"] for it in page["items"]] == ["failed"] * 3
+    # the waits (POST /v1/solve of an identical payload) see it too: they return
+    import asyncio
+
+    from service.store import Store
+
+    async def seen():
+        store = Store(redis, settings)
+        t0 = time.monotonic()
+        await store.wait(b["job_ids"][0], "public", 5.0)
+        return await store.status(b["job_ids"][0], "public"), time.monotonic() - t0
+
+    status, waited = asyncio.run(seen())
+    assert status == "failed" and waited < 1.0  # at once, not after the 5 s
     # a new identical batch is not deduplicated onto failed items: it runs
     again = client.post("/v1/batches", json={"items": anchor_payloads(3, seed=13)}).json()
     assert not set(again["job_ids"]) & set(b["job_ids"])
