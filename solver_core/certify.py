@@ -21,24 +21,33 @@ systems are used:
   ratio (chart-free) whose ball excludes the real axis.
 - real (real data, for the points not already proven non-real): M = a fixed real random
   matrix (or, without PPP, the 11 rows of ExactRows.keep), real patches chosen at the
-  point. conj(K(X)) ⊂ X proves its unique zero in X real.
+  point (coordinate patches: each block's largest coordinate set to 1). conj(K(X)) ⊂ X
+  proves its unique zero in X real.
 
 Genuineness: without PPP each 3-row block ([c]× · ...: PPL, PLP, LLL) satisfies
 Σ_a c_a · row_a = 0 exactly, so R = B · R[keep] with B exact in balls; M·B proven
 invertible makes the tracked system's zeros exactly the points satisfying every stacked
-row ("proven"). Otherwise all rows are evaluated over K(X): a row whose ball excludes 0
-proves the zero not genuine ("excluded"); else "numerical" (with #PPP > 0 there are
-more independent rows than unknowns and no interval test proves that they all vanish).
-Physical: 0 ∉ q·q over K(X) for both quaternions.
+row ("proven"; no row can then exclude 0, so none is evaluated). Otherwise all rows are
+evaluated over K(X): a row whose ball excludes 0 proves the zero not genuine
+("excluded"); else "numerical" (with #PPP > 0 there are more independent rows than
+unknowns and no interval test proves that they all vanish). Physical: 0 ∉ q·q over K(X)
+for both quaternions.
 
-Distinctness: the tracked enclosures are compared by a sweep (sorted by the lower end
-of one real interval, then only boxes meeting there are compared in all 22). On a chart
-distinct points are distinct configurations (q up to sign and t up to scale are fixed
-by the patches), so disjoint enclosures are distinct solutions. Points whose enclosures
-meet, or uncertified points within CLUSTER_TOL of another point, form a Cluster.
+Distinctness: the tracked boxes are compared by a sweep on float bounds of X ⊃ K
+(sorted by the lower end of one real interval, then only boxes meeting there are
+compared in all 22); flint's overlap test of the enclosures K decides the pairs found.
+On a chart distinct points are distinct configurations (q up to sign and t up to scale
+are fixed by the patches), so disjoint enclosures are distinct solutions. Points whose
+enclosures meet, or uncertified points within CLUSTER_TOL of another point, form a
+Cluster.
 
-Each test runs at 53 bits, then 106, then 212 (the midpoint refined by Newton's method
-at that precision first).
+Evaluation: vec(T) is linear in the translations and quadratic in each quaternion, so
+every column of the Jacobian is a constant matrix (L·Z_c, formed once per system and
+precision) times monomials of x; J over a box is three ball matrix-vector products.
+
+Each test runs at 53 bits (C: the double inverse of the Jacobian, for all points in one
+numpy batch), then 106, then 212: there the midpoint takes Newton steps at that
+precision (C: the approximate inverse of the Jacobian of the step), the test after each.
 """
 
 import time
@@ -52,11 +61,12 @@ from threadpoolctl import ThreadpoolController
 from .system import convert_chart, trifocal_system
 
 BITS = (53, 106, 212)
-# Newton iterations (at most) on the midpoint at each precision before the test (the
-# double endpoint is already polished by the solver; higher precisions need a few)
+# Newton steps (at most) on the midpoint at each precision, the test after each (the
+# double endpoint is already polished by the solver; one step usually suffices above)
 NEWTON_ITERS = {53: 0, 106: 3, 212: 4}
 # box radius = factor × |C·F(x̃)| (the Newton step), tried in this order: K(X) ⊂ int X
-# needs r > |C·F| + (width of I − C·J(X)) · r, and that width grows with r
+# needs r > |C·F| + (width of I − C·J(X)) · r, and that width grows with r (a larger
+# box is not tried once (I − C·J(X))·(X − x̃) spreads over r)
 RADIUS_FACTORS = (4.0, 32.0, 256.0)
 # uncertified points closer than this (chart ∞-norm, relative to max(1, |x|)) to another
 # point cannot be told apart: a cluster (the solver's own DISTINCT_TOL is 1e-6 on the
@@ -288,7 +298,8 @@ class Rows:
         self._cubic = None
         self._cols = None
         self._mids = None
-        self._blocks = {}
+        self._blocks = {}  # per chart with folds (None: every coordinate, unfolded)
+        self._select = {}  # per fold-free chart: where its reduced columns are
 
     def _products(self, part):
         """Entries of L_k·G2 and L_j·G3 (_contractions), q (part 0) or t (part 1)."""
@@ -359,14 +370,15 @@ class Rows:
         blocks, order = self._blocks[key]
         if fold:
             return blocks, None
-        sel = self._blocks.get(chart.red_index.tobytes())
-        if sel is None:
+        red = chart.red_index.tobytes()
+        if red not in self._select:
             pos = {va: i for i, va in enumerate(order)}
-            sel = [pos[v, a] for v in chart.red_index.tolist() for a in range(self.L.nrows())]
-            self._blocks[chart.red_index.tobytes()] = sel
-        return blocks, sel
+            self._select[red] = [pos[v, a] for v in chart.red_index.tolist()
+                                 for a in range(self.L.nrows())]
+        return blocks, self._select[red]
 
     def _stack(self, chart):
+        """(blocks, order) of jacobian_blocks: order[i] = (v, a) of the i-th row."""
         cols = self.columns()
         if chart is None:  # every coordinate, in order
             coords = [(v, -1, 0) for v in range(14)]

@@ -1,7 +1,8 @@
 """Interval certificates (solver_core.certify): Example 5 certified (160 unique zeros,
 pairwise disjoint, 18 proven real, 142 proven non-real), a moved point not certified, a
 zero of the randomised system that is no solution excluded, near-duplicates reported
-as one cluster, genuineness proven without PPP, and options.certify's validation."""
+as one cluster, genuineness proven without PPP, options.certify's validation, and the
+ball kernels (constant blocks × monomials) against the solver's float kernel."""
 
 import copy
 import json
@@ -207,3 +208,81 @@ def test_an_excess_scene_holds_a_proven_duplicate():
     assert res.status == "complete" and res.certified is True and res.n_solutions == 216
     assert st["duplicates_proven"] == 1 and st["distinct"] == 216
     assert any("proven duplicates" in w for w in res.warnings)
+
+
+def _float_residual_jacobian(L_mid, chart, x):
+    """F and ∂F/∂u at the chart point x by the solver's float kernel (the reference)."""
+    from solver_core.system import KIND_TRIFOCAL, fold_jacobian, residual_and_jacobian
+
+    m = L_mid.shape[0]
+    phi, F = np.empty(27, np.complex128), np.empty(m, np.complex128)
+    Jx, Ju = np.empty((m, 14), np.complex128), np.empty((m, chart.d), np.complex128)
+    residual_and_jacobian(KIND_TRIFOCAL, np.zeros((0, 0), np.int64), L_mid, x, phi, F, Jx,
+                          np.empty(27 * 14 + 200, np.complex128))
+    fold_jacobian(Jx, chart.red_index, chart.pivot_of, chart.fold_coef, Ju)
+    return F, Ju
+
+
+@pytest.mark.parametrize("bits", [53, 106])
+@pytest.mark.parametrize("chart_kind", ["solver", "coordinate"])
+def test_ball_value_and_jacobian_enclose_the_float_kernel(e5, rng, bits, chart_kind):
+    """Square.value / jacobian (constant blocks × monomials) against the solver's numba
+    kernel: at a point the balls' midpoints agree to rounding; over a box of radius 1e-7
+    the Jacobian's balls hold the float Jacobian at random points of the box. On the
+    solver's chart (folds) and on a real system's coordinate chart (no folds)."""
+    problem, corr, system, sols = e5
+    C.ctx.prec = bits
+    try:
+        rows = C.exact_rows(corr, bits).rows
+        sq = C.tracked_square(problem.randomizer(), rows, system)
+        x = C.on_chart(sols[3].x, system.chart)
+        if chart_kind == "coordinate":
+            second = C._real_system(x)
+            sq = C.Square(sq.L, second.chart, False)
+            x = C.on_chart(C.convert_chart(x[None], second)[0], second.chart)
+        L_mid = np.array([complex(e.mid()) for e in sq.L.L.entries()]).reshape(11, 27)
+        u = sq.reduce(x)
+        point = [C.acb(c.real, c.imag) for c in u.tolist()]
+        F0, J0 = _float_residual_jacobian(L_mid, sq.chart, x)
+        F = np.array([complex(e.mid()) for e in sq.value(point).entries()])
+        J = np.array([complex(e.mid()) for e in sq.jacobian(point).entries()]).reshape(11, 11)
+        assert np.abs(F - F0).max() < 1e-12 and np.abs(J - J0).max() < 1e-12 * np.abs(J0).max()
+        assert np.abs(sq.float_jacobians(x)[0] - J0).max() < 1e-12 * np.abs(J0).max()
+        r = 1e-7
+        box = [C.acb(C.arb(c.real, r), C.arb(c.imag, r)) for c in u.tolist()]
+        JX = sq.jacobian(box).entries()
+        for _ in range(5):
+            v = u + r * (rng.uniform(-1, 1, 11) + 1j * rng.uniform(-1, 1, 11))
+            xv = x.copy()
+            xv[sq.chart.red_index] = v
+            xv = C.on_chart(xv, sq.chart)
+            _, Jv = _float_residual_jacobian(L_mid, sq.chart, xv)
+            # the float kernel's own rounding: 1e-13 of the entries' size
+            pad = 1e-13 * np.abs(J0).max()
+            assert all(abs(complex(e.mid()) - z) <= float(e.rad()) + pad
+                       for e, z in zip(JX, Jv.ravel()))
+    finally:
+        C.ctx.prec = 53
+
+
+def test_grouped_contractions_are_the_products_with_z(e5):
+    """Rows' columns (L·Z_c) and cubic (L·Z_T), formed by the grouped contractions,
+    overlap the direct ball products with the integer matrices Z."""
+    _, corr, _, _ = e5
+    rows = C.exact_rows(corr, 53).rows
+    R = C.Rows(rows, 53)
+    Zc, ZT = C._z_matrices()
+    for c in range(14):
+        direct = (rows * C.acb_mat(Zc[c].tolist())).entries()
+        assert all(a.overlaps(b) for a, b in zip(R.columns()[c], direct))
+    assert all(a.overlaps(b) for a, b in zip(R.cubic.entries(),
+                                             (rows * C.acb_mat(ZT.tolist())).entries()))
+    # and vec(T) = Z_T · cubics is the DESIGN §3 tensor
+    x = [C.acb(float(v)) for v in np.linspace(-1, 1, 14)]
+    T = np.array([complex(e.mid()) for e in C.tensor(x).entries()])
+    R2, R3 = (np.array(C._rotation(*[complex(v.mid()) for v in x[s]])) for s in
+              (slice(0, 4), slice(4, 8)))
+    t2, t3 = np.linspace(-1, 1, 14)[8:11], np.linspace(-1, 1, 14)[11:14]
+    ref = [R2[j, i] * t3[k] - t2[j] * R3[k, i] for i in range(3) for j in range(3)
+           for k in range(3)]
+    assert np.abs(T - ref).max() < 1e-14
