@@ -3,9 +3,10 @@ whole-solve overhead of options.certify, and the verdict of the proof on the sce
 solve benchmark left `excess` or `incomplete` (results/solve.jsonl).
 
 Parts (--parts, comma-separated):
-  points    Example 5's 160 solutions certified with each precision alone (53, 106,
-            212 bits) and with the ladder 53 → 106 → 212: ms per point (median, p95,
-            mean) and how many are certified at each.
+  points    Example 5's 160 solutions, on the witness method's chart and on the optimal
+            one's, certified with each precision alone (53, 106, 212 bits) and with the
+            ladder 53 → 106 → 212: ms per point (median, p95, mean; in the ladder also
+            by the precision that succeeded) and how many are certified at each.
   overhead  solve without and with certify, alternated (--reps each), one thread:
             Example 5 (1PPP+4PPL) by the witness and the optimal method, and an 11PLL
             synthetic scene (--skip-11pll to leave it out: ~4912 points).
@@ -14,11 +15,18 @@ Parts (--parts, comma-separated):
   theorem6  Theorem 6 certified: per problem (--problems, default all 66) the first
             random complex instance of results/theorem6.md (seed crc32("0:NAME:0"),
             witness method), solved with certify: certified distinct solutions.
+  compare   solver_core/certify.py as of git revision --baseline against the current
+            one, alternated (--reps each) on the same solutions (Example 5 by both
+            methods, the 11PLL scene unless --skip-11pll): certify_points' CPU and wall
+            seconds, their ratio, and whether both prove the same.
 
   python bench/certify.py --out results/certify.json
 """
 
+import importlib.util
 import json
+import os
+import subprocess
 import time
 import zlib
 
@@ -46,27 +54,47 @@ def _ms(seconds):
             "mean": round(float(np.mean(a)), 3)}
 
 
-def points_part():
+def _example5_points(method):
+    """(problem, canonical correspondences, chart system, chart points, solve result)
+    of Example 5 solved by `method`, one thread."""
     inst = parse_payload(json.load(open(EXAMPLE5)))
-    res = solve(inst, threads=1)
+    res = solve(inst, threads=1, method=method)
     corr = canonical_order(inst.canonical_correspondences())
-    system = load_witness_set().system
     X = np.array([s.x for s in res.solutions])
-    out = {"problem": inst.problem.name, "points": len(X), "n_real": res.n_real}
-    C.certify_points(inst.problem, corr, system, X[:4])  # warm (numba, ball contexts)
-    for name, bits in (("53", (53,)), ("106", (106,)), ("212", (212,)), ("ladder", C.BITS)):
-        cert = C.certify_points(inst.problem, corr, system, X, bits)
-        cs = cert.certificates
-        out[name] = {
-            "certified": sum(c.unique_zero for c in cs),
-            "real": sum(c.real is True for c in cs),
-            "non_real": sum(c.real is False for c in cs),
-            "ms_per_point": _ms([c.seconds for c in cs]),
-            "total_s": round(cert.seconds, 3),
-            "bits_used": {str(b): sum(c.bits == b for c in cs) for b in C.BITS},
-            "clusters": len(cert.clusters),
-        }
-        print(name, json.dumps(out[name]), flush=True)
+    return inst.problem, corr, _chart(inst.problem, res), X, res
+
+
+def _chart(problem, res):
+    """The system whose chart the solutions of `res` are on (its final method's)."""
+    return (load_start_system(problem.name).system if res.stats["method"] == "optimal"
+            else load_witness_set().system)
+
+
+def points_part():
+    out = {}
+    for method in ("witness", "optimal"):
+        problem, corr, system, X, res = _example5_points(method)
+        out["problem"] = problem.name
+        entry = {"points": len(X), "n_real": res.n_real}
+        C.certify_points(problem, corr, system, X[:4])  # warm (numba, ball contexts)
+        for name, bits in (("53", (53,)), ("106", (106,)), ("212", (212,)), ("ladder", C.BITS)):
+            cert = C.certify_points(problem, corr, system, X, bits)
+            cs = cert.certificates
+            entry[name] = {
+                "certified": sum(c.unique_zero for c in cs),
+                "real": sum(c.real is True for c in cs),
+                "non_real": sum(c.real is False for c in cs),
+                "ms_per_point": _ms([c.seconds for c in cs]),
+                "total_s": round(cert.seconds, 3),
+                "bits_used": {str(b): sum(c.bits == b for c in cs) for b in C.BITS},
+                "clusters": len(cert.clusters),
+            }
+            if name == "ladder":  # a point certified at 106 paid for its 53-bit test too
+                entry[name]["ms_per_point_by_bits"] = {
+                    str(b): _ms([c.seconds for c in cs if c.bits == b]) for b in C.BITS
+                    if any(c.bits == b for c in cs)}
+            print(method, name, json.dumps(entry[name]), flush=True)
+        out[method] = entry
     return out
 
 
@@ -97,14 +125,74 @@ def overhead_part(reps, skip_11pll):
     out["1PPP+4PPL optimal"] = _timed(e5, reps, method="optimal")
     print(json.dumps(out["1PPP+4PPL optimal"]), flush=True)
     if not skip_11pll:
-        rng = np.random.default_rng(zlib.crc32(b"bench-certify:11PLL"))
-        scene = synthetic_scene(rng)
-        p = REGISTRY["11PLL"]
-        corr = [scene.correspondence(k, rng) for k in p.kinds]
-        payload = {"correspondences": [{"type": k, "views": [list(map(float, v)) for v in vs]}
-                                       for k, vs in corr]}
-        out["11PLL"] = _timed(payload, 1)
+        out["11PLL"] = _timed(_scene_payload("11PLL"), 1)
         print(json.dumps(out["11PLL"]), flush=True)
+    return out
+
+
+def _scene_payload(name):
+    """The synthetic scene's payload for problem `name` (seed crc32("bench-certify:NAME"))."""
+    rng = np.random.default_rng(zlib.crc32(f"bench-certify:{name}".encode()))
+    scene = synthetic_scene(rng)
+    corr = [scene.correspondence(k, rng) for k in REGISTRY[name].kinds]
+    return {"correspondences": [{"type": k, "views": [list(map(float, v)) for v in vs]}
+                                for k, vs in corr]}
+
+
+def _certify_at(rev):
+    """solver_core/certify.py as of git revision `rev`, loaded beside the current one."""
+    root = os.path.join(os.path.dirname(__file__), "..")
+    src = subprocess.run(["git", "show", f"{rev}:solver_core/certify.py"], cwd=root,
+                         capture_output=True, text=True, check=True).stdout
+    mod = importlib.util.module_from_spec(
+        importlib.util.spec_from_loader(f"solver_core.certify_{rev}", loader=None))
+    mod.__package__ = "solver_core"  # its relative imports: this tree's modules
+    exec(compile(src, f"{rev}:solver_core/certify.py", "exec"), mod.__dict__)
+    return mod
+
+
+def _verdict(cert):
+    cs = cert.certificates
+    return {"certified": sum(c.unique_zero for c in cs), "real": sum(c.real is True for c in cs),
+            "non_real": sum(c.real is False for c in cs), "clusters": len(cert.clusters),
+            "genuine_proven": sum(c.genuine == "proven" for c in cs),
+            "bits": {str(b): sum(c.bits == b for c in cs) for b in C.BITS}}
+
+
+def compare_part(rev, reps, skip_11pll):
+    base = _certify_at(rev)
+    cases = [("1PPP+4PPL witness", _example5_points("witness")),
+             ("1PPP+4PPL optimal", _example5_points("optimal"))]
+    if not skip_11pll:
+        inst = parse_payload(_scene_payload("11PLL"))
+        res = solve(inst, threads=1)
+        cases.append(("11PLL", (inst.problem, canonical_order(inst.canonical_correspondences()),
+                                _chart(inst.problem, res),
+                                np.array([s.x for s in res.solutions]), res)))
+    out = {"baseline": rev}
+    for name, (problem, corr, system, X, _) in cases:
+        runs = {"baseline": [], "current": []}
+        verdicts = {}
+        for mod in (base, C):
+            mod.certify_points(problem, corr, system, X[:4])  # warm
+        for _ in range(reps):
+            for key, mod in (("baseline", base), ("current", C)):
+                t0, w0 = time.process_time(), time.perf_counter()
+                cert = mod.certify_points(problem, corr, system, X)
+                runs[key].append((time.process_time() - t0, time.perf_counter() - w0))
+                verdicts[key] = _verdict(cert)
+        row = {"points": len(X)}
+        for key, r in runs.items():
+            row[key] = {"cpu_s": round(float(np.median([a for a, _ in r])), 3),
+                        "wall_s": round(float(np.median([b for _, b in r])), 3),
+                        **verdicts[key]}
+        row["speedup_cpu"] = round(row["baseline"]["cpu_s"] / row["current"]["cpu_s"], 2)
+        row["speedup_wall"] = round(row["baseline"]["wall_s"] / row["current"]["wall_s"], 2)
+        row["same_proofs"] = all(verdicts["baseline"][k] == verdicts["current"][k]
+                                 for k in ("certified", "real", "non_real", "clusters",
+                                           "genuine_proven"))
+        print(name, json.dumps(row), flush=True)
+        out[name] = row
     return out
 
 
@@ -138,8 +226,7 @@ def scenes_part():
         t_solve = time.perf_counter() - t0
         before = res.n_solutions
         # certify the very solutions of that solve (the same chart as its final method)
-        system = (load_start_system(name).system if res.stats["method"] == "optimal"
-                  else load_witness_set().system)
+        system = _chart(p, res)
         corr_c = canonical_order(list(corr))
         t0 = time.perf_counter()
         kept, st = C.certify_solutions(p, corr_c, system, list(res.solutions))
@@ -192,6 +279,7 @@ def main():
     ap = parser(__doc__, parts="points,overhead,scenes", reps=3)
     ap.add_argument("--skip-11pll", action="store_true")
     ap.add_argument("--problems", nargs="*", default=None, help="theorem6: these only")
+    ap.add_argument("--baseline", default="074ba1c", help="compare: the revision to time against")
     args = ap.parse_args()
     parts = args.parts.split(",")
     result = {}
@@ -203,6 +291,8 @@ def main():
         result["scenes"] = scenes_part()
     if "theorem6" in parts:
         result["theorem6"] = theorem6_part(args.problems)
+    if "compare" in parts:
+        result["compare"] = compare_part(args.baseline, args.reps, args.skip_11pll)
     emit(result, args.out)
 
 
