@@ -49,7 +49,7 @@ from .real_tracker import (
     RealTrackerOptions,
     lu_solve_neg,
     polish_configuration,
-    tight_residual,
+    tight_within,
 )
 from .tracker import lu_factor
 
@@ -430,7 +430,7 @@ def solve_samples_depths(kinds, targets, anchor_data, anchor_z, order, opts, tig
             # the answer on every row of the data, as the complete solvers' (a depth
             # endpoint of an ill-conditioned sample is only ~1e-8 accurate)
             info[n, 5] = polish_configuration(kinds, targets[n], cams, POLISH_STEPS)
-            if tight_residual(kinds, targets[n], cams) > tight_tol:
+            if not tight_within(kinds, targets[n], cams, tight_tol):
                 info[n, 3] = CHECK_TIGHT
                 continue
             info[n, 1] = ai

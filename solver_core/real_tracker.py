@@ -1181,10 +1181,81 @@ def _sv_ratio(M, r):
 
 
 @njit(cache=True, nogil=True)
+def _sv_ratio_bound(M, ws):
+    """An upper bound of σ_min(M)/σ_max(M) for M (m × n, m ≥ n ≤ 7), no SVD: σ_min ≤
+    |Mv|/|v| for every v (here two steps of inverse iteration on MᵀM from a fixed start),
+    σ_max ≥ |M|_F/√n. inf where MᵀM is singular to working precision. ws: (n + 2, n) work
+    (its rows: MᵀM, v, w) or larger."""
+    m, n = M.shape
+    G = ws[:n, :n]
+    v = ws[n, :n]
+    w = ws[n + 1, :n]
+    fro2 = 0.0
+    for i in range(n):
+        for j in range(i, n):
+            g = 0.0
+            for r in range(m):
+                g += M[r, i] * M[r, j]
+            G[i, j] = g
+            G[j, i] = g
+        fro2 += G[i, i]
+    piv = np.empty(n, np.int64)
+    if not fro2 > 0.0 or lu_factor(G, piv) == 0.0:
+        return np.inf
+    for i in range(n):
+        w[i] = 1.0 + 0.1 * i
+    for _ in range(2):
+        lu_solve(G, piv, w, v)
+        nv = 0.0
+        for i in range(n):
+            nv += v[i] * v[i]
+        nv = np.sqrt(nv)
+        if not (nv > 0.0 and nv < np.inf):
+            return np.inf
+        for i in range(n):
+            w[i] = v[i] / nv
+    mv = 0.0
+    for r in range(m):
+        t = 0.0
+        for c in range(n):
+            t += M[r, c] * w[c]
+        mv += t * t
+    return np.sqrt(mv) / np.sqrt(fro2 / n)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _sv_ratio_tol(M, r, tol, ws):
+    """σ_r/σ_1 of M when tol < 0; otherwise a number that is ≤ tol exactly when σ_r/σ_1
+    is: _sv_ratio_bound where that is ≤ tol/2 (r the smallest, far from tol), else the
+    SVD's."""
+    if tol >= 0.0 and r == M.shape[1] - 1 and M.shape[0] >= M.shape[1]:
+        b = _sv_ratio_bound(M, ws)
+        if b <= 0.5 * tol:
+            return b
+    return _sv_ratio(M, r)
+
+
+@njit(cache=True, nogil=True)
 def tight_residual(kinds, data, cams):
     """cameras.tight_residuals for one configuration cams (24: R2, t2, R3, t3) on
     canonical data: unit data and cameras, σ_{r+1}/σ_1 of the Theorem 8 matrices (PLL:
     the trilinear form over |T|). The same definition, numbers equal to rounding."""
+    return _tight(kinds, data, cams, -1.0)
+
+
+@njit(cache=True, nogil=True)
+def tight_within(kinds, data, cams, tol):
+    """tight_residual(kinds, data, cams) ≤ tol, the same test at a fraction of the cost:
+    a matrix whose SVD-free upper bound (_sv_ratio_bound) is ≤ tol/2 passes without its
+    SVD (the genuine ones sit near 1e-14), every other is decided by its SVD, and the
+    first failing one stops the test."""
+    return _tight(kinds, data, cams, tol) <= tol
+
+
+@njit(cache=True, nogil=True)
+def _tight(kinds, data, cams, tol):
+    """tight_residual (tol < 0) or, for tol ≥ 0, a number ≤ tol exactly when it is
+    (bounds for the matrices that pass by a margin; returns at the first over tol)."""
     P = np.zeros((3, 3, 4))
     for i in range(3):
         P[0, i, i] = 1.0
@@ -1195,6 +1266,7 @@ def tight_residual(kinds, data, cams):
         P[2, i, 3] = cams[21 + i]
     for v in range(3):
         P[v] /= np.sqrt(np.sum(P[v] ** 2))
+    ws = np.empty((9, 7))
     worst = 0.0
     for c in range(kinds.shape[0]):
         k = kinds[c]
@@ -1209,7 +1281,7 @@ def tight_residual(kinds, data, cams):
             M[3:6, 5] = vv
             M[6:9, :4] = P[2]
             M[6:9, 6] = w
-            r = _sv_ratio(M, 6)
+            r = _sv_ratio_tol(M, 6, tol, ws)
             pts = (u, vv, w)
             for (a, b) in ((0, 1), (0, 2), (1, 2)):
                 T6 = np.zeros((6, 6))
@@ -1217,7 +1289,7 @@ def tight_residual(kinds, data, cams):
                 T6[:3, 4] = pts[a]
                 T6[3:, :4] = P[b]
                 T6[3:, 5] = pts[b]
-                r = max(r, _sv_ratio(T6, 5))
+                r = max(r, _sv_ratio_tol(T6, 5, tol, ws))
         elif k == 1 or k == 2:  # PPL (x, x', l'') / PLP (x, l', x'')
             b2, b3 = (1, 2) if k == 1 else (2, 1)
             x2 = vv if k == 1 else w
@@ -1229,7 +1301,7 @@ def tight_residual(kinds, data, cams):
             M[3:6, 5] = x2
             for j in range(4):
                 M[6, j] = l3[0] * P[b3, 0, j] + l3[1] * P[b3, 1, j] + l3[2] * P[b3, 2, j]
-            r = _sv_ratio(M, 5)
+            r = _sv_ratio_tol(M, 5, tol, ws)
         elif k == 3:  # LLL
             M = np.zeros((4, 3))
             lines = (u, vv, w)
@@ -1237,7 +1309,7 @@ def tight_residual(kinds, data, cams):
                 for j in range(4):
                     M[j, v3] = (lines[v3][0] * P[v3, 0, j] + lines[v3][1] * P[v3, 1, j]
                                 + lines[v3][2] * P[v3, 2, j])
-            r = _sv_ratio(M, 2)
+            r = _sv_ratio_tol(M, 2, tol, ws)
         else:  # PLL
             phi = np.empty(NF)
             nt = 0.0
@@ -1251,6 +1323,8 @@ def tight_residual(kinds, data, cams):
                         val += t * u[i] * vv[j] * w[kk]
             r = abs(val) / np.sqrt(nt) if nt > 0 else np.inf
         worst = max(worst, r)
+        if 0.0 <= tol < worst:
+            return worst
     return worst
 
 
