@@ -47,11 +47,9 @@ from .real_tracker import (
     START_PIVOT_MIN,
     X_MAX,
     RealTrackerOptions,
-    lu_solve_neg,
     polish_configuration,
     tight_within,
 )
-from .tracker import lu_factor
 
 NZ = 12
 # the loose tracker's options (Hruby et al.'s trainParam.txt: initial step 0.05, smallest
@@ -125,49 +123,267 @@ def _var(i, v):
     return 7 + i if i < 3 else 10
 
 
+# The Jacobian in two blocks (the equations of B, those of C): view B's six rows involve
+# only λ_A (z0..2) and λ_B (z3..6), view C's only λ_A and (λ_C, α, β) (z7..11). Columns:
+# JB (6, 7) = [λ_B of points 0..3 | λ_A of points 1..3], JC (6, 8) = [λ_C of points 0..2,
+# α, β | λ_A]. Gaussian elimination with partial pivoting of the 12 × 12 Jacobian with its
+# columns in the order (z3..6, z7..11, z0..2) never mixes the blocks until the last three
+# columns (each block's own columns are zero in the other's rows), so it is done per
+# block (_factor_blocks) and on the 3 × 3 that remains: the same pivots, a fifth of the
+# work of the dense LU.
+NB = 7
+NC = 8
+
+
 @njit(cache=True, nogil=True)
-def evaluate_depths(a, b, s, z, F, J, Hs, Y, dY):
-    """F ← H(z, s), J ← H_z (12 × 12), Hs ← H_s."""
-    _points(a, b, s, z, Y, dY)
-    J[:] = 0.0
-    l = np.empty(3)
-    dl = np.empty(3)
-    _line_at(a, b, s, l, dl)
+def path_data(a, b, xa, xd):
+    """xa ← a, xd ← b − a (point i in view v at [i, v]; the line's b sign-matched to a's,
+    see _line_at): the data at s are xa + s·xd."""
+    for i in range(4):
+        for v in range(3):
+            for c in range(3):
+                xa[i, v, c] = a[i, v, c]
+                xd[i, v, c] = b[i, v, c] - a[i, v, c]
+    dot = a[3, 2, 0] * b[3, 2, 0] + a[3, 2, 1] * b[3, 2, 1] + a[3, 2, 2] * b[3, 2, 2]
+    sg = -1.0 if dot < 0 else 1.0
+    for c in range(3):
+        xd[3, 2, c] = sg * b[3, 2, c] - a[3, 2, c]
+
+
+@njit(cache=True, nogil=True)
+def evaluate_blocks(xa, xd, s, z, F, Hs, JB, JC, X, Y, dY):
+    """F ← H(z, s), Hs ← H_s, JB, JC ← the blocks of H_z (above) on path_data's xa, xd.
+    X, Y, dY (3, 4, 3): work (the data, the points and ∂Y/∂s at s, [view, point])."""
+    for v in range(3):
+        for i in range(4):
+            for c in range(3):
+                X[v, i, c] = xa[i, v, c] + s * xd[i, v, c]
+    for v in range(3):
+        for i in range(4):
+            if v == 2 and i == 3:  # α·(l × e_y) + β·(e_z × l), l = X[2, 3]
+                al = z[10]
+                be = z[11]
+                l0 = X[2, 3, 0]
+                l1 = X[2, 3, 1]
+                l2 = X[2, 3, 2]
+                Y[2, 3, 0] = -al * l2 - be * l1
+                Y[2, 3, 1] = be * l0
+                Y[2, 3, 2] = al * l0
+                dY[2, 3, 0] = -al * xd[3, 2, 2] - be * xd[3, 2, 1]
+                dY[2, 3, 1] = be * xd[3, 2, 0]
+                dY[2, 3, 2] = al * xd[3, 2, 0]
+                continue
+            if v == 0:
+                lam = 1.0 if i == 0 else z[i - 1]
+            elif v == 1:
+                lam = z[3 + i]
+            else:
+                lam = z[7 + i]
+            for c in range(3):
+                Y[v, i, c] = lam * X[v, i, c]
+                dY[v, i, c] = lam * xd[i, v, c]
+    JB[:, :] = 0.0
+    JC[:, :] = 0.0
     for vv in range(2):
         v = vv + 1
+        J = JB if vv == 0 else JC
+        na = 4 if vv == 0 else 5  # the first λ_A column of the block
         for p in range(6):
             i, k = PAIRS[p, 0], PAIRS[p, 1]
             e = 6 * vv + p
             f = 0.0
             g = 0.0
+            ji = 0.0
+            jk = 0.0
+            ai = 0.0
+            ak = 0.0
             for c in range(3):
                 dv = Y[v, i, c] - Y[v, k, c]
                 d0 = Y[0, i, c] - Y[0, k, c]
                 f += dv * dv - d0 * d0
-                g += 2.0 * dv * (dY[v, i, c] - dY[v, k, c]) - 2.0 * d0 * (dY[0, i, c]
-                                                                       - dY[0, k, c])
+                g += dv * (dY[v, i, c] - dY[v, k, c]) - d0 * (dY[0, i, c] - dY[0, k, c])
+                ji += dv * X[v, i, c]
+                jk += dv * X[v, k, c]
+                ai += d0 * X[0, i, c]
+                ak += d0 * X[0, k, c]
             F[e] = f
-            Hs[e] = g
-            # ∂E = Σ over the four (view w, point pt) items of 2c (Y_wi − Y_wk)·∂Y_w,pt,
-            # c = (+1 for view v, −1 for A) × (+1 for point i, −1 for point k)
-            for item in range(4):
-                w = v if item < 2 else 0
-                pt = i if item % 2 == 0 else k
-                coef = 2.0 * (1.0 if item < 2 else -1.0) * (1.0 if item % 2 == 0 else -1.0)
-                d0 = Y[w, i, 0] - Y[w, k, 0]
-                d1 = Y[w, i, 1] - Y[w, k, 1]
-                d2 = Y[w, i, 2] - Y[w, k, 2]
-                if w == 2 and pt == 3:  # ∂Y/∂α = l × e_y, ∂Y/∂β = e_z × l
-                    J[e, 10] += coef * (-d0 * l[2] + d2 * l[0])
-                    J[e, 11] += coef * (-d0 * l[1] + d1 * l[0])
-                    continue
-                var = _var(pt, w)
-                if var < 0:
-                    continue
-                x0 = a[pt, w, 0] + s * (b[pt, w, 0] - a[pt, w, 0])
-                x1 = a[pt, w, 1] + s * (b[pt, w, 1] - a[pt, w, 1])
-                x2 = a[pt, w, 2] + s * (b[pt, w, 2] - a[pt, w, 2])
-                J[e, var] += coef * (d0 * x0 + d1 * x1 + d2 * x2)
+            Hs[e] = 2.0 * g
+            J[p, i] = 2.0 * ji  # λ_iv (point i < 3 in C too: columns 0..2)
+            if v == 2 and k == 3:  # ∂/∂α, ∂/∂β of −|.|² through Y_23
+                d0 = Y[2, i, 0] - Y[2, 3, 0]
+                d1 = Y[2, i, 1] - Y[2, 3, 1]
+                d2 = Y[2, i, 2] - Y[2, 3, 2]
+                l0 = X[2, 3, 0]
+                l1 = X[2, 3, 1]
+                l2 = X[2, 3, 2]
+                J[p, 3] = -2.0 * (-d0 * l2 + d2 * l0)
+                J[p, 4] = -2.0 * (-d0 * l1 + d1 * l0)
+            else:
+                J[p, k] = -2.0 * jk
+            if i > 0:
+                J[p, na + i - 1] = -2.0 * ai
+            J[p, na + k - 1] = 2.0 * ak
+
+
+@njit(cache=True, nogil=True)
+def evaluate_depths(a, b, s, z, F, J, Hs, Y, dY):
+    """F ← H(z, s), J ← H_z (12 × 12, the columns of z), Hs ← H_s (evaluate_blocks'
+    numbers)."""
+    xa = np.empty((4, 3, 3))
+    xd = np.empty((4, 3, 3))
+    path_data(a, b, xa, xd)
+    X = np.empty((3, 4, 3))
+    JB = np.empty((6, NB))
+    JC = np.empty((6, NC))
+    evaluate_blocks(xa, xd, s, z, F, Hs, JB, JC, X, Y, dY)
+    J[:, :] = 0.0
+    for p in range(6):
+        for c in range(4):
+            J[p, 3 + c] = JB[p, c]
+        for c in range(5):
+            J[6 + p, 7 + c] = JC[p, c]
+        for c in range(3):
+            J[p, c] = JB[p, 4 + c]
+            J[6 + p, c] = JC[p, 5 + c]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _factor_block(A, n, piv, umin, umax):
+    """Partial-pivoting LU of A's first n columns in place (rows 0..5, the updates over
+    all its columns): (min, max) of the pivots' sizes and umin, umax; min 0 if a pivot
+    is 0."""
+    w = A.shape[1]
+    for k in range(n):
+        p = k
+        best = abs(A[k, k])
+        for r in range(k + 1, 6):
+            t = abs(A[r, k])
+            if t > best:
+                best = t
+                p = r
+        piv[k] = p
+        if best == 0.0:
+            return 0.0, umax
+        if p != k:
+            for c in range(w):
+                t = A[k, c]
+                A[k, c] = A[p, c]
+                A[p, c] = t
+        umin = min(umin, best)
+        umax = max(umax, best)
+        inv = 1.0 / A[k, k]
+        for r in range(k + 1, 6):
+            f = A[r, k] * inv
+            A[r, k] = f
+            if f != 0.0:
+                for c in range(k + 1, w):
+                    A[r, c] -= f * A[k, c]
+    return umin, umax
+
+
+@njit(cache=True, nogil=True)
+def factor_blocks(JB, JC, S, piv):
+    """LU of the Jacobian in blocks, in place (JB, JC, S (3, 3): the remaining three
+    rows, B's last two and C's last, on λ_A); piv (12,): the row pivots. Returns
+    min|u_ii| / max|u_ii| over the twelve pivots (0: singular), as tracker.lu_factor's of
+    the column-ordered matrix."""
+    umin, umax = _factor_block(JB, 4, piv[0:4], np.inf, 0.0)
+    if umin == 0.0:
+        return 0.0
+    umin, umax = _factor_block(JC, 5, piv[4:9], umin, umax)
+    if umin == 0.0:
+        return 0.0
+    for c in range(3):
+        S[0, c] = JB[4, 4 + c]
+        S[1, c] = JB[5, 4 + c]
+        S[2, c] = JC[5, 5 + c]
+    for k in range(3):
+        p = k
+        best = abs(S[k, k])
+        for r in range(k + 1, 3):
+            t = abs(S[r, k])
+            if t > best:
+                best = t
+                p = r
+        piv[9 + k] = p
+        if best == 0.0:
+            return 0.0
+        if p != k:
+            for c in range(3):
+                t = S[k, c]
+                S[k, c] = S[p, c]
+                S[p, c] = t
+        umin = min(umin, best)
+        umax = max(umax, best)
+        inv = 1.0 / S[k, k]
+        for r in range(k + 1, 3):
+            f = S[r, k] * inv
+            S[r, k] = f
+            for c in range(k + 1, 3):
+                S[r, c] -= f * S[k, c]
+    return umin / umax
+
+
+@njit(cache=True, nogil=True)
+def solve_blocks_neg(JB, JC, S, piv, rhs, out, w):
+    """out ← −H_z⁻¹ rhs (z's order) from factor_blocks; w: work (15,)."""
+    bb = w[0:6]
+    bc = w[6:12]
+    xs = w[12:15]
+    for r in range(6):
+        bb[r] = rhs[r]
+        bc[r] = rhs[6 + r]
+    for k in range(4):  # the row swaps first: the multipliers sit where the last put them
+        p = piv[k]
+        if p != k:
+            t = bb[k]
+            bb[k] = bb[p]
+            bb[p] = t
+    for k in range(4):
+        for r in range(k + 1, 6):
+            bb[r] -= JB[r, k] * bb[k]
+    for k in range(5):
+        p = piv[4 + k]
+        if p != k:
+            t = bc[k]
+            bc[k] = bc[p]
+            bc[p] = t
+    for k in range(5):
+        for r in range(k + 1, 6):
+            bc[r] -= JC[r, k] * bc[k]
+    xs[0] = bb[4]
+    xs[1] = bb[5]
+    xs[2] = bc[5]
+    for k in range(3):
+        p = piv[9 + k]
+        if p != k:
+            t = xs[k]
+            xs[k] = xs[p]
+            xs[p] = t
+    for k in range(3):
+        for r in range(k + 1, 3):
+            xs[r] -= S[r, k] * xs[k]
+    for k in range(2, -1, -1):
+        t = xs[k]
+        for c in range(k + 1, 3):
+            t -= S[k, c] * xs[c]
+        xs[k] = t / S[k, k]
+    for c in range(3):
+        out[c] = -xs[c]
+    for k in range(4, -1, -1):  # λ_C, α, β
+        t = bc[k]
+        for c in range(k + 1, 5):
+            t -= JC[k, c] * (-out[7 + c])
+        for c in range(3):
+            t -= JC[k, 5 + c] * xs[c]
+        out[7 + k] = -t / JC[k, k]
+    for k in range(3, -1, -1):  # λ_B
+        t = bb[k]
+        for c in range(k + 1, 4):
+            t -= JB[k, c] * (-out[3 + c])
+        for c in range(3):
+            t -= JB[k, 4 + c] * xs[c]
+        out[3 + k] = -t / JB[k, k]
 
 
 @njit(cache=True, nogil=True)
@@ -258,12 +474,12 @@ END_ZONE = 0.05  # steps stop short of 1 − END_ZONE until inside it (theirs)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _tangent(a, b, s, z, F, J, Hs, Y, dY, piv, out):
+def _tangent(xa, xd, s, z, F, Hs, JB, JC, S, X, Y, dY, piv, w, out):
     """out ← dz/ds at (z, s); False where the Jacobian is singular."""
-    evaluate_depths(a, b, s, z, F, J, Hs, Y, dY)
-    if lu_factor(J, piv) < PIVOT_MIN:
+    evaluate_blocks(xa, xd, s, z, F, Hs, JB, JC, X, Y, dY)
+    if factor_blocks(JB, JC, S, piv) < PIVOT_MIN:
         return False
-    lu_solve_neg(J, piv, Hs, out)
+    solve_blocks_neg(JB, JC, S, piv, Hs, out, w)
     return True
 
 
@@ -276,24 +492,35 @@ def track_depths_loose(a, b, z0, opts, z, info):
     through near-singular stretches that a strict one stops at (it connects about twice
     as many anchor–target pairs, measured); the endpoint is then polished by Newton at
     s = 1 and must pass the same checks. Returns a Code; info: [steps, rejected,
-    s reached, relative residual]."""
+    s reached, relative residual].
+
+    The Jacobian is factored in blocks (factor_blocks); a rejected step keeps its first
+    RK4 stage (the same point, the same tangent)."""
+    xa = np.empty((4, 3, 3))
+    xd = np.empty((4, 3, 3))
+    path_data(a, b, xa, xd)
     F = np.empty(NZ)
-    J = np.empty((NZ, NZ))
     Hs = np.empty(NZ)
+    JB = np.empty((6, NB))
+    JC = np.empty((6, NC))
+    S = np.empty((3, 3))
+    X = np.empty((3, 4, 3))
     Y = np.empty((3, 4, 3))
     dY = np.empty((3, 4, 3))
     piv = np.empty(NZ, np.int64)
-    k1 = np.empty(NZ)
-    k2 = np.empty(NZ)
-    k3 = np.empty(NZ)
-    k4 = np.empty(NZ)
+    w = np.empty(15)
+    k = np.empty((4, NZ))
+    k1 = k[0]
+    k2 = k[1]
+    k3 = k[2]
+    k4 = k[3]
     zt = np.empty(NZ)
     zp = np.empty(NZ)
     dz = np.empty(NZ)
     z[:] = z0
     info[:] = 0.0
-    evaluate_depths(a, b, 0.0, z, F, J, Hs, Y, dY)
-    if lu_factor(J, piv) < START_PIVOT_MIN:
+    evaluate_blocks(xa, xd, 0.0, z, F, Hs, JB, JC, X, Y, dY)
+    if factor_blocks(JB, JC, S, piv) < START_PIVOT_MIN:
         return CODE_SINGULAR_START
     s = 0.0
     h = opts[H_INIT]
@@ -301,6 +528,9 @@ def track_depths_loose(a, b, z0, opts, z, info):
     rejected = 0
     successes = 0
     tol2 = opts[NEWTON_TOL] ** 2
+    max_contr2 = opts[MAX_CONTR] ** 2
+    corr_iters = int(opts[CORR_ITERS])
+    have_k1 = False  # k1 is the tangent at (s, z): kept over a rejected step
     code = CODE_TRACKING
     while code == CODE_TRACKING:
         if 1.0 - s <= 1e-14:
@@ -315,29 +545,32 @@ def track_depths_loose(a, b, z0, opts, z, info):
         elif hh > 1.0 - END_ZONE - s:
             hh = 1.0 - END_ZONE - s
         steps += 1
-        ok = _tangent(a, b, s, z, F, J, Hs, Y, dY, piv, k1)
+        ok = have_k1
+        if not ok:
+            ok = _tangent(xa, xd, s, z, F, Hs, JB, JC, S, X, Y, dY, piv, w, k1)
+            have_k1 = ok
         if ok:
             for i in range(NZ):
                 zt[i] = z[i] + 0.5 * hh * k1[i]
-            ok = _tangent(a, b, s + 0.5 * hh, zt, F, J, Hs, Y, dY, piv, k2)
+            ok = _tangent(xa, xd, s + 0.5 * hh, zt, F, Hs, JB, JC, S, X, Y, dY, piv, w, k2)
         if ok:
             for i in range(NZ):
                 zt[i] = z[i] + 0.5 * hh * k2[i]
-            ok = _tangent(a, b, s + 0.5 * hh, zt, F, J, Hs, Y, dY, piv, k3)
+            ok = _tangent(xa, xd, s + 0.5 * hh, zt, F, Hs, JB, JC, S, X, Y, dY, piv, w, k3)
         if ok:
             for i in range(NZ):
                 zt[i] = z[i] + hh * k3[i]
-            ok = _tangent(a, b, s + hh, zt, F, J, Hs, Y, dY, piv, k4)
+            ok = _tangent(xa, xd, s + hh, zt, F, Hs, JB, JC, S, X, Y, dY, piv, w, k4)
         accepted = False
         if ok:
             for i in range(NZ):
                 zp[i] = z[i] + (hh / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
             d2_prev = np.inf
-            for _ in range(int(opts[CORR_ITERS])):
-                evaluate_depths(a, b, s + hh, zp, F, J, Hs, Y, dY)
-                if lu_factor(J, piv) < PIVOT_MIN:
+            for _ in range(corr_iters):
+                evaluate_blocks(xa, xd, s + hh, zp, F, Hs, JB, JC, X, Y, dY)
+                if factor_blocks(JB, JC, S, piv) < PIVOT_MIN:
                     break
-                lu_solve_neg(J, piv, F, dz)
+                solve_blocks_neg(JB, JC, S, piv, F, dz, w)
                 d2 = 0.0
                 z2 = 0.0
                 for i in range(NZ):
@@ -347,13 +580,14 @@ def track_depths_loose(a, b, z0, opts, z, info):
                 if d2 < tol2 * z2:
                     accepted = True
                     break
-                if d2 > opts[MAX_CONTR] ** 2 * d2_prev:  # moving away: fail the step now
+                if d2 > max_contr2 * d2_prev:  # moving away: fail the step now
                     break
                 d2_prev = d2
         if accepted:
             for i in range(NZ):
                 z[i] = zp[i]
             s = s + hh
+            have_k1 = False
             successes += 1
             if successes >= SUCCESSES_BEFORE_INCREASE:
                 successes = 0
@@ -374,25 +608,33 @@ def track_depths_loose(a, b, z0, opts, z, info):
     info[2] = s
     if code != CODE_SUCCESS:
         return code
-    return _polish(a, b, z, opts, F, J, Hs, Y, dY, piv, dz, info)
+    return _polish(xa, xd, z, opts, F, Hs, JB, JC, S, X, Y, dY, piv, w, dz, info)
+
+
+POLISH_DONE = 1e-14  # the depth polish stops once the relative residual is this small
 
 
 @njit(cache=True, nogil=True)
-def _polish(a, b, z, opts, F, J, Hs, Y, dY, piv, dz, info):
-    """Newton at s = 1; SUCCESS when the relative residual reaches polish_tol."""
-    for _ in range(int(opts[POLISH_ITERS])):
-        evaluate_depths(a, b, 1.0, z, F, J, Hs, Y, dY)
-        if lu_factor(J, piv) == 0.0:
+def _polish(xa, xd, z, opts, F, Hs, JB, JC, S, X, Y, dY, piv, w, dz, info):
+    """Newton at s = 1 (at most polish_iters updates, none once the relative residual
+    is ≤ POLISH_DONE: converged to rounding); SUCCESS when it reaches polish_tol."""
+    iters = int(opts[POLISH_ITERS])
+    it = 0
+    while True:
+        evaluate_blocks(xa, xd, 1.0, z, F, Hs, JB, JC, X, Y, dY)
+        size = 0.0
+        for vv in range(3):
+            for i in range(4):
+                for c in range(3):
+                    size = max(size, abs(Y[vv, i, c]))
+        res = np.max(np.abs(F)) / max(size * size, 1e-300)
+        if res <= POLISH_DONE or it >= iters:
             break
-        lu_solve_neg(J, piv, F, dz)
+        it += 1
+        if factor_blocks(JB, JC, S, piv) == 0.0:
+            break
+        solve_blocks_neg(JB, JC, S, piv, F, dz, w)
         z += dz
-    evaluate_depths(a, b, 1.0, z, F, J, Hs, Y, dY)
-    size = 0.0
-    for vv in range(3):
-        for i in range(4):
-            for c in range(3):
-                size = max(size, abs(Y[vv, i, c]))
-    res = np.max(np.abs(F)) / max(size * size, 1e-300)
     info[3] = res
     return CODE_SUCCESS if res <= opts[POLISH_TOL] else CODE_ACCURACY_LIMIT
 
