@@ -129,10 +129,12 @@ def _var(i, v):
 # α, β | λ_A]. Gaussian elimination with partial pivoting of the 12 × 12 Jacobian with its
 # columns in the order (z3..6, z7..11, z0..2) never mixes the blocks until the last three
 # columns (each block's own columns are zero in the other's rows), so it is done per
-# block (_factor_blocks) and on the 3 × 3 that remains: the same pivots, a fifth of the
+# block and on the 3 × 3 that remains (eliminate_neg): the same pivots, a fifth of the
 # work of the dense LU.
 NB = 7
 NC = 8
+# the blocks are stored with one more column: the right-hand side of the one solve each
+# factorisation serves (eliminate_neg), so no pivots or multipliers are kept
 
 
 @njit(cache=True, nogil=True)
@@ -153,7 +155,8 @@ def path_data(a, b, xa, xd):
 @njit(cache=True, nogil=True)
 def evaluate_blocks(xa, xd, s, z, F, Hs, JB, JC, X, Y, dY):
     """F ← H(z, s), Hs ← H_s, JB, JC ← the blocks of H_z (above) on path_data's xa, xd.
-    X, Y, dY (3, 4, 3): work (the data, the points and ∂Y/∂s at s, [view, point])."""
+    JB (6, NB + 1), JC (6, NC + 1): their last columns are left alone. X, Y, dY (3, 4, 3):
+    work (the data, the points and ∂Y/∂s at s, [view, point])."""
     for v in range(3):
         for i in range(4):
             for c in range(3):
@@ -182,8 +185,8 @@ def evaluate_blocks(xa, xd, s, z, F, Hs, JB, JC, X, Y, dY):
             for c in range(3):
                 Y[v, i, c] = lam * X[v, i, c]
                 dY[v, i, c] = lam * xd[i, v, c]
-    JB[:, :] = 0.0
-    JC[:, :] = 0.0
+    JB[:, :NB] = 0.0
+    JC[:, :NC] = 0.0
     for vv in range(2):
         v = vv + 1
         J = JB if vv == 0 else JC
@@ -233,8 +236,8 @@ def evaluate_depths(a, b, s, z, F, J, Hs, Y, dY):
     xd = np.empty((4, 3, 3))
     path_data(a, b, xa, xd)
     X = np.empty((3, 4, 3))
-    JB = np.empty((6, NB))
-    JC = np.empty((6, NC))
+    JB = np.empty((6, NB + 1))
+    JC = np.empty((6, NC + 1))
     evaluate_blocks(xa, xd, s, z, F, Hs, JB, JC, X, Y, dY)
     J[:, :] = 0.0
     for p in range(6):
@@ -248,11 +251,10 @@ def evaluate_depths(a, b, s, z, F, J, Hs, Y, dY):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _factor_block(A, n, piv, umin, umax):
-    """Partial-pivoting LU of A's first n columns in place (rows 0..5, the updates over
-    all its columns): (min, max) of the pivots' sizes and umin, umax; min 0 if a pivot
-    is 0."""
-    w = A.shape[1]
+def _eliminate_block(A, n, w, umin, umax):
+    """Gaussian elimination with partial pivoting of A's first n columns in place (rows
+    0..5, the updates over its w columns): (min, max) of the pivots' sizes and umin,
+    umax; min 0 if a pivot is 0."""
     for k in range(n):
         p = k
         best = abs(A[k, k])
@@ -261,11 +263,10 @@ def _factor_block(A, n, piv, umin, umax):
             if t > best:
                 best = t
                 p = r
-        piv[k] = p
         if best == 0.0:
             return 0.0, umax
         if p != k:
-            for c in range(w):
+            for c in range(k, w):
                 t = A[k, c]
                 A[k, c] = A[p, c]
                 A[p, c] = t
@@ -274,7 +275,6 @@ def _factor_block(A, n, piv, umin, umax):
         inv = 1.0 / A[k, k]
         for r in range(k + 1, 6):
             f = A[r, k] * inv
-            A[r, k] = f
             if f != 0.0:
                 for c in range(k + 1, w):
                     A[r, c] -= f * A[k, c]
@@ -282,21 +282,28 @@ def _factor_block(A, n, piv, umin, umax):
 
 
 @njit(cache=True, nogil=True)
-def factor_blocks(JB, JC, S, piv):
-    """LU of the Jacobian in blocks, in place (JB, JC, S (3, 3): the remaining three
-    rows, B's last two and C's last, on λ_A); piv (12,): the row pivots. Returns
-    min|u_ii| / max|u_ii| over the twelve pivots (0: singular), as tracker.lu_factor's of
-    the column-ordered matrix."""
-    umin, umax = _factor_block(JB, 4, piv[0:4], np.inf, 0.0)
+def eliminate_neg(JB, JC, S, rhs, out):
+    """out ← −H_z⁻¹ rhs (z's order) for the blocks of evaluate_blocks (destroyed), by
+    partial pivoting per block and on the 3 × 3 S (4 columns: work) that remains, B's
+    last two rows and C's last on λ_A. Returns min|u_ii| / max|u_ii| over the twelve
+    pivots, as tracker.lu_factor's of the matrix with its columns ordered (z3..11,
+    z0..2); 0 (and out unset) where a pivot is 0."""
+    for r in range(6):
+        JB[r, NB] = rhs[r]
+        JC[r, NC] = rhs[6 + r]
+    umin, umax = _eliminate_block(JB, 4, NB + 1, np.inf, 0.0)
     if umin == 0.0:
         return 0.0
-    umin, umax = _factor_block(JC, 5, piv[4:9], umin, umax)
+    umin, umax = _eliminate_block(JC, 5, NC + 1, umin, umax)
     if umin == 0.0:
         return 0.0
     for c in range(3):
         S[0, c] = JB[4, 4 + c]
         S[1, c] = JB[5, 4 + c]
         S[2, c] = JC[5, 5 + c]
+    S[0, 3] = JB[4, NB]
+    S[1, 3] = JB[5, NB]
+    S[2, 3] = JC[5, NC]
     for k in range(3):
         p = k
         best = abs(S[k, k])
@@ -305,11 +312,10 @@ def factor_blocks(JB, JC, S, piv):
             if t > best:
                 best = t
                 p = r
-        piv[9 + k] = p
         if best == 0.0:
             return 0.0
         if p != k:
-            for c in range(3):
+            for c in range(k, 4):
                 t = S[k, c]
                 S[k, c] = S[p, c]
                 S[p, c] = t
@@ -318,72 +324,28 @@ def factor_blocks(JB, JC, S, piv):
         inv = 1.0 / S[k, k]
         for r in range(k + 1, 3):
             f = S[r, k] * inv
-            S[r, k] = f
-            for c in range(k + 1, 3):
+            for c in range(k + 1, 4):
                 S[r, c] -= f * S[k, c]
-    return umin / umax
-
-
-@njit(cache=True, nogil=True)
-def solve_blocks_neg(JB, JC, S, piv, rhs, out, w):
-    """out ← −H_z⁻¹ rhs (z's order) from factor_blocks; w: work (15,)."""
-    bb = w[0:6]
-    bc = w[6:12]
-    xs = w[12:15]
-    for r in range(6):
-        bb[r] = rhs[r]
-        bc[r] = rhs[6 + r]
-    for k in range(4):  # the row swaps first: the multipliers sit where the last put them
-        p = piv[k]
-        if p != k:
-            t = bb[k]
-            bb[k] = bb[p]
-            bb[p] = t
-    for k in range(4):
-        for r in range(k + 1, 6):
-            bb[r] -= JB[r, k] * bb[k]
-    for k in range(5):
-        p = piv[4 + k]
-        if p != k:
-            t = bc[k]
-            bc[k] = bc[p]
-            bc[p] = t
-    for k in range(5):
-        for r in range(k + 1, 6):
-            bc[r] -= JC[r, k] * bc[k]
-    xs[0] = bb[4]
-    xs[1] = bb[5]
-    xs[2] = bc[5]
-    for k in range(3):
-        p = piv[9 + k]
-        if p != k:
-            t = xs[k]
-            xs[k] = xs[p]
-            xs[p] = t
-    for k in range(3):
-        for r in range(k + 1, 3):
-            xs[r] -= S[r, k] * xs[k]
-    for k in range(2, -1, -1):
-        t = xs[k]
+    for k in range(2, -1, -1):  # λ_A: out[0..2] = −x
+        t = S[k, 3]
         for c in range(k + 1, 3):
-            t -= S[k, c] * xs[c]
-        xs[k] = t / S[k, k]
-    for c in range(3):
-        out[c] = -xs[c]
+            t += S[k, c] * out[c]
+        out[k] = -t / S[k, k]
     for k in range(4, -1, -1):  # λ_C, α, β
-        t = bc[k]
+        t = JC[k, NC]
         for c in range(k + 1, 5):
-            t -= JC[k, c] * (-out[7 + c])
+            t += JC[k, c] * out[7 + c]
         for c in range(3):
-            t -= JC[k, 5 + c] * xs[c]
+            t += JC[k, 5 + c] * out[c]
         out[7 + k] = -t / JC[k, k]
     for k in range(3, -1, -1):  # λ_B
-        t = bb[k]
+        t = JB[k, NB]
         for c in range(k + 1, 4):
-            t -= JB[k, c] * (-out[3 + c])
+            t += JB[k, c] * out[3 + c]
         for c in range(3):
-            t -= JB[k, 4 + c] * xs[c]
+            t += JB[k, 4 + c] * out[c]
         out[3 + k] = -t / JB[k, k]
+    return umin / umax
 
 
 @njit(cache=True, nogil=True)
@@ -474,13 +436,10 @@ END_ZONE = 0.05  # steps stop short of 1 − END_ZONE until inside it (theirs)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _tangent(xa, xd, s, z, F, Hs, JB, JC, S, X, Y, dY, piv, w, out):
+def _tangent(xa, xd, s, z, F, Hs, JB, JC, S, X, Y, dY, out):
     """out ← dz/ds at (z, s); False where the Jacobian is singular."""
     evaluate_blocks(xa, xd, s, z, F, Hs, JB, JC, X, Y, dY)
-    if factor_blocks(JB, JC, S, piv) < PIVOT_MIN:
-        return False
-    solve_blocks_neg(JB, JC, S, piv, Hs, out, w)
-    return True
+    return eliminate_neg(JB, JC, S, Hs, out) >= PIVOT_MIN
 
 
 @njit(cache=True, nogil=True)
@@ -494,21 +453,19 @@ def track_depths_loose(a, b, z0, opts, z, info):
     s = 1 and must pass the same checks. Returns a Code; info: [steps, rejected,
     s reached, relative residual].
 
-    The Jacobian is factored in blocks (factor_blocks); a rejected step keeps its first
+    The Jacobian is eliminated in blocks (eliminate_neg); a rejected step keeps its first
     RK4 stage (the same point, the same tangent)."""
     xa = np.empty((4, 3, 3))
     xd = np.empty((4, 3, 3))
     path_data(a, b, xa, xd)
     F = np.empty(NZ)
     Hs = np.empty(NZ)
-    JB = np.empty((6, NB))
-    JC = np.empty((6, NC))
-    S = np.empty((3, 3))
+    JB = np.empty((6, NB + 1))
+    JC = np.empty((6, NC + 1))
+    S = np.empty((3, 4))
     X = np.empty((3, 4, 3))
     Y = np.empty((3, 4, 3))
     dY = np.empty((3, 4, 3))
-    piv = np.empty(NZ, np.int64)
-    w = np.empty(15)
     k = np.empty((4, NZ))
     k1 = k[0]
     k2 = k[1]
@@ -520,7 +477,7 @@ def track_depths_loose(a, b, z0, opts, z, info):
     z[:] = z0
     info[:] = 0.0
     evaluate_blocks(xa, xd, 0.0, z, F, Hs, JB, JC, X, Y, dY)
-    if factor_blocks(JB, JC, S, piv) < START_PIVOT_MIN:
+    if eliminate_neg(JB, JC, S, Hs, dz) < START_PIVOT_MIN:
         return CODE_SINGULAR_START
     s = 0.0
     h = opts[H_INIT]
@@ -547,20 +504,20 @@ def track_depths_loose(a, b, z0, opts, z, info):
         steps += 1
         ok = have_k1
         if not ok:
-            ok = _tangent(xa, xd, s, z, F, Hs, JB, JC, S, X, Y, dY, piv, w, k1)
+            ok = _tangent(xa, xd, s, z, F, Hs, JB, JC, S, X, Y, dY, k1)
             have_k1 = ok
         if ok:
             for i in range(NZ):
                 zt[i] = z[i] + 0.5 * hh * k1[i]
-            ok = _tangent(xa, xd, s + 0.5 * hh, zt, F, Hs, JB, JC, S, X, Y, dY, piv, w, k2)
+            ok = _tangent(xa, xd, s + 0.5 * hh, zt, F, Hs, JB, JC, S, X, Y, dY, k2)
         if ok:
             for i in range(NZ):
                 zt[i] = z[i] + 0.5 * hh * k2[i]
-            ok = _tangent(xa, xd, s + 0.5 * hh, zt, F, Hs, JB, JC, S, X, Y, dY, piv, w, k3)
+            ok = _tangent(xa, xd, s + 0.5 * hh, zt, F, Hs, JB, JC, S, X, Y, dY, k3)
         if ok:
             for i in range(NZ):
                 zt[i] = z[i] + hh * k3[i]
-            ok = _tangent(xa, xd, s + hh, zt, F, Hs, JB, JC, S, X, Y, dY, piv, w, k4)
+            ok = _tangent(xa, xd, s + hh, zt, F, Hs, JB, JC, S, X, Y, dY, k4)
         accepted = False
         if ok:
             for i in range(NZ):
@@ -568,9 +525,8 @@ def track_depths_loose(a, b, z0, opts, z, info):
             d2_prev = np.inf
             for _ in range(corr_iters):
                 evaluate_blocks(xa, xd, s + hh, zp, F, Hs, JB, JC, X, Y, dY)
-                if factor_blocks(JB, JC, S, piv) < PIVOT_MIN:
+                if eliminate_neg(JB, JC, S, F, dz) < PIVOT_MIN:
                     break
-                solve_blocks_neg(JB, JC, S, piv, F, dz, w)
                 d2 = 0.0
                 z2 = 0.0
                 for i in range(NZ):
@@ -608,14 +564,14 @@ def track_depths_loose(a, b, z0, opts, z, info):
     info[2] = s
     if code != CODE_SUCCESS:
         return code
-    return _polish(xa, xd, z, opts, F, Hs, JB, JC, S, X, Y, dY, piv, w, dz, info)
+    return _polish(xa, xd, z, opts, F, Hs, JB, JC, S, X, Y, dY, dz, info)
 
 
 POLISH_DONE = 1e-14  # the depth polish stops once the relative residual is this small
 
 
 @njit(cache=True, nogil=True)
-def _polish(xa, xd, z, opts, F, Hs, JB, JC, S, X, Y, dY, piv, w, dz, info):
+def _polish(xa, xd, z, opts, F, Hs, JB, JC, S, X, Y, dY, dz, info):
     """Newton at s = 1 (at most polish_iters updates, none once the relative residual
     is ≤ POLISH_DONE: converged to rounding); SUCCESS when it reaches polish_tol."""
     iters = int(opts[POLISH_ITERS])
@@ -631,9 +587,8 @@ def _polish(xa, xd, z, opts, F, Hs, JB, JC, S, X, Y, dY, piv, w, dz, info):
         if res <= POLISH_DONE or it >= iters:
             break
         it += 1
-        if factor_blocks(JB, JC, S, piv) == 0.0:
+        if eliminate_neg(JB, JC, S, F, dz) == 0.0:
             break
-        solve_blocks_neg(JB, JC, S, piv, F, dz, w)
         z += dz
     info[3] = res
     return CODE_SUCCESS if res <= opts[POLISH_TOL] else CODE_ACCURACY_LIMIT
