@@ -282,10 +282,6 @@ def tensor(x):
     return acb_mat(_z_matrices()[1].tolist()) * _cubics(x)
 
 
-def _column(v):
-    return acb_mat(len(v), 1, v)
-
-
 class Rows:
     """k linear forms in vec(T): coefficient balls L (k × 27) made at `bits`, and,
     formed when first needed (at `bits`): L·Z_T, L·Z_c per chart coordinate (also as
@@ -356,9 +352,10 @@ class Rows:
         return self._mids
 
     def jacobian_blocks(self, chart):
-        """(blocks, select): three stacked matrices (the q2, q3 and translation block)
-        whose products with the monomials of x (_monomials), concatenated, hold row
-        (v, a) = ∂F_a/∂u_v at position select[11 v + a] (in order where select is None).
+        """(blocks, select): stacked matrices, each with the monomials of x it multiplies
+        (0: q2·t3, 1: q3·t2, 2: the quadratics of q2 and q3, 3: of q2, 4: of q3; see
+        _monomials), whose products, concatenated, hold row
+        (v, a) = ∂F_a/∂u_v at position select[k·v + a] (in order where select is None).
         A chart without folds (coordinate patches) takes the 14 coordinates' columns as
         they are, shared by all such charts; a chart with folds gets L·Z_v + fold_v ·
         L·Z_pivot(v) per reduced coordinate v, formed once per chart."""
@@ -368,17 +365,18 @@ class Rows:
         if key not in self._blocks:
             self._blocks[key] = _at(self.bits, self._stack, chart if fold else None)
         blocks, order = self._blocks[key]
-        if fold:
-            return blocks, None
-        red = chart.red_index.tobytes()
+        red = (key, chart.red_index.tobytes())
         if red not in self._select:
+            wanted = [(v, a) for v in chart.red_index.tolist() for a in range(self.L.nrows())]
             pos = {va: i for i, va in enumerate(order)}
-            self._select[red] = [pos[v, a] for v in chart.red_index.tolist()
-                                 for a in range(self.L.nrows())]
+            self._select[red] = None if order == wanted else [pos[va] for va in wanted]
         return blocks, self._select[red]
 
     def _stack(self, chart):
-        """(blocks, order) of jacobian_blocks: order[i] = (v, a) of the i-th row."""
+        """(blocks, order) of jacobian_blocks: order[i] = (v, a) of the i-th row. A
+        translation coordinate's column holds the quadratics of one quaternion only
+        (t3: q2's, t2: q3's) unless its fold reaches into the other half: such columns
+        are stacked on their 10 monomials alone."""
         cols = self.columns()
         if chart is None:  # every coordinate, in order
             coords = [(v, -1, 0) for v in range(14)]
@@ -393,16 +391,30 @@ class Rows:
                 mats[c] = acb_mat(n, len(cols[c]) // n, cols[c])
             return mats[c]
 
-        groups = ([], [], [])
+        def half(v):  # which quadratics a translation's own column holds: 3 (q2), 4 (q3)
+            return 3 if v >= 11 else 4
+
+        groups = {}
         for v, p, f in coords:
             e = cols[v]
-            if p >= 0 and f != 0:
+            folded = p >= 0 and f != 0
+            if folded:
                 e = (mat(v) + mat(p) * acb(f.real, f.imag)).entries()
-            groups[0 if v < 4 else 1 if v < 8 else 2].append((v, e))
+            if v < 8:
+                which = 0 if v < 4 else 1
+            elif folded and half(p) != half(v):
+                which = 2
+            else:  # keep the 10 monomials of its half
+                which = half(v)
+                lo = 0 if which == 3 else 10
+                e = [x for a in range(n) for x in e[20 * a + lo:20 * a + lo + 10]]
+            groups.setdefault(which, []).append((v, e))
         blocks, order = [], []
-        for b, group in enumerate(groups):
-            blocks.append(acb_mat(n * len(group), _BLOCK_MONOMIALS[b],
-                                  [x for _, e in group for x in e]))
+        for which in sorted(groups):
+            group = groups[which]
+            entries = [x for _, e in group for x in e]
+            blocks.append((acb_mat(n * len(group), len(entries) // (n * len(group)), entries),
+                           which))
             order += [(v, a) for v, _ in group for a in range(n)]
         return blocks, order
 
@@ -454,9 +466,11 @@ class Square:
     def jacobian(self, u):
         """∂F/∂u (11 × 11 acb_mat) over the box u: the chart's Jacobian blocks times
         the monomials of x(u) (Rows.jacobian_blocks)."""
+        m2, m3, quad = _monomials(self.full(u))
+        mono = (m2, m3, quad, quad[:10], quad[10:])  # as Rows._stack's blocks name them
         flat = []
-        for A, m in zip(self._blocks, _monomials(self.full(u))):
-            flat += (A * _column(m)).entries()
+        for A, which in self._blocks:
+            flat += (A * acb_mat(len(mono[which]), 1, mono[which])).entries()
         if self._select is not None:
             flat = [flat[i] for i in self._select]
         return acb_mat(11, 11, flat).transpose()
