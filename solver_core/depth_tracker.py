@@ -431,6 +431,7 @@ def start_depths(data, R2, t2, R3, t3):
 
 
 POLISH_STEPS = 3  # Gauss–Newton steps of a returned configuration on all rows
+POLISH_STOP = 1e-10  # ... the last once a step moves x by no more than this (converged)
 SUCCESSES_BEFORE_INCREASE = 4  # the loose tracker's step rule (Hruby et al.'s setting)
 END_ZONE = 0.05  # steps stop short of 1 − END_ZONE until inside it (theirs)
 
@@ -626,7 +627,8 @@ def solve_samples_depths(kinds, targets, anchor_data, anchor_z, order, opts, tig
                 continue
             # the answer on every row of the data, as the complete solvers' (a depth
             # endpoint of an ill-conditioned sample is only ~1e-8 accurate)
-            info[n, 5] = polish_configuration(kinds, targets[n], cams, POLISH_STEPS)
+            info[n, 5] = polish_configuration(kinds, targets[n], cams, POLISH_STEPS,
+                                              POLISH_STOP)
             if not tight_within(kinds, targets[n], cams, tight_tol):
                 info[n, 3] = CHECK_TIGHT
                 continue

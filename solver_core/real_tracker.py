@@ -1116,10 +1116,12 @@ def chart_into(x, chart):
 
 
 @njit(cache=True, nogil=True)
-def polish_configuration(kinds, data, cams, iters):
+def polish_configuration(kinds, data, cams, iters, stop=0.0):
     """Gauss–Newton of the configuration cams (24: R2, t2, R3, t3) on every stacked row
     of data, in (q, t) on real patches through it; cams ← the polished one. Returns the
-    final relative residual of the rows (the answer's accuracy: ~1e-16 when isolated)."""
+    final relative residual of the rows (the answer's accuracy: ~1e-16 when isolated).
+    At most iters steps; none after a step of max|Δx| ≤ stop (> 0: converged, the next
+    would move ~stop² times the condition)."""
     k = 0
     for c in range(kinds.shape[0]):
         k += ROWS_OF_CODE[kinds[c]]
@@ -1148,8 +1150,12 @@ def polish_configuration(kinds, data, cams, iters):
             break
         qr_solve_neg(Ju, tau, F, qw, du)
         _unfold(du, chart, dx)
+        big = 0.0
         for i in range(N):
             x[i] += dx[i]
+            big = max(big, abs(dx[i]))
+        if big <= stop:
+            break
     residual(rows, x, phi, F, sc)
     res = _relative_residual(rows, phi, F)
     R2 = np.empty((3, 3))
