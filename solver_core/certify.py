@@ -50,6 +50,7 @@ numpy batch), then 106, then 212: there the midpoint takes Newton steps at that
 precision (C: the approximate inverse of the Jacobian of the step), the test after each.
 """
 
+import gc
 import time
 import zlib
 from dataclasses import dataclass, field
@@ -831,8 +832,16 @@ def certify_points(problem, corr, system, X, bits=BITS):
     # thread only slows down (4× in CPU time on two busy cores)
     if not _BLAS:
         _BLAS.append(ThreadpoolController())  # finding the libraries takes milliseconds
-    with _BLAS[0].limit(limits=1):
-        return _certify_points(problem, corr, system, X, bits)
+    # no cyclic garbage is made here, only many small ball objects, whose allocations
+    # would start collections of the caller's whole heap (5-8 % of the time)
+    collect = gc.isenabled()
+    gc.disable()
+    try:
+        with _BLAS[0].limit(limits=1):
+            return _certify_points(problem, corr, system, X, bits)
+    finally:
+        if collect:
+            gc.enable()
 
 
 _BLAS = []
