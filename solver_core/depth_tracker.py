@@ -348,9 +348,68 @@ def eliminate_neg(JB, JC, S, rhs, out):
     return umin / umax
 
 
+POLAR_DET_MIN = 1e-6  # |det H| / |H|_F³ below this: H is left to the SVD
+
+
+@njit(cache=True, nogil=True)
+def _polar(H, R):
+    """R ← the orthogonal polar factor of the 3 × 3 H (= U Vᵀ of its SVD, the Procrustes
+    rotation; improper where det H < 0) by scaled Newton, X ← (γX + X⁻ᵀ/γ)/2; False
+    (R unset) where H is too close to singular or it has not converged."""
+    X = np.empty((3, 3))
+    C = np.empty((3, 3))
+    f2 = 0.0
+    for r in range(3):
+        for c in range(3):
+            X[r, c] = H[r, c]
+            f2 += H[r, c] * H[r, c]
+    det = (H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1])
+           - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
+           + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0]))
+    if not abs(det) > POLAR_DET_MIN * f2 * np.sqrt(f2):
+        return False
+    last = False
+    for _ in range(30):
+        # C ← X⁻ᵀ = cofactors / det
+        C[0, 0] = X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1]
+        C[0, 1] = X[1, 2] * X[2, 0] - X[1, 0] * X[2, 2]
+        C[0, 2] = X[1, 0] * X[2, 1] - X[1, 1] * X[2, 0]
+        C[1, 0] = X[0, 2] * X[2, 1] - X[0, 1] * X[2, 2]
+        C[1, 1] = X[0, 0] * X[2, 2] - X[0, 2] * X[2, 0]
+        C[1, 2] = X[0, 1] * X[2, 0] - X[0, 0] * X[2, 1]
+        C[2, 0] = X[0, 1] * X[1, 2] - X[0, 2] * X[1, 1]
+        C[2, 1] = X[0, 2] * X[1, 0] - X[0, 0] * X[1, 2]
+        C[2, 2] = X[0, 0] * X[1, 1] - X[0, 1] * X[1, 0]
+        d = X[0, 0] * C[0, 0] + X[0, 1] * C[0, 1] + X[0, 2] * C[0, 2]
+        if d == 0.0:
+            return False
+        nx = 0.0
+        ni = 0.0
+        for r in range(3):
+            for c in range(3):
+                C[r, c] /= d
+                nx += X[r, c] * X[r, c]
+                ni += C[r, c] * C[r, c]
+        g = 1.0 if last else np.sqrt(np.sqrt(ni / nx))
+        diff = 0.0
+        for r in range(3):
+            for c in range(3):
+                v = 0.5 * (g * X[r, c] + C[r, c] / g)
+                diff += (v - X[r, c]) ** 2
+                X[r, c] = v
+        if last:
+            R[:, :] = X
+            return True
+        if diff <= 1e-18:  # |ΔX|_F ≤ 1e-9: one more (unscaled) step is at rounding
+            last = True
+    return False
+
+
 @njit(cache=True, nogil=True)
 def procrustes(P, Q):
-    """(R, t, det sign, fit residual): Q ≈ R P + t over the rows, R orthogonal."""
+    """(R, t, det sign, fit residual): Q ≈ R P + t over the rows, R orthogonal (U Vᵀ of
+    the SVD of the cross-covariance H: its polar factor, by _polar where H is well
+    conditioned)."""
     cp = np.zeros(3)
     cq = np.zeros(3)
     n = P.shape[0]
@@ -364,16 +423,21 @@ def procrustes(P, Q):
         for r in range(3):
             for c in range(3):
                 H[r, c] += (Q[i, r] - cq[r]) * (P[i, c] - cp[c])
-    U, _, Vt = np.linalg.svd(H)
-    R = U @ Vt
-    det = np.linalg.det(R)
+    R = np.empty((3, 3))
+    if not _polar(H, R):
+        U, _, Vt = np.linalg.svd(H)
+        R = U @ Vt
+    det = (R[0, 0] * (R[1, 1] * R[2, 2] - R[1, 2] * R[2, 1])
+           - R[0, 1] * (R[1, 0] * R[2, 2] - R[1, 2] * R[2, 0])
+           + R[0, 2] * (R[1, 0] * R[2, 1] - R[1, 1] * R[2, 0]))
     t = cq - R @ cp
     res = 0.0
     size = 0.0
     for i in range(n):
-        d = Q[i] - (R @ P[i] + t)
-        res = max(res, np.max(np.abs(d)))
-        size = max(size, np.max(np.abs(Q[i])))
+        for c in range(3):
+            d = Q[i, c] - (R[c, 0] * P[i, 0] + R[c, 1] * P[i, 1] + R[c, 2] * P[i, 2] + t[c])
+            res = max(res, abs(d))
+            size = max(size, abs(Q[i, c]))
     return R, t, det, res / max(size, 1e-300)
 
 
