@@ -627,14 +627,14 @@ def _inclusion(sq, x, C, F, bits, scale, approx):
     """K(X) ⊂ int X for boxes X = x ± r, r = factor·|C·F| (RADIUS_FACTORS): the
     Box of the first that passes, or None. A larger box is not tried once I − C·J(X)
     spreads D = X − x over a radius ≥ r: J(X) only widens with X, so it fails too."""
-    y = C * F
-    ynorm = max(_abs_up(v) for v in y.entries())
+    y = (C * F).entries()
+    ynorm = max([_abs_up(v) for v in y])
     for factor in RADIUS_FACTORS:
         r = max(factor * ynorm, 16.0 * scale * 2.0 ** -bits)
-        X = [acb(arb(v.real, r), arb(v.imag, r)) for v in x]
-        D = acb_mat(len(x), 1, [acb(arb(0, r), arb(0, r))] * len(x))  # = X − x exactly
-        MD = ((_EYE - C * sq.jacobian(X)) * D).entries()
-        K = [xi - yi + m for xi, yi, m in zip(x, y.entries(), MD)]
+        d = acb(arb(0, r), arb(0, r))
+        X = [v + d for v in x]  # x exact: the sum is exact, its radius d's
+        MD = ((_EYE - C * sq.jacobian(X)) * acb_mat(len(x), 1, [d] * len(x))).entries()
+        K = [xi - yi + m for xi, yi, m in zip(x, y, MD)]
         if all(Xi.contains_interior(Ki) for Xi, Ki in zip(X, K)):
             return Box(x, r, X, K, bits, approx)
         if max(max(float(m.real.rad()), float(m.imag.rad())) for m in MD) >= r:
