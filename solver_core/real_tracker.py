@@ -1288,6 +1288,10 @@ def _tight(kinds, data, cams, tol):
             M[6:9, :4] = P[2]
             M[6:9, 6] = w
             r = _sv_ratio_tol(M, 6, tol, ws)
+            # the two-view matrices' rows are M's, so M's near-null unit vector v (in ws
+            # when M passed by its bound) restricted to their columns bounds them too
+            have_v = 0.0 <= tol and r <= 0.5 * tol
+            v = ws[8, :7]
             pts = (u, vv, w)
             for (a, b) in ((0, 1), (0, 2), (1, 2)):
                 T6 = np.zeros((6, 6))
@@ -1295,7 +1299,24 @@ def _tight(kinds, data, cams, tol):
                 T6[:3, 4] = pts[a]
                 T6[3:, :4] = P[b]
                 T6[3:, 5] = pts[b]
-                r = max(r, _sv_ratio_tol(T6, 5, tol, ws))
+                rb = np.inf
+                if have_v:
+                    tv2 = 0.0
+                    for row in range(6):
+                        t = T6[row, 4] * v[4 + a] + T6[row, 5] * v[4 + b]
+                        for col in range(4):
+                            t += T6[row, col] * v[col]
+                        tv2 += t * t
+                    v2 = v[4 + a] ** 2 + v[4 + b] ** 2
+                    for col in range(4):
+                        v2 += v[col] ** 2
+                    f2 = np.sum(T6 * T6)
+                    if v2 > 0.0 and f2 > 0.0:
+                        rb = np.sqrt(tv2 / v2) / np.sqrt(f2 / 6.0)
+                if rb <= 0.5 * tol:
+                    r = max(r, rb)
+                else:
+                    r = max(r, _sv_ratio_tol(T6, 5, tol, ws))
         elif k == 1 or k == 2:  # PPL (x, x', l'') / PLP (x, l', x'')
             b2, b3 = (1, 2) if k == 1 else (2, 1)
             x2 = vv if k == 1 else w
