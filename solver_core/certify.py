@@ -62,8 +62,10 @@ from threadpoolctl import ThreadpoolController
 from .system import convert_chart, trifocal_system
 
 BITS = (53, 106, 212)
-# Newton steps (at most) on the midpoint at each precision, the test after each (the
-# double endpoint is already polished by the solver; one step usually suffices above)
+# above 53 bits the midpoint first takes chord steps with the double inverse (at most
+# this many: each gains about as many digits as the double inverse is accurate) and is
+# tested; if that fails, Newton steps (at most NEWTON_ITERS), the test after each
+CHORD_STEPS = 8
 NEWTON_ITERS = {53: 0, 106: 3, 212: 4}
 # box radius = factor × |C·F(x̃)| (the Newton step), tried in this order: K(X) ⊂ int X
 # needs r > |C·F| + (width of I − C·J(X)) · r, and that width grows with r (a larger
@@ -589,9 +591,10 @@ def _attempt(sq, u0, bits, C0=None):
     K(X) = ũ − C·F(ũ) + (I − C·J(X))·(X − ũ) ⊂ int X proves exactly one zero in X
     (Rump 1983: the inclusion alone implies C and every J in J(X) nonsingular, i.e.
     the ‖I − C·J(X)‖ < 1 of Krawczyk's original test is not needed separately).
-    At 53 bits ũ = u0 and C = C0 (a double inverse of the Jacobian at u0); above, ũ
-    is u0 after Newton steps at `bits` (the test after each, until one succeeds) and C
-    the inverse of the last step."""
+    At 53 bits ũ = u0 and C = C0 (a double inverse of the Jacobian at u0). Above, ũ is
+    u0 refined at `bits`: first by chord steps with C0 (a point that fails at 53 bits
+    mostly fails on the rounding of F(u0), not on C), then, if that test fails, by
+    Newton steps (_newton)."""
     ctx.prec = bits
     x = [acb(c.real, c.imag) for c in np.asarray(u0).tolist()]
     scale = max(1.0, float(np.abs(u0).max()))
@@ -603,23 +606,57 @@ def _attempt(sq, u0, bits, C0=None):
             return _inclusion(sq, x, _ball_matrix(Cn), sq.value(x), bits, scale,
                               np.array(u0, np.complex128))
         F = sq.value(x)
-        for _ in range(NEWTON_ITERS[bits]):
-            C = sq.jacobian(x).mid().solve(_EYE, algorithm="approx")  # no bounds needed
-            dx = C * F
-            if not all(d.is_finite() for d in dx.entries()):
-                return None  # (numerically) singular: C is not finite
-            x = [(v - d).mid() for v, d in zip(x, dx.entries())]
-            approx = np.array([complex(v) for v in x])
-            if np.abs(approx - u0).max() > POINT_TOL * scale:
-                return None  # Newton went elsewhere: no certificate for this point
-            F = sq.value(x)
-            box = _inclusion(sq, x, C, F, bits, scale, approx)
+        if C0 is not None and np.all(np.isfinite(C0)):
+            box = _chord(sq, x, F, _ball_matrix(C0), u0, bits, scale)
             if box is not None:
                 return box
-            if max(_abs_up(d) for d in dx.entries()) <= 16.0 * scale * 2.0 ** -bits:
-                return None  # converged at this precision: more steps only add rounding
+        return _newton(sq, x, F, u0, bits, scale)
     except (ZeroDivisionError, np.linalg.LinAlgError):  # singular at this precision
         return None
+
+
+def _refined(x, u0, scale):
+    """The refined midpoint in doubles, or None when it left the point given."""
+    approx = np.array([complex(v) for v in x])
+    return None if np.abs(approx - u0).max() > POINT_TOL * scale else approx
+
+
+def _chord(sq, x, F, C, u0, bits, scale):
+    """x ← x − C·F(x) with the fixed C while the steps at least halve, until they reach
+    the precision (at most CHORD_STEPS), then the test with that C."""
+    last = np.inf
+    for _ in range(CHORD_STEPS):
+        dx = (C * F).entries()
+        step = max([_abs_up(d) for d in dx])
+        if not step <= last / 2:  # not contracting (or not finite): stop here
+            break
+        x = [(v - d).mid() for v, d in zip(x, dx)]
+        F = sq.value(x)
+        last = step
+        if step <= 16.0 * scale * 2.0 ** -bits:
+            break
+    approx = _refined(x, u0, scale)
+    return None if approx is None else _inclusion(sq, x, C, F, bits, scale, approx)
+
+
+def _newton(sq, x, F, u0, bits, scale):
+    """Newton steps at `bits` (C the approximate inverse of the Jacobian at the step's
+    point), the test after each (at most NEWTON_ITERS[bits])."""
+    for _ in range(NEWTON_ITERS[bits]):
+        C = sq.jacobian(x).mid().solve(_EYE, algorithm="approx")  # no bounds needed
+        dx = C * F
+        if not all(d.is_finite() for d in dx.entries()):
+            return None  # (numerically) singular: C is not finite
+        x = [(v - d).mid() for v, d in zip(x, dx.entries())]
+        approx = _refined(x, u0, scale)
+        if approx is None:
+            return None  # Newton went elsewhere: no certificate for this point
+        F = sq.value(x)
+        box = _inclusion(sq, x, C, F, bits, scale, approx)
+        if box is not None:
+            return box
+        if max(_abs_up(d) for d in dx.entries()) <= 16.0 * scale * 2.0 ** -bits:
+            return None  # converged at this precision: more steps only add rounding
     return None
 
 
@@ -875,7 +912,7 @@ def _certify_points(problem, corr, system, X, bits):
         [[acb(float(c)) for c in r] for r in second_M]) * rows_all[b].L, b))
 
     U = tracked.reduce(X)
-    C0 = _float_inverses(tracked.at(bits[0]), X) if bits[0] <= 53 else [None] * len(U)
+    C0 = _float_inverses(tracked.at(bits[0]), X)
     certs = []
     second_squares = {}  # the second system's squares, by chart (coordinate patches repeat)
     for x, u, c0 in zip(X, U, C0):
@@ -910,7 +947,7 @@ def _certify_points(problem, corr, system, X, bits):
                 second_squares[key] = _Sq(lambda b, chart=chart: Square(second_L[b], chart,
                                                                  real_data), chart)
             sq2 = second_squares[key]
-            c2 = _float_inverses(sq2.at(bits[0]), y)[0] if bits[0] <= 53 else None
+            c2 = _float_inverses(sq2.at(bits[0]), y)[0]
             box2 = krawczyk(sq2, sq2.reduce(y), bits, c2)
             if box2 is not None:
                 if need_real:
