@@ -23,7 +23,12 @@ import subprocess
 import sys
 import time
 
-import numpy as np
+# one thread, as the table says: BLAS threads that spin after the MLP's products took
+# the tracker's core on a loaded machine (selection ~70 µs instead of ~2 µs per sample)
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
@@ -211,17 +216,18 @@ def markdown(result):
                   f"one complex step of the complete solvers' kernel: "
                   f"{sc['complex_step_us']} µs (×{sc['ratio']}).", ""]
     lines += ["| problem | family | noise px | tries | selector | success | returned | "
-              "not tight | µs/sample | µs/correct | paths/sample | optimal s | "
-              "speed-up per correct |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "not tight | µs/sample | µs select | µs track | µs/correct | paths/sample | "
+              "steps/sample | optimal s | speed-up per correct |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         fam = r["family"] + ("" if r["built_for"] else " (shifted)")
         lines.append(
             f"| {r['problem']} | {fam} | {r['noise_px']:g} | {r['tries']} | {r['selector']} | "
             f"{r['success']:.3f} | {r['returned']:.3f} | {r['not_tight']} | "
-            f"{r['us_per_sample']:.0f} | "
+            f"{r['us_per_sample']:.0f} | {r.get('us_select', '—')} | {r.get('us_track', '—')} | "
             f"{r['us_per_correct'] if r['us_per_correct'] is not None else '—'} | "
-            f"{r['paths_per_sample']} | {r.get('optimal_s', '—')} | "
+            f"{r['paths_per_sample']} | {r.get('steps_per_sample', '—')} | "
+            f"{r.get('optimal_s', '—')} | "
             f"{r.get('speedup_per_correct', '—')} |")
     ref = result.get("reference_4p3v")
     if ref:
