@@ -794,10 +794,13 @@ class PointCertificate:
     cluster: int = 1  # returned points merged into this one (unseparable)
     same_zero: bool | None = None  # cluster: proven to be one zero (see Cluster)
     box: Box | None = field(default=None, repr=False)
+    skipped: bool = False  # not attempted: the solve's time limit came first
 
     def to_json(self):
         out = {"unique_zero": self.unique_zero, "real": self.real, "genuine": self.genuine,
                "physical": self.physical, "radius": self.radius, "bits": self.bits}
+        if self.skipped:
+            out["skipped"] = "time limit"
         if self.cluster > 1:
             out["cluster"] = self.cluster
             out["same_zero"] = bool(self.same_zero)
@@ -862,9 +865,10 @@ def configuration_facts(x, bits):
         ctx.prec = old
 
 
-def certify_points(problem, corr, system, X, bits=BITS):
+def certify_points(problem, corr, system, X, bits=BITS, deadline=None):
     """Certificates of the chart points X (n, 14) of `system` (the solver's chart)
-    for the canonical correspondences `corr` of `problem`."""
+    for the canonical correspondences `corr` of `problem`. Points whose turn comes
+    after `deadline` (time.monotonic()) are not attempted (PointCertificate.skipped)."""
     # BLAS on one thread: the float estimates are small products, which a second
     # thread only slows down (4× in CPU time on two busy cores)
     if not _BLAS:
@@ -875,7 +879,7 @@ def certify_points(problem, corr, system, X, bits=BITS):
     gc.disable()
     try:
         with _BLAS[0].limit(limits=1):
-            return _certify_points(problem, corr, system, X, bits)
+            return _certify_points(problem, corr, system, X, bits, deadline)
     finally:
         if collect:
             gc.enable()
@@ -884,7 +888,7 @@ def certify_points(problem, corr, system, X, bits=BITS):
 _BLAS = []
 
 
-def _certify_points(problem, corr, system, X, bits):
+def _certify_points(problem, corr, system, X, bits, deadline=None):
     t_all = time.perf_counter()
     X = np.array(np.atleast_2d(X), np.complex128)
     # exactly on the chart the Square parametrises (the pivots from the others)
@@ -916,6 +920,10 @@ def _certify_points(problem, corr, system, X, bits):
     certs = []
     second_squares = {}  # the second system's squares, by chart (coordinate patches repeat)
     for x, u, c0 in zip(X, U, C0):
+        if deadline is not None and time.monotonic() > deadline:
+            certs.append(PointCertificate(False, None, "numerical", None, None, None, 0.0,
+                                          skipped=True))
+            continue
         t0 = time.perf_counter()
         box = krawczyk(tracked, u, bits, c0)
         real = None
@@ -1076,15 +1084,17 @@ def _float_inverses(sq, X):
 # the solver's hook
 
 
-def certify_solutions(problem, corr, system, sols, bits=BITS):
+def certify_solutions(problem, corr, system, sols, bits=BITS, deadline=None):
     """Certify the solver's solutions (Solution.x on `system`'s chart) in place and
     return (kept, summary): each kept Solution gets `certified` (PointCertificate's
     JSON); excluded points (a stacked row proven nonzero) are dropped; each cluster of
     points that cannot be told apart is reported as one solution (the one with a
-    certificate and the smallest residual, `certified.cluster` = its size)."""
+    certificate and the smallest residual, `certified.cluster` = its size). Points
+    reached after `deadline` are not attempted (`certified.skipped`)."""
     if not sols:
         return [], certification_summary([], Certification([], [], 0.0), 0, 0)
-    cert = certify_points(problem, corr, system, np.array([s.x for s in sols]), bits)
+    cert = certify_points(problem, corr, system, np.array([s.x for s in sols]), bits,
+                          deadline)
     drop = set()
     for cl in cert.clusters:
         group = cl.members
@@ -1126,6 +1136,7 @@ def certification_summary(kept, cert, excluded, merged):
         "real": sum(1 for c in cs if c["real"] is True),
         "non_real": sum(1 for c in cs if c["real"] is False),
         "real_undecided": sum(1 for c in cs if c["real"] is None),
+        "skipped": sum(1 for c in cs if c.get("skipped")),
         "genuine_proven": sum(1 for c in cs if c["genuine"] == "proven"),
         "physical": sum(1 for c in cs if c["physical"]),
         "excluded": int(excluded),

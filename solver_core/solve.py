@@ -406,11 +406,17 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
     certified = None
     if certify:
         system = start.system if steps[-1].method == OPTIMAL else ws.system
-        sols, certified, cwarn = _certify(problem, corr, system, sols, stats, stages)
+        sols, certified, cwarn = _certify(problem, corr, system, sols, stats, stages,
+                                          deadline)
         warnings += cwarn
     n = len(sols)
     timed_out = steps[-1].filtered.timed_out
-    if timed_out:
+    skipped = stats["certificates"]["skipped"] if certify else 0
+    if skipped and not timed_out:
+        status = "time_limit"
+        warnings.append(f"time limit of {time_limit_s:g} s reached while certifying: "
+                        f"{skipped} of {n} solutions not attempted")
+    elif timed_out:
         status = "time_limit"
         warnings.append(f"time limit of {time_limit_s:g} s reached: "
                         f"{timed_out} of {stats['paths']} paths not finished")
@@ -432,11 +438,11 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
                        stats=stats, certified=certified, **base)
 
 
-def _certify(problem, corr, system, sols, stats, stages):
-    """Certificates of the solutions (solver_core.certify): (kept solutions, whether
-    deg(w) distinct ones are certified, warnings); stats.certificates and the stages
-    `excluded`, `certified` say what happened."""
-    kept, summary = certify_solutions(problem, corr, system, sols)
+def _certify(problem, corr, system, sols, stats, stages, deadline=None):
+    """Certificates of the solutions (solver_core.certify), within the solve's deadline:
+    (kept solutions, whether deg(w) distinct ones are certified, warnings);
+    stats.certificates and the stages `excluded`, `certified` say what happened."""
+    kept, summary = certify_solutions(problem, corr, system, sols, deadline=deadline)
     stats["certificates"] = summary
     stages["excluded"] = summary["excluded"]
     stages["certified"] = summary["distinct"]
@@ -451,7 +457,7 @@ def _certify(problem, corr, system, sols, stats, stages):
     if summary["merged"] > dup:
         warnings.append(f"{summary['merged'] - dup} solutions merged into clusters that no "
                         "certificate separates (numerically close, not proven the same)")
-    uncertified = len(kept) - summary["unique_zero"]
+    uncertified = len(kept) - summary["unique_zero"] - summary["skipped"]
     if uncertified:
         warnings.append(f"{uncertified} solutions not certified (Krawczyk failed up to "
                         "212 bits): ill-conditioned or singular")

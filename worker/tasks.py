@@ -143,7 +143,12 @@ def run_solve(payload: dict, job_id: str = "-", progress=None) -> SolveOutcome:
     out = res.to_json()
     seconds = time.perf_counter() - t0
     error = None
-    if out["status"] == "time_limit":
+    skipped = (out["stats"].get("certificates") or {}).get("skipped")
+    if out["status"] == "time_limit" and skipped:
+        error = (f"time limit: certification stopped at the time limit of "
+                 f"{inst.time_limit_s:g} s ({skipped} of {out['n_solutions']} solutions "
+                 "not certified)")
+    elif out["status"] == "time_limit":
         error = (f"time limit: the solve stopped after its time limit of "
                  f"{inst.time_limit_s:g} s ({out['n_solutions']} of "
                  f"{out['degree']} solutions found)")

@@ -529,3 +529,22 @@ def test_raw_json_splices_raw_values_unparsed():
                     b'"text":"\\"0:1\\" and 0:0"}')
     with pytest.raises(TypeError):
         raw_json({"x": object()})
+
+
+def test_certified_solve_through_the_service(client, settings, redis, example5):
+    """options.certify through the API and a worker: Example 5's 160 solutions come back
+    each with its certificate, 160 unique zeros, 18 proven real, status complete and
+    certified."""
+    payload = {**example5, "options": {"method": "optimal", "certify": True, "seed": 5}}
+    r = client.post("/v1/jobs", json=payload)
+    assert r.status_code == 202, r.text
+    burst(settings, redis)
+    j = client.get(f"/v1/jobs/{r.json()['id']}").json()
+    assert j["status"] == "finished", j
+    res = j["result"]
+    assert res["status"] == "complete" and res["certified"] is True
+    assert res["n_solutions"] == 160 and res["n_real"] == 18
+    c = res["stats"]["certificates"]
+    assert (c["unique_zero"], c["distinct"], c["real"], c["non_real"]) == (160, 160, 18, 142)
+    assert all(s["certified"]["unique_zero"] for s in res["solutions"])
+    assert sum(s["certified"]["real"] is True for s in res["solutions"]) == 18

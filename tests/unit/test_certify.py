@@ -286,3 +286,30 @@ def test_grouped_contractions_are_the_products_with_z(e5):
     ref = [R2[j, i] * t3[k] - t2[j] * R3[k, i] for i in range(3) for j in range(3)
            for k in range(3)]
     assert np.abs(T - ref).max() < 1e-14
+
+
+def test_certification_stops_at_the_deadline(e5):
+    """Points whose turn comes after the deadline are not attempted, and say so."""
+    problem, corr, system, sols = e5
+    kept, summary = C.certify_solutions(problem, corr, system, copy.deepcopy(sols[:12]),
+                                        deadline=0.0)  # long past (time.monotonic())
+    assert len(kept) == 12 and summary["skipped"] == 12 and summary["unique_zero"] == 0
+    assert all(s.certified["skipped"] == "time limit" and not s.certified["unique_zero"]
+               for s in kept)
+
+
+def test_a_solve_whose_certification_meets_its_time_limit_says_so(example5_text,
+                                                                   monkeypatch):
+    """The solve's deadline bounds certification too: the result is a time_limit with
+    every solution kept, the unattempted ones marked, and certified false."""
+    import solver_core.solve as S
+
+    real = S._certify
+    monkeypatch.setattr(S, "_certify", lambda *a: real(*a[:6], deadline=0.0))
+    payload = json.loads(example5_text)
+    payload["options"] = {"method": "optimal", "certify": True, "seed": 5}
+    out = solve(payload).to_json()
+    assert out["status"] == "time_limit" and out["certified"] is False
+    assert out["n_solutions"] == 160 and out["stats"]["certificates"]["skipped"] == 160
+    assert any("while certifying" in w for w in out["warnings"])
+    assert all(s["certified"]["skipped"] == "time limit" for s in out["solutions"])
