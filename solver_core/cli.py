@@ -305,18 +305,23 @@ def _degrees(args):
     bar = tqdm(problems, desc="problems", file=sys.stderr, disable=args.quiet, leave=False)
     for p in bar:  # each line as its problem finishes
         bar.set_postfix(problem=p.name)
-        r = count_solutions(p, args.instances, args.seed, threads=args.threads)
+        r = count_solutions(p, args.instances, args.seed, threads=args.threads,
+                            certify=args.certify)
         rows.append(r)
         found = ", ".join(str(x["found"]) for x in r["runs"])
+        cert = ""
+        if args.certify:
+            cert = "  certified " + ", ".join(str(x["certified"]) for x in r["runs"])
         bar.write(f"{r['problem']:<22}{r['degree']:>7}  {found:<20} "
-                  f"{'yes' if r['match'] else 'NO'}", file=sys.stdout)
+                  f"{'yes' if r['match'] else 'NO'}{cert}", file=sys.stdout)
     seconds = time.perf_counter() - t0
     if args.out:
         md = theorem6_markdown(rows, args.seed, load_witness_set().version, seconds)
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(md)
         print(f"wrote {args.out}", file=sys.stderr)
-    return 0 if all(r["match"] for r in rows) else 1
+    ok = all(r["match"] and r.get("certified_match", True) for r in rows)
+    return 0 if ok else 1
 
 
 def _starts_build(args):
@@ -591,6 +596,10 @@ def build_parser():
     d.add_argument("--out", default=None,
                    help="also write the markdown report here (e.g. results/theorem6.md)")
     d.add_argument("--threads", type=int, default=None)
+    d.add_argument("--certify", action="store_true",
+                   help="also certify every instance's solutions (interval Krawczyk "
+                        "tests): a certified-distinct column; exit 1 unless it is the "
+                        "degree")
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=_degrees)
     return p

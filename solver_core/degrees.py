@@ -25,21 +25,31 @@ def instance_seed(seed, problem, i):
     return zlib.crc32(f"{seed}:{problem.name}:{i}".encode())
 
 
-def count_solutions(problem, instances=2, seed=0, threads=None):
-    """One row of the reproduction: found counts and diagnostics per instance."""
+def count_solutions(problem, instances=2, seed=0, threads=None, certify=False):
+    """One row of the reproduction: found counts and diagnostics per instance; with
+    certify, the interval certificates' count of distinct unique zeros (certified) and
+    of proven real ones (solver_core.certify)."""
     runs = []
     for i in range(instances):
         s = instance_seed(seed, problem, i)
         rng = np.random.default_rng(s)
         res = solve_canonical(problem, random_complex_instance(problem, rng), seed=s,
-                              threads=threads, time_limit_s=600)
-        runs.append({"seed": s, "found": res.n_solutions, "status": res.status,
-                     "failed_paths": res.stats["failed_paths"], "stages": res.stages,
-                     "singular_near": res.stats.get("singular_near_solutions", 0),
-                     "max_residual": max((x.residual for x in res.solutions), default=0.0),
-                     "seconds": res.stats["seconds"]})
-    return {"problem": problem.name, "degree": problem.degree, "runs": runs,
-            "match": all(r["found"] == problem.degree for r in runs)}
+                              threads=threads, time_limit_s=600, certify=certify)
+        run = {"seed": s, "found": res.n_solutions, "status": res.status,
+               "failed_paths": res.stats["failed_paths"], "stages": res.stages,
+               "singular_near": res.stats.get("singular_near_solutions", 0),
+               "max_residual": max((x.residual for x in res.solutions), default=0.0),
+               "seconds": res.stats["seconds"]}
+        if certify:
+            c = res.stats["certificates"]
+            run.update(certified=c["distinct"], certified_real=c["real"],
+                       genuine_proven=c["genuine_proven"], certify_s=c["seconds"])
+        runs.append(run)
+    row = {"problem": problem.name, "degree": problem.degree, "runs": runs,
+           "match": all(r["found"] == problem.degree for r in runs)}
+    if certify:
+        row["certified_match"] = all(r["certified"] == problem.degree for r in runs)
+    return row
 
 
 def select(names=None):
@@ -59,12 +69,26 @@ def theorem6_markdown(rows, seed, witness_version, seconds):
     m = prov["machine"]
     ok = sum(r["match"] for r in rows)
     n_inst = sum(len(r["runs"]) for r in rows)
+    certified = all("certified_match" in r for r in rows) and bool(rows)
     lines = [
         "# Theorem 6 reproduced",
         "",
         f"{ok} of {len(rows)} problems: found == paper degree on every instance "
         f"({n_inst} random complex instances in all).",
         "",
+    ]
+    if certified:
+        cok = sum(r["certified_match"] for r in rows)
+        lines += [
+            f"Certified (`--certify`, solver_core.certify; README \"Certificates\"): {cok} of "
+            f"{len(rows)} problems have paper-degree solutions certified unique zeros "
+            "(Krawczyk) with pairwise disjoint enclosures on every instance; 'proven "
+            "real' counts the zeros proven real (complex data: none expected); "
+            "'genuine proven' the zeros proven to solve every stacked row (problems "
+            "without PPP).",
+            "",
+        ]
+    lines += [
         "Method: witness method (4912 paths from the stored witness set "
         f"`{witness_version}`, gamma trick), filters in_L_special → Gauss–Newton "
         f"refinement on all stacked rows → physical → tight (residual ≤ {_e(TIGHT_TOL)} at a "
@@ -78,10 +102,13 @@ def theorem6_markdown(rows, seed, witness_version, seconds):
         f"{seconds:.0f} s wall ({prov['date']}). Commit: `{prov['commit']}`. "
         f"Command: `{prov['command']}`.",
         "",
-        "| problem | paper degree | found per instance | match | failed paths | "
-        "in_L_special / physical / tight | max residual | singular near-solutions "
-        "rejected | seconds per instance | seeds |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| problem | paper degree | found per instance | match | "
+        + ("certified distinct per instance | proven real | genuine proven | "
+           "certify s | " if certified else "")
+        + "failed paths | in_L_special / physical / tight | max residual | singular "
+        "near-solutions rejected | seconds per instance | seeds |",
+        "|---|---|---|---|" + ("---|---|---|---|" if certified else "")
+        + "---|---|---|---|---|---|",
     ]
     for r in rows:
         found = ", ".join(str(x["found"]) for x in r["runs"])
@@ -92,7 +119,15 @@ def theorem6_markdown(rows, seed, witness_version, seconds):
         seeds = ", ".join(str(x["seed"]) for x in r["runs"])
         mres = f"{max(x['max_residual'] for x in r['runs']):.1e}"
         near = ", ".join(str(x["singular_near"]) for x in r["runs"])
+        cert = ""
+        if certified:
+            def per(key, fmt="{}", runs=r["runs"]):
+                return ", ".join(fmt.format(x[key]) for x in runs)
+
+            mark = "" if r["certified_match"] else " **(< degree)**"
+            cert = (f"{per('certified')}{mark} | {per('certified_real')} | "
+                    f"{per('genuine_proven')} | {per('certify_s', '{:.2f}')} | ")
         lines.append(f"| {r['problem']} | {r['degree']} | {found} | "
-                     f"{'yes' if r['match'] else '**no**'} | {failed} | {st} | {mres} | "
-                     f"{near} | {secs} | {seeds} |")
+                     f"{'yes' if r['match'] else '**no**'} | {cert}{failed} | {st} | "
+                     f"{mres} | {near} | {secs} | {seeds} |")
     return "\n".join(lines) + "\n"

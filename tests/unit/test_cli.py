@@ -122,7 +122,7 @@ def test_degrees_prints_each_line_as_it_finishes_and_writes_only_with_out(
 
     seen_before = []
 
-    def fake(problem, instances, seed, threads=None):
+    def fake(problem, instances, seed, threads=None, certify=False):
         seen_before.append(capsys.readouterr().out)  # what was printed before this one
         return {"problem": problem.name, "degree": problem.degree, "match": True,
                 "runs": [{"seed": 1, "found": problem.degree, "status": "complete",
@@ -143,6 +143,19 @@ def test_degrees_prints_each_line_as_it_finishes_and_writes_only_with_out(
     out = tmp_path / "t6.md"
     assert cli.main(["degrees", "--problems", *names, "--quiet", "--out", str(out)]) == 0
     assert out.read_text().startswith("# Theorem 6 reproduced")
+
+
+def test_degrees_certify_counts_certified_distinct_solutions(tmp_path, capsys):
+    """`trifocal degrees --certify`: a real run on one instance of 3PPP+1PPL (272):
+    the printed line and the report's certified column say 272."""
+    out = tmp_path / "t6.md"
+    assert cli.main(["degrees", "--problems", "3PPP+1PPL", "--instances", "1",
+                     "--certify", "--threads", "1", "--quiet", "--out", str(out)]) == 0
+    assert "certified 272" in capsys.readouterr().out
+    text = out.read_text()
+    assert "certified distinct per instance" in text and "1 of 1 problems" in text
+    row = next(ln for ln in text.splitlines() if ln.startswith("| 3PPP+1PPL"))
+    assert row.split(" | ")[4] == "272"
 
 
 # -- the summary's pieces
