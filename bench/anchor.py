@@ -89,8 +89,9 @@ def _optimal_seconds(problem, S, n):
 
 
 def step_costs(repeats=200000):
-    """µs of one real step (trifocal evaluate + 11×11 LU + solve) and of one complex one
-    (residual_and_jacobian + fold + LU + solve of the complete solvers' kernel)."""
+    """µs of one real step (trifocal evaluate + 11×11 LU + solve), of one complex one
+    (residual_and_jacobian + fold + LU + solve of the complete solvers' kernel) and of
+    one depth step of 3PPP+1PPL (evaluate + the solve for the tangent)."""
     from numba import njit
 
     from solver_core import real_tracker as rt
@@ -135,11 +136,42 @@ def step_costs(repeats=200000):
             tr.lu_solve(Ju, piv, F, du)
         return du[0]
 
+    from solver_core import depth_tracker as dt
+
+    a_d, b_d = rng.standard_normal((4, 3, 3)), rng.standard_normal((4, 3, 3))
+    z_d = rng.standard_normal(12)
+    if hasattr(dt, "evaluate_blocks"):
+        @njit
+        def depth_steps(a, b, z, n):
+            xa = np.empty((4, 3, 3)); xd = np.empty((4, 3, 3))  # noqa: E702
+            dt.path_data(a, b, xa, xd)
+            F = np.empty(12); Hs = np.empty(12); X = np.empty((3, 4, 3))  # noqa: E702
+            Y = np.empty((3, 4, 3)); dY = np.empty((3, 4, 3))  # noqa: E702
+            JB = np.empty((6, dt.NB + 1)); JC = np.empty((6, dt.NC + 1))  # noqa: E702
+            S = np.empty((3, 4)); dz = np.empty(12)  # noqa: E702
+            for _ in range(n):
+                dt.evaluate_blocks(xa, xd, 0.5, z, F, Hs, JB, JC, X, Y, dY)
+                dt.eliminate_neg(JB, JC, S, Hs, dz)
+            return dz[0]
+    else:  # the dense kernel before the blocks
+        @njit
+        def depth_steps(a, b, z, n):
+            F = np.empty(12); J = np.empty((12, 12)); Hs = np.empty(12)  # noqa: E702
+            Y = np.empty((3, 4, 3)); dY = np.empty((3, 4, 3))  # noqa: E702
+            piv = np.empty(12, np.int64); dz = np.empty(12)  # noqa: E702
+            for _ in range(n):
+                dt.evaluate_depths(a, b, 0.5, z, F, J, Hs, Y, dY)
+                tr.lu_factor(J, piv)
+                rt.lu_solve_neg(J, piv, Hs, dz)
+            return dz[0]
+
     real_steps(C, x, chart, 10)
     complex_steps(Cc, xc, red, pof, fold, 10)
+    depth_steps(a_d, b_d, z_d, 10)
     out = {}
     for name, f, args in (("real_step_us", real_steps, (C, x, chart)),
-                          ("complex_step_us", complex_steps, (Cc, xc, red, pof, fold))):
+                          ("complex_step_us", complex_steps, (Cc, xc, red, pof, fold)),
+                          ("depth_step_us", depth_steps, (a_d, b_d, z_d))):
         best = []
         for _ in range(5):
             t0 = time.perf_counter()
@@ -209,12 +241,14 @@ def markdown(result):
              "configuration among those returned (noiseless: every entry within 1e-6; "
              f"noisy: every angle within {NOISY_DEG}°). µs are medians of "
              f"{result['repeats']} runs of selection + tracking. `wide` was never built "
-             "from.", ""]
+             "from.", ""] + [line for note in result.get("notes", []) for line in (note, "")]
     sc = result.get("step_costs")
     if sc:
         lines += [f"One real step (evaluate + 11×11 LU + solve): {sc['real_step_us']} µs; "
                   f"one complex step of the complete solvers' kernel: "
-                  f"{sc['complex_step_us']} µs (×{sc['ratio']}).", ""]
+                  f"{sc['complex_step_us']} µs (×{sc['ratio']})"
+                  + (f"; one depth step of 3PPP+1PPL (evaluate + solve): "
+                     f"{sc['depth_step_us']} µs" if "depth_step_us" in sc else "") + ".", ""]
     lines += ["| problem | family | noise px | tries | selector | success | returned | "
               "not tight | µs/sample | µs select | µs track | µs/correct | paths/sample | "
               "steps/sample | optimal s | speed-up per correct |",
