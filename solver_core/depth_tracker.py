@@ -129,8 +129,8 @@ def _var(i, v):
 # α, β | λ_A]. Gaussian elimination with partial pivoting of the 12 × 12 Jacobian with its
 # columns in the order (z3..6, z7..11, z0..2) never mixes the blocks until the last three
 # columns (each block's own columns are zero in the other's rows), so it is done per
-# block and on the 3 × 3 that remains (eliminate_neg): the same pivots, a fifth of the
-# work of the dense LU.
+# block and on the 3 × 3 that remains (eliminate_neg): the same pivots, under half
+# the arithmetic of the dense LU (0.25 instead of 0.71 µs with the solve, measured).
 NB = 7
 NC = 8
 # the blocks are stored with one more column: the right-hand side of the one solve each
