@@ -14,9 +14,10 @@ import time
 log = logging.getLogger("trifocal.worker")
 
 
-def warm() -> dict:
+def warm(anchors: bool = True) -> dict:
     """Load the witness set and every start system and compile the kernels, so that the
-    forked work horses inherit them (a cold horse would spend seconds per job)."""
+    forked work horses inherit them (a cold horse would spend seconds per job); with
+    anchors, the anchor sets and their kernels too (warm_anchors)."""
     import numpy as np
 
     from solver_core.geometry import synthetic_scene
@@ -46,22 +47,49 @@ def warm() -> dict:
                                    for k, vs in (scene.correspondence(k, rng) for k in p.kinds)]}
     res = solve(payload, threads=1)
     res.to_json()
-    # the anchor method's sets and kernels too (a batch's chunks run them by the
-    # thousand: a horse must not load them per chunk); random data compile the same code
-    from solver_core.anchors import available_anchor_sets
-
-    anchor_sets = available_anchor_sets()
-    for name in anchor_sets:
-        corr = [{"type": k, "views": [rng.standard_normal(3).tolist() for _ in range(3)]}
-                for k in REGISTRY[name].kinds]
-        solve({"correspondences": corr, "options": {"method": "anchor"}}).to_json()
+    anchor_sets = warm_anchors() if anchors else 0
     t2 = time.perf_counter()
-    info = {"start_systems": len(names), "anchor_sets": len(anchor_sets),
+    info = {"start_systems": len(names), "anchor_sets": anchor_sets,
             "load_s": round(t1 - t0, 2), "warm_solve_s": round(t2 - t1, 2),
             "warm_status": res.status}
     log.info("warm in %.1f s (load %.1f s, first solve %.1f s): %s", t2 - t0, t1 - t0,
              t2 - t1, info)
     return info
+
+
+def warm_anchors() -> int:
+    """Load every stored anchor set and compile its kernels with one anchor solve each
+    (random data compile the same code): a batch's chunks run them by the thousand, and
+    a forked horse must not load them per chunk. Returns the number of sets."""
+    import numpy as np
+
+    from solver_core.anchors import available_anchor_sets
+    from solver_core.problems import REGISTRY
+    from solver_core.solve import solve
+
+    rng = np.random.default_rng(0)
+    names = available_anchor_sets()
+    for name in names:
+        corr = [{"type": k, "views": [rng.standard_normal(3).tolist() for _ in range(3)]}
+                for k in REGISTRY[name].kinds]
+        solve({"correspondences": corr, "options": {"method": "anchor"}}).to_json()
+    return len(names)
+
+
+def _warm_anchors_in_background():
+    """A simple worker forks no horse: it listens once the complete solvers are warm and
+    compiles the anchor kernels meanwhile (~50 s on a fresh clone without numba's cache;
+    an anchor job arriving first waits for that compile, nothing else does)."""
+    def run():
+        t0 = time.perf_counter()
+        try:
+            n = warm_anchors()
+        except Exception:  # a broken anchor set fails its jobs with the reason, not here
+            log.exception("warming the anchor sets failed")
+            return
+        log.info("anchor sets warm in %.1f s (%d sets)", time.perf_counter() - t0, n)
+
+    threading.Thread(target=run, name="warm-anchors", daemon=True).start()
 
 
 class _BoundedUnsubscribe:
@@ -336,7 +364,10 @@ def main(argv=None) -> int:
     if not settings.redis_url:
         ap.error("REDIS_URL is not set")
     if not args.no_warm:
-        warm()
+        simple = settings.worker_mode == "simple"
+        warm(anchors=not simple)
+        if simple:
+            _warm_anchors_in_background()
     log.info("worker pid %d listening on queue %r (%s mode)", os.getpid(), settings.queue,
              settings.worker_mode)
     from redis.exceptions import ConnectionError, TimeoutError
