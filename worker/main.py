@@ -32,8 +32,8 @@ def warm(anchors: bool = True) -> dict:
     for name in names:
         load_start_system(name)
     t1 = time.perf_counter()
-    log.info("loaded in %.1f s; warming up (compiling the kernels: one solve, one per "
-             "anchor set)", t1 - t0)
+    log.info("loaded in %.1f s; warming up (compiling the kernels: one solve%s)", t1 - t0,
+             ", one per anchor set" if anchors else "")
     # the job's own path once (validation, settings, optimal solve, output): every forked
     # horse starts from this process, so nothing it does first is paid again per job
     from solver_core.settings import get_settings
