@@ -301,3 +301,32 @@ def test_cheirality_counts_the_negated_translation_as_behind(rng):
     assert cheirality((A, B, C), corr) == (3, 0, 3)
     flip = np.diag([1.0, 1.0, 1.0, -1.0])  # [R | t] → [R | −t]: the same images
     assert cheirality((A, B @ flip, C @ flip), corr) == (0, 3, 3)
+
+
+def test_numba_cache_is_keyed_by_the_kernel_sources(tmp_path):
+    """A fresh process puts numba's cache under a directory named by the hash of every
+    kernel module (a changed callee module cannot leave stale compiled callers), and a
+    NUMBA_CACHE_DIR the user set is left alone."""
+    import os
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import solver_core
+
+    code = "import os, solver_core; print(os.environ['NUMBA_CACHE_DIR'])"
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True).stdout.strip()
+    assert out == str(tmp_path / "trifocal" / "numba" / solver_core.kernel_source_hash())
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "mine")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True).stdout.strip()
+    assert out == str(tmp_path / "mine")
+    # every module with a kernel is hashed
+    here = Path(solver_core.__file__).parent
+    with_kernels = {p.stem for p in here.glob("*.py")
+                    if re.search(r"@(numba\.)?njit", p.read_text())}
+    assert set(solver_core.KERNEL_MODULES) == with_kernels
