@@ -56,6 +56,7 @@ if redis.call('HGET', KEYS[1], 'status') ~= 'started' then
   return 0
 end
 redis.call('HSET', KEYS[1], 'status', 'finished', 'ended_at', ARGV[1], 'meta', ARGV[2])
+redis.call('EXPIRE', KEYS[1], ARGV[5])
 redis.call('DEL', KEYS[2])
 if ARGV[3] ~= '' then
   redis.call('HSET', KEYS[2], 'full', ARGV[3], 'real', ARGV[4])
@@ -69,6 +70,7 @@ if redis.call('HGET', KEYS[1], 'status') ~= 'queued' then
   return 0
 end
 redis.call('HSET', KEYS[1], 'status', 'canceled', 'ended_at', ARGV[1], 'meta', ARGV[2])
+redis.call('EXPIRE', KEYS[1], ARGV[3])
 return 1
 """
 
@@ -142,8 +144,11 @@ def chunk_data(queue: Queue, chunk_id: str, item_ids: list[str], time_limits: li
               "items": len(item_ids)})
 
 
-def save_items(queue: Queue, datas, pipeline) -> list[Job]:
-    """The items' job hashes, status queued, not pushed onto the queue (their chunk is)."""
+def save_items(queue: Queue, datas, pipeline, ttl_s: int) -> list[Job]:
+    """The items' job hashes, status queued, not pushed onto the queue (their chunk is).
+    rq expires a job's hash when it ends; an item's ends by END or CANCEL, which expire
+    it after ttl_s, and it gets that expiry now too, so that the hash of an item whose
+    chunk failed (it never ends) does not stay in Redis for ever."""
     jobs = []
     for d in datas:
         job = queue.create_job(
@@ -151,5 +156,6 @@ def save_items(queue: Queue, datas, pipeline) -> list[Job]:
             ttl=d.ttl, failure_ttl=d.failure_ttl, description=d.description,
             job_id=d.job_id, meta=d.meta, status=JobStatus.QUEUED, retry=d.retry)
         job.save(pipeline=pipeline)
+        pipeline.expire(job.key, ttl_s)
         jobs.append(job)
     return jobs

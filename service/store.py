@@ -615,7 +615,7 @@ class Store:
                     d.meta["chunk"] = cid
                     d.meta["estimate"] = chunks.estimate_key(insts[i])
                     items.append(d)
-                chunks.save_items(self.queue, items, pipe)
+                chunks.save_items(self.queue, items, pipe, self.settings.result_ttl_s)
                 chunk_datas.append(chunks.chunk_data(
                     self.queue, cid, [new[i][1] for i in g],
                     [float(insts[i].time_limit_s) for i in g], batch_id, self.settings,
@@ -657,7 +657,8 @@ class Store:
         with self.redis.pipeline(transaction=False) as pipe:
             for v in views:
                 meta = {**v.meta, "progress": {"stage": "cancelled"}}
-                script(keys=[Job.key_for(v.id)], args=[ended, JSONSerializer.dumps(meta)],
+                script(keys=[Job.key_for(v.id)], args=[ended, JSONSerializer.dumps(meta),
+                                                       self.settings.result_ttl_s],
                        client=pipe)
             return sum(int(x) for x in pipe.execute())
 

@@ -81,6 +81,8 @@ def test_a_batch_of_small_items_is_a_few_chunk_jobs_with_per_item_results(
     assert all(j.func_name == chunks.CHUNK_TASK for j in queued)
     assert chunks.MIN_CHUNKS <= len(queued) <= 10  # not 40 queue entries
     assert sorted(i for j in queued for i in j.args[0]) == sorted(set(ids))
+    # an item's hash expires like a result (it never ends if its chunk fails)
+    assert 0 < redis.ttl(Job.key_for(ids[0])) <= settings.result_ttl_s
     # each item is a job a user can read while it waits
     one = client.get(f"/v1/jobs/{ids[0]}").json()
     assert one["status"] == "queued" and one["batch_id"] == b["id"]
@@ -109,6 +111,9 @@ def test_a_batch_of_small_items_is_a_few_chunk_jobs_with_per_item_results(
     assert sum(g["result"]["n_solutions"] > 0 for g in got) >= 10  # the anchors reach some
     job = client.get(f"/v1/jobs/{ids[5]}").json()
     assert job["attempts"] == 1 and job["ended_at"] and job["progress"]["stage"] == "done"
+    keys = Keys(settings.key_prefix)
+    for key in (Job.key_for(ids[5]), keys.result(ids[5]), keys.attempts(ids[5])):
+        assert 0 < redis.ttl(key) <= settings.result_ttl_s, key
     # the workers measured the method's seconds: the next batch is planned from them
     measured = redis.hget(Keys(settings.key_prefix).item_seconds, f"{PROBLEM}:anchor")
     assert measured is not None and 0 < float(measured) < 1.0
@@ -123,6 +128,7 @@ def test_cancel_a_chunked_batch_before_it_runs(client, settings, redis):
     burst(settings, redis)  # the chunks run and skip every item
     counts = client.get(f"/v1/batches/{b['id']}").json()["counts"]
     assert counts["cancelled"] == 12 and counts["finished"] == 0
+    assert all(0 < redis.ttl(Job.key_for(j)) <= settings.result_ttl_s for j in b["job_ids"])
     page = client.get(f"/v1/batches/{b['id']}/results", params={"limit": 12}).json()
     assert all(it["status"] == "cancelled" and it["result"] is None for it in page["items"])
 
