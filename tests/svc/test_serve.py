@@ -247,3 +247,52 @@ def test_serve_requeues_a_killed_workers_job_at_once(tmp_path, example5, workers
         _term(p)
     text = log.read_text()
     assert f"job {job['id']} of dead worker" in text and "requeued, 1 retries left" in text
+
+
+@pytest.mark.faults
+def test_a_chunked_batch_survives_the_kill_of_its_worker(tmp_path):
+    """kill -9 of the worker running a chunk of anchor-method items under trifocal
+    serve: the chunk is retried at once and resumes; every item ends finished, none
+    lost, the items the dead worker had finished are not solved again (attempts 1),
+    and at most the window it had started is rerun (attempts 2)."""
+    from tests.svc.test_chunks import anchor_payloads
+    from worker.tasks import WINDOW_MAX
+
+    items = anchor_payloads(1200, seed=41)
+    p, url = _serve(tmp_path / "data", free_port(), workers=1, log=tmp_path / "serve.log",
+                    env={"TRIFOCAL_BATCH_CHUNK_ITEMS": "600"})
+    try:
+        with httpx.Client(base_url=url, timeout=60) as c:
+            b = c.post("/v1/batches", json={"items": items}).json()
+            end = time.monotonic() + 120
+            while (counts := c.get(f"/v1/batches/{b['id']}").json()["counts"])[
+                    "finished"] < 100:
+                assert time.monotonic() < end, counts
+                time.sleep(0.05)
+            (worker,) = _workers(p)
+            os.kill(worker, signal.SIGKILL)
+            done_before = counts["finished"]
+            end = time.monotonic() + 180
+            while (counts := c.get(f"/v1/batches/{b['id']}").json()["counts"])[
+                    "finished"] < len(items):
+                assert time.monotonic() < end, counts
+                assert counts["failed"] == counts["cancelled"] == counts["expired"] == 0
+                time.sleep(0.2)
+            attempts = []
+            cursor = 0
+            while cursor is not None:
+                page = c.get(f"/v1/batches/{b['id']}/results",
+                             params={"cursor": cursor, "limit": 200}).json()
+                for it in page["items"]:
+                    assert it["status"] == "finished" and it["result"] is not None, it
+                    attempts.append(c.get(f"/v1/jobs/{it['job_id']}",
+                                          params={"result": False}).json()["attempts"])
+                cursor = page["next_cursor"] and int(page["next_cursor"])
+            assert len(attempts) == len(items)
+            assert attempts.count(1) >= done_before  # finished before the kill: kept
+            # the window it had started is rerun (none, if the kill fell between two
+            # windows: test_chunks.test_a_retried_chunk_resumes covers that rerun)
+            assert attempts.count(2) <= WINDOW_MAX
+            assert set(attempts) <= {1, 2}
+    finally:
+        _term(p)
