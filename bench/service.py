@@ -210,15 +210,12 @@ def anchor_batch(stack, payloads, batch_size):
             "wall_s": round(wall, 2), "instances_per_s": round(n / wall, 1)}
 
 
-def _raw_many(ps):
+def _raw_many_cpu(ps):
+    """solve() of each payload: (whether it returned a solution, CPU seconds of all)."""
     from solver_core.solve import solve
 
-    return [solve(p, threads=1).n_solutions > 0 for p in ps]
-
-
-def _raw_many_cpu(ps):
     t = time.process_time()
-    out = _raw_many(ps)
+    out = [solve(p, threads=1).n_solutions > 0 for p in ps]
     return out, time.process_time() - t
 
 

@@ -400,6 +400,7 @@ class Store:
         self.keys = Keys(settings.key_prefix)
         self.queue = Queue(settings.queue, connection=redis, serializer=JSONSerializer)
         self._claim = redis.register_script(_CLAIM)
+        self._cancel_item = redis.register_script(chunks.CANCEL)
 
     # -- jobs
     def fetch(self, job_id: str, scope: str) -> JobView | None:
@@ -652,14 +653,12 @@ class Store:
         queued); returns how many were cancelled."""
         if not views:
             return 0
-        script = self.redis.register_script(chunks.CANCEL)
         ended = utcformat(datetime.now(timezone.utc))
         with self.redis.pipeline(transaction=False) as pipe:
             for v in views:
                 meta = {**v.meta, "progress": {"stage": "cancelled"}}
-                script(keys=[Job.key_for(v.id)], args=[ended, JSONSerializer.dumps(meta),
-                                                       self.settings.result_ttl_s],
-                       client=pipe)
+                args = [ended, JSONSerializer.dumps(meta), self.settings.result_ttl_s]
+                self._cancel_item(keys=[Job.key_for(v.id)], args=args, client=pipe)
             return sum(int(x) for x in pipe.execute())
 
     # -- waits (redis.asyncio: a waiting request holds no thread)

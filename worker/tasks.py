@@ -196,7 +196,7 @@ def solve_chunk(item_ids: list[str]) -> dict:
     from rq.serializers import JSONSerializer
     from rq.utils import now, utcformat
 
-    from service.chunks import END, START
+    from service.chunks import END, PRIOR_SECONDS, START
 
     job = get_current_job()
     conn = job.connection
@@ -205,7 +205,7 @@ def solve_chunk(item_ids: list[str]) -> dict:
     start, end = conn.register_script(START), conn.register_script(END)
     worker = job.worker_name or ""
     ran = skipped = 0
-    per_item = 0.005  # seconds, the running mean that sizes the windows
+    per_item = PRIOR_SECONDS["anchor"]  # seconds, the running mean that sizes windows
     pos = 0
     while pos < len(item_ids):
         size = max(1, min(WINDOW_MAX, int(WINDOW_S / max(per_item, 1e-6))))

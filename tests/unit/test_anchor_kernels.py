@@ -61,3 +61,31 @@ def test_tight_within_decides_as_the_tight_residual():
             assert tight_within(kinds, data, c, TIGHT_TOL) == want, (i, scale)
             decided[want] += 1
     assert decided[True] >= 60 and decided[False] >= 60  # both outcomes exercised
+
+
+def test_block_elimination_solves_the_dense_system():
+    """eliminate_neg (the tracker's block solve) gives −H_z⁻¹·rhs as a dense solve of
+    evaluate_depths' 12 × 12 Jacobian does, along paths between anchors."""
+    from solver_core import depth_tracker as dt
+
+    aset = an.load_anchor_set("3PPP+1PPL")
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        i, j = rng.choice(aset.n_anchors, 2, replace=False)
+        a, b = np.ascontiguousarray(aset.data[i]), np.ascontiguousarray(aset.data[j])
+        z = aset.x[i] + 0.01 * rng.standard_normal(12)
+        s = float(rng.uniform(0, 0.3))
+        F, Hs, J = np.empty(12), np.empty(12), np.empty((12, 12))
+        Y, dY = np.empty((3, 4, 3)), np.empty((3, 4, 3))
+        dt.evaluate_depths(a, b, s, z, F, J, Hs, Y, dY)
+        xa, xd = np.empty((4, 3, 3)), np.empty((4, 3, 3))
+        dt.path_data(a, b, xa, xd)
+        JB, JC = np.empty((6, dt.NB + 1)), np.empty((6, dt.NC + 1))
+        F2, Hs2, X = np.empty(12), np.empty(12), np.empty((3, 4, 3))
+        dt.evaluate_blocks(xa, xd, s, z, F2, Hs2, JB, JC, X, Y, dY)
+        rhs = rng.standard_normal(12)
+        out = np.empty(12)
+        assert dt.eliminate_neg(JB, JC, np.empty((3, 4)), rhs, out) > 0
+        assert np.allclose(F2, F) and np.allclose(Hs2, Hs)
+        want = -np.linalg.solve(J, rhs)
+        assert np.allclose(out, want, rtol=1e-8, atol=1e-10 * np.abs(want).max())
