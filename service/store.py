@@ -306,6 +306,10 @@ def _api_status(s: JobStatus | None, meta: dict) -> str:
     return "queued"  # created, queued, deferred, scheduled, or no status written yet
 
 
+def _status_of(job: Job | None) -> JobStatus | None:
+    return None if job is None else job.get_status(refresh=False)
+
+
 def _job_status(raw: bytes | None) -> JobStatus | None:
     """A job hash's raw status field; None when there is no such job."""
     if raw is None:
@@ -411,16 +415,28 @@ class Store:
             job = Job.fetch(job_id, connection=self.redis, serializer=JSONSerializer)
         except NoSuchJobError:
             return None
-        return self._view(job, scope, self.redis.get(self.keys.attempts(job_id)),
-                          self._chunks([job]))
+        (job,), chunks_of = self._settle([job])
+        return self._view(job, scope, self.redis.get(self.keys.attempts(job_id)), chunks_of)
 
-    def _chunks(self, jobs: list[Job | None]) -> dict[str, Job | None]:
-        """The chunk jobs of the chunked items among jobs that have not ended."""
+    def _settle(self, jobs: list[Job | None]) -> tuple[list[Job | None], dict]:
+        """(jobs, the chunk jobs of the chunked items among them that have not ended).
+        An item whose chunk reads as ended is read again: a worker writes an item's end
+        before its chunk's, so an item read before its chunk finished may have finished
+        since (without the second read it would show as failed for a moment)."""
         ids = list(dict.fromkeys(c for c in map(_open_chunk, jobs) if c))
         if not ids:
-            return {}
-        return dict(zip(ids, Job.fetch_many(ids, connection=self.redis,
-                                            serializer=JSONSerializer)))
+            return jobs, {}
+        chunks_of = dict(zip(ids, Job.fetch_many(ids, connection=self.redis,
+                                                 serializer=JSONSerializer)))
+        stale = [k for k, j in enumerate(jobs) if (c := _open_chunk(j))
+                 and chunk_outcome(_status_of(chunks_of.get(c))) is not None]
+        if stale:
+            again = Job.fetch_many([jobs[k].id for k in stale], connection=self.redis,
+                                   serializer=JSONSerializer)
+            jobs = list(jobs)
+            for k, j in zip(stale, again):
+                jobs[k] = j
+        return jobs, chunks_of
 
     def _view(self, job: Job | None, scope: str, attempts, chunks_of=None) -> JobView | None:
         if job is None or job.meta.get("scope") != scope:
@@ -440,7 +456,7 @@ class Store:
             return []
         jobs = Job.fetch_many(ids, connection=self.redis, serializer=JSONSerializer)
         att = self.redis.mget([self.keys.attempts(i) for i in ids])
-        chunks_of = self._chunks(jobs)
+        jobs, chunks_of = self._settle(jobs)
         return [self._view(j, scope, a, chunks_of) for j, a in zip(jobs, att)]
 
     def result(self, view: JobView) -> dict | None:
@@ -670,7 +686,11 @@ class Store:
         if cid:
             ended = chunk_outcome(_job_status(await self.aredis.hget(Job.key_for(cid),
                                                                      "status")))
-            st = ended[0] if ended else st
+            if ended:  # read the item again: its end is written before its chunk's
+                status, meta = await self.aredis.hmget(Job.key_for(job_id), "status",
+                                                       "meta")
+                st = _row_status(status, meta, scope)
+                st = ended[0] if st in ("queued", "running") else st
         return st
 
     async def wait(self, job_id: str, scope: str, timeout_s: float) -> None:
@@ -730,30 +750,41 @@ class Store:
     def batch_job_ids(self, bid: str, start: int = 0, stop: int = -1) -> list[str]:
         return [j.decode() for j in self.redis.lrange(self.keys.batch_jobs(bid), start, stop)]
 
+    def _rows(self, ids: list[str]) -> list:
+        """(status, meta) raw fields of each job hash, in one round trip."""
+        if not ids:
+            return []
+        with self.redis.pipeline(transaction=False) as pipe:
+            for j in ids:
+                pipe.hmget(Job.key_for(j), "status", "meta")
+            return pipe.execute()
+
     def batch_counts(self, bid: str, scope: str) -> dict[str, int]:
         counts = dict.fromkeys(("queued", "running", "finished", "failed", "cancelled"), 0)
         counts["expired"] = 0
         ids = self.batch_job_ids(bid)
         # status and meta only: the payload and result stay in Redis
-        for i in range(0, len(ids), 500):
-            with self.redis.pipeline(transaction=False) as pipe:
-                for j in ids[i:i + 500]:
-                    pipe.hmget(Job.key_for(j), "status", "meta")
-                rows = pipe.execute()
+        for start in range(0, len(ids), 500):
+            part = ids[start:start + 500]
+            rows = self._rows(part)
             states = [_row_status(status, meta, scope) for status, meta in rows]
             # chunked items still queued or started whose chunk has ended (chunk_outcome)
-            open_chunks = {i: _row_chunk(*row) for i, (row, st) in enumerate(zip(rows, states))
+            open_chunks = {k: _row_chunk(*row) for k, (row, st) in enumerate(zip(rows, states))
                            if st in ("queued", "running")}
-            open_chunks = {i: c for i, c in open_chunks.items() if c}
+            open_chunks = {k: c for k, c in open_chunks.items() if c}
             if open_chunks:
                 cids = list(dict.fromkeys(open_chunks.values()))
                 with self.redis.pipeline(transaction=False) as pipe:
                     for c in cids:
                         pipe.hget(Job.key_for(c), "status")
                     cstat = dict(zip(cids, map(_job_status, pipe.execute())))
-                for i, c in open_chunks.items():
-                    ended = chunk_outcome(cstat[c])
-                    states[i] = ended[0] if ended else states[i]
+                ended = {k: chunk_outcome(cstat[c]) for k, c in open_chunks.items()}
+                ended = {k: e for k, e in ended.items() if e}
+                # read those items again: an item's end is written before its chunk's
+                again = self._rows([part[k] for k in ended])
+                for (k, e), row in zip(ended.items(), again):
+                    st = _row_status(*row, scope)
+                    states[k] = e[0] if st in ("queued", "running") else st
             for st in states:
                 counts[st or "expired"] += 1
         return counts
