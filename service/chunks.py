@@ -3,7 +3,7 @@
 A batch item whose solve is expected to take under half of Settings.batch_chunk_s (the
 anchor method: milliseconds) is not enqueued on its own. It still gets its rq job hash
 (its id, payload, meta, dedup key, status and result: every endpoint reads it as any
-job), but only a chunk job, `worker.tasks.solve_chunk(item_ids)`, is pushed onto the
+job), but only a chunk job, `worker.chunk_tasks.solve_chunk(item_ids)`, is pushed onto the
 queue. The worker runs the chunk's items in windows, with one pipeline per window to
 mark them started and one to store their results.
 
@@ -29,7 +29,7 @@ from rq.job import Job, JobStatus
 
 from .config import Settings
 
-CHUNK_TASK = "worker.tasks.solve_chunk"
+CHUNK_TASK = "worker.chunk_tasks.solve_chunk"
 # the scope of chunk jobs: no caller's scope (store.scope_of: "public" or 16 hex digits)
 CHUNK_SCOPE = "-chunk-"
 MAX_CHUNK_ITEMS = 1000

@@ -256,7 +256,7 @@ def test_a_chunked_batch_survives_the_kill_of_its_worker(tmp_path):
     lost, the items the dead worker had finished are not solved again (attempts 1),
     and at most the window it had started is rerun (attempts 2)."""
     from tests.svc.test_chunks import anchor_payloads
-    from worker.tasks import WINDOW_MAX
+    from worker.chunk_tasks import WINDOW_MAX
 
     items = anchor_payloads(1200, seed=41)
     p, url = _serve(tmp_path / "data", free_port(), workers=1, log=tmp_path / "serve.log",

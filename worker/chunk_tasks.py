@@ -1,0 +1,117 @@
+"""A chunk job: a batch's small items (service/chunks.py), run in windows."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import orjson
+from rq import get_current_job
+
+from service.metrics import bucket
+from service.store import Keys
+from solver_core.settings import get_settings
+
+from .tasks import encode_result, run_solve
+
+log = logging.getLogger("trifocal.worker")
+
+# a chunk's window: items marked started together and stored together (one pipeline
+# each), about this many seconds of solving, at most WINDOW_MAX items
+WINDOW_S = 0.25
+WINDOW_MAX = 64
+
+
+def solve_chunk(item_ids: list[str]) -> dict:
+    """Run a chunk job's batch items (service/chunks.py) in windows: one pipeline marks a
+    window's items started (START: items already finished or cancelled are skipped, so
+    a retried chunk resumes), each is solved as solve_job would (run_solve), one
+    pipeline stores their results and ends them (END). Returns counts."""
+    from rq.job import Job
+    from rq.serializers import JSONSerializer
+    from rq.utils import now, utcformat
+
+    from service.chunks import END, PRIOR_SECONDS, START
+
+    job = get_current_job()
+    conn = job.connection
+    s = get_settings()
+    keys = Keys(s.key_prefix)
+    start, end = conn.register_script(START), conn.register_script(END)
+    worker = job.worker_name or ""
+    ran = skipped = 0
+    per_item = PRIOR_SECONDS["anchor"]  # seconds, the running mean that sizes windows
+    pos = 0
+    while pos < len(item_ids):
+        size = max(1, min(WINDOW_MAX, int(WINDOW_S / max(per_item, 1e-6))))
+        ids = item_ids[pos:pos + size]
+        pos += len(ids)
+        items = Job.fetch_many(ids, connection=conn, serializer=JSONSerializer)
+        items = [it for it in items if it is not None]
+        with conn.pipeline(transaction=False) as pipe:
+            for it in items:
+                meta = {**it.meta, "progress": {"stage": "solving"}}
+                start(keys=[it.key, keys.attempts(it.id)],
+                      args=[utcformat(now()), worker, s.result_ttl_s,
+                            orjson.dumps(meta)], client=pipe)
+            started = pipe.execute()
+        todo = [it for it, ok in zip(items, started) if ok]
+        skipped += len(items) - len(todo)
+        t0 = time.perf_counter()
+        done = [(it, run_solve(it.args[0], it.id)) for it in todo]
+        if done:
+            per_item = 0.5 * per_item + 0.5 * (time.perf_counter() - t0) / len(done)
+        _store_items(conn, keys, s, end, done)
+        ran += len(done)
+    log.info("chunk %s: %d items solved, %d skipped (ended or cancelled)", job.id, ran,
+             skipped)
+    return {"stored": True, "items": ran, "skipped": skipped}
+
+
+def _store_items(conn, keys, s, end, done):
+    """One pipeline: each item's result and end (END), the window's outcome counts and
+    solve-time histogram, the measured seconds per problem and method (item_seconds),
+    and the item's batch and dedup keys kept as long as its result. The measured seconds
+    are the window's median per item_seconds field (meta "estimate")."""
+    from rq.utils import now, utcformat
+
+    if not done:
+        return
+    ended = utcformat(now())
+    outcomes, buckets, total = {}, {}, 0.0
+    seconds_of = {}
+    ttl = s.result_ttl_s
+    with conn.pipeline(transaction=False) as pipe:
+        for it, r in done:
+            meta = dict(it.meta)
+            meta.pop("error", None)
+            if r.error:
+                meta["error"] = r.error
+            paths = r.out["stats"].get("paths") if r.out is not None else None
+            meta["progress"] = {"stage": "done", "paths": paths}
+            enc = encode_result(r.out) if r.out is not None else {"full": b"", "real": b""}
+            end(keys=[it.key, keys.result(it.id)],
+                args=[ended, orjson.dumps(meta), enc["full"],
+                      enc["real"], ttl], client=pipe)
+            outcomes[r.outcome] = outcomes.get(r.outcome, 0) + 1
+            if r.seconds is not None:
+                buckets[bucket(r.seconds)] = buckets.get(bucket(r.seconds), 0) + 1
+                total += r.seconds
+                if meta.get("estimate"):
+                    seconds_of.setdefault(meta["estimate"], []).append(r.seconds)
+            if meta.get("dedup"):
+                pipe.expire(keys.dedup(meta["scope"], meta["dedup"]), ttl)
+        for o, n in outcomes.items():
+            pipe.hincrby(keys.outcomes, o, n)
+        for b, n in buckets.items():
+            pipe.hincrby(keys.solve_seconds, b, n)
+        if total:
+            pipe.hincrbyfloat(keys.solve_seconds, "sum", total)
+        for k, xs in seconds_of.items():
+            pipe.hset(keys.item_seconds, k, repr(float(np.median(xs))))
+        batches = {it.meta.get("batch") for it, _ in done} - {None}
+        for b in batches:
+            pipe.expire(keys.batch(b), ttl)
+            pipe.expire(keys.batch_jobs(b), ttl)
+        pipe.execute()
