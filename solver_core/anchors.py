@@ -837,40 +837,55 @@ def rotation_errors_deg(R2, t2, R3, t3, truth):
 def normalise_correspondences(problem, corr):
     """A user's instance (canonical (kind, views) correspondences of an anchor
     problem, calibrated) → (data (1, n_corr, 3, 3), Q (1, 3, 3, 3), perm (1, 3),
-    order): the frames of normalise without reordering views (the kinds fix them);
+    order): normalise_many of one instance; order[c] is the user's correspondence at
+    canonical position c."""
+    data, Q, perm, order = normalise_many(problem, [corr])
+    return data, Q, perm, [int(c) for c in order[0]]
+
+
+def normalise_many(problem, corrs):
+    """N instances of an anchor problem (each canonical (kind, views) correspondences,
+    calibrated) → (data (N, n_corr, 3, 3), Q (N, 3, 3, 3), perm (N, 3), order (N,
+    n_corr)): the frames of normalise without reordering views (the kinds fix them);
     the tracks of each kind are ordered by angle in the third view, the farthest
     feature last, as the layouts' samples. A line takes part by its point nearest the
-    axis. order[c] is the user's correspondence at canonical position c."""
+    axis. order[n, c] is instance n's correspondence at canonical position c."""
     lay = LAYOUTS[problem]
-    kinds = [k for k, _ in corr]
-    if tuple(kinds) != lay.kinds:
-        raise ValueError(f"{problem}: expected kinds {lay.kinds}, got {tuple(kinds)}")
-    V = _unit(np.array([[np.asarray(v, float) for v in views] for _, views in corr]))
+    kinds = [k for k, _ in corrs[0]] if corrs else list(lay.kinds)
+    for corr in corrs:
+        if tuple(k for k, _ in corr) != lay.kinds:
+            raise ValueError(f"{problem}: expected kinds {lay.kinds}, "
+                             f"got {tuple(k for k, _ in corr)}")
+    N = len(corrs)
+    V = _unit(np.array([[[np.asarray(v, float) for v in views] for _, views in corr]
+                        for corr in corrs]).reshape(N, len(kinds), 3, 3))
     is_line = np.array([[f == "L" for f in k] for k in kinds])  # (n_corr, 3)
     e_z = np.array([0.0, 0.0, 1.0])
 
     def placed(Qv):
-        P = np.einsum("vij,cvj->cvi", Qv, V)
-        P = np.where(is_line[:, :, None], _foot(P, e_z), P)
+        P = np.einsum("nvij,ncvj->ncvi", Qv, V)
+        P = np.where(is_line[None, :, :, None], _foot(P, e_z), P)
         return P * np.where(P[..., 2:3] < 0, -1.0, 1.0)
 
-    P0 = placed(np.broadcast_to(np.eye(3), (3, 3, 3)))
-    Q1 = _rotation_to_axis(_unit(P0.sum(axis=0)))
+    P0 = placed(np.broadcast_to(np.eye(3), (N, 3, 3, 3)))
+    Q1 = _rotation_to_axis(_unit(P0.sum(axis=1)))  # (N, 3, 3, 3)
     P1 = placed(Q1)
-    radius = np.hypot(P1[..., 0], P1[..., 1]) / P1[..., 2]
-    f_star = int(np.argmax(radius.max(axis=1)))
-    theta = np.arctan2(P1[f_star, :, 1], P1[f_star, :, 0])
+    radius = np.hypot(P1[..., 0], P1[..., 1]) / P1[..., 2]  # (N, n_corr, 3)
+    f_star = np.argmax(radius.max(axis=2), axis=1)
+    ar = np.arange(N)
+    theta = np.arctan2(P1[ar, f_star, :, 1], P1[ar, f_star, :, 0])  # (N, 3)
     Q = _rotation_about_z(-theta) @ Q1
     P = placed(Q)
-    ang = np.mod(np.arctan2(P[:, 2, 1], P[:, 2, 0]), 2 * np.pi)
-    key = ang.copy()
-    key[f_star] = -1.0 if problem in _STAR_FIRST else 10.0
-    order = []
+    key = np.mod(np.arctan2(P[:, :, 2, 1], P[:, :, 2, 0]), 2 * np.pi)
+    key[ar, f_star] = -1.0 if problem in _STAR_FIRST else 10.0
+    order = np.zeros((N, len(kinds)), int)
+    pos = 0
     for k in dict.fromkeys(kinds):
-        idx = [c for c in range(len(kinds)) if kinds[c] == k]
-        order += sorted(idx, key=lambda c: key[c])
-    data = np.einsum("vij,cvj->cvi", Q, V)[order][None]
-    return _orient(data, lay.kinds), Q[None], np.arange(3)[None], order
+        idx = np.array([c for c in range(len(kinds)) if kinds[c] == k])
+        order[:, pos:pos + len(idx)] = idx[np.argsort(key[:, idx], axis=1, kind="stable")]
+        pos += len(idx)
+    data = np.einsum("nvij,ncvj->ncvi", Q, V)[ar[:, None], order]
+    return _orient(data, lay.kinds), Q, np.broadcast_to(np.arange(3), (N, 3)).copy(), order
 
 
 def solve_correspondences(problem, corr, tries=DEFAULT_TRIES, options=None,
@@ -879,23 +894,33 @@ def solve_correspondences(problem, corr, tries=DEFAULT_TRIES, options=None,
     anchor tried, each passing the stacked rows and cheirality), in the user's view
     order of corr (canonical: A = [I|0]), and stats. None if the problem has no
     anchor set."""
+    out = solve_correspondences_many(problem, [corr], tries, options, directory)
+    return None if out is None else out[0]
+
+
+def solve_correspondences_many(problem, corrs, tries=DEFAULT_TRIES, options=None,
+                               directory=ANCHOR_DIR):
+    """solve_correspondences of N instances of one problem in one kernel call: per
+    instance (solutions [(R2, t2, R3, t3, anchor)], stats). None if the problem has no
+    anchor set."""
     aset = load_anchor_set(problem, directory)
     if aset is None:
         return None
-    data, Q, perm, _ = normalise_correspondences(problem, corr)
-    ranked = aset.ranked_anchors(data, tries)[0]
-    ranked = ranked[:np.argmax(ranked < 0)] if np.any(ranked < 0) else ranked
-    tried = len(ranked)
-    # every ranked anchor's path (all real solutions reached), in one call: the sample
-    # repeated once per anchor, each copy with its own anchor
-    sols = []
-    if tried:
-        r = solve_normalised(aset, np.repeat(data, tried, axis=0),
-                             np.repeat(Q, tried, axis=0), np.repeat(perm, tried, axis=0),
-                             tries=1, options=options, order=ranked[:, None])
-        sols = [(r.R2[j], r.t2[j], r.R3[j], r.t3[j], int(r.info[j, 1]))
-                for j in np.flatnonzero(r.ok)]
-    reached = len(sols)
-    stats = {"anchors_tried": tried, "anchors_reached": reached,
-             "anchor_set": aset.version, "anchors": aset.n_anchors}
-    return sols, stats
+    stats = {"anchor_set": aset.version, "anchors": aset.n_anchors}
+    if not corrs:
+        return []
+    data, Q, perm, _ = normalise_many(problem, corrs)
+    ranked = aset.ranked_anchors(data, tries)  # (N, tries), −1 past the last
+    live = np.cumprod(ranked >= 0, axis=1).astype(bool)
+    # every ranked anchor's path (all real solutions reached), in one call: each
+    # sample repeated once per anchor, each copy with its own anchor
+    rows, cols = np.nonzero(live)
+    out = [([], {"anchors_tried": int(live[n].sum()), **stats}) for n in range(len(corrs))]
+    if len(rows):
+        r = solve_normalised(aset, data[rows], Q[rows], perm[rows], tries=1,
+                             options=options, order=ranked[rows, cols][:, None])
+        for j in np.flatnonzero(r.ok):
+            out[rows[j]][0].append((r.R2[j], r.t2[j], r.R3[j], r.t3[j], int(r.info[j, 1])))
+    for sols, st in out:
+        st["anchors_reached"] = len(sols)
+    return out

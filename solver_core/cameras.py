@@ -53,11 +53,21 @@ def _unit(v):
     return v / np.linalg.norm(v)
 
 
+def _unit_rows(v, N):
+    """A view's unit data vectors as (N, 3): one per configuration, or (3,) for all."""
+    v = np.asarray(v)
+    return np.broadcast_to(v / np.linalg.norm(v, axis=-1, keepdims=True), (N, 3))
+
+
 def tight_residuals(corr, R2, R3, t):
     """geometry.tight_residual_max for N configurations at once (same definition: unit
-    data and cameras, σ_{r+1}/σ_1 of the Theorem 8 matrices; PLL: the trilinear form)."""
+    data and cameras, σ_{r+1}/σ_1 of the Theorem 8 matrices; PLL: the trilinear form).
+    A view's data is one (3,) vector for all N, or (N, 3): one instance per row (the
+    anchor method's batches). Real configurations and data are checked in real
+    arithmetic."""
     N = len(R2)
-    A = reference_camera(N)
+    dt = np.result_type(R2, R3, t, *(v for _, vs in corr for v in vs), float)
+    A = reference_camera(N, dt)
     B = np.concatenate([R2, t[:, :3, None]], axis=2)
     C = np.concatenate([R3, t[:, 3:, None]], axis=2)
     cams = [P / np.linalg.norm(P, axis=(1, 2), keepdims=True) for P in (A, B, C)]
@@ -68,15 +78,15 @@ def tight_residuals(corr, R2, R3, t):
         return sv[:, r] / sv[:, 0]
 
     def two_view(P, x, Q, y):
-        M = np.zeros((N, 6, 6), complex)
+        M = np.zeros((N, 6, 6), dt)
         M[:, :3, :4], M[:, :3, 4] = P, x
         M[:, 3:, :4], M[:, 3:, 5] = Q, y
         return M
 
     for kind, views in corr:
-        u, v, w = (_unit(a) for a in views)
+        u, v, w = (_unit_rows(a, N) for a in views)
         if kind == "PPP":
-            M = np.zeros((N, 9, 7), complex)
+            M = np.zeros((N, 9, 7), dt)
             for b, (P, x) in enumerate(zip(cams, (u, v, w))):
                 M[:, 3 * b:3 * b + 3, :4], M[:, 3 * b:3 * b + 3, 4 + b] = P, x
             r = np.maximum.reduce([ratio(M, 6), ratio(two_view(cams[0], u, cams[1], v), 5),
@@ -85,20 +95,20 @@ def tight_residuals(corr, R2, R3, t):
         elif kind in ("PPL", "PLP"):
             P2, x2, P3, l3 = ((cams[1], v, cams[2], w) if kind == "PPL"
                               else (cams[2], w, cams[1], v))
-            M = np.zeros((N, 7, 6), complex)
+            M = np.zeros((N, 7, 6), dt)
             M[:, 0:3, :4], M[:, 0:3, 4] = cams[0], u
             M[:, 3:6, :4], M[:, 3:6, 5] = P2, x2
-            M[:, 6, :4] = np.einsum("i,nij->nj", l3, P3)
+            M[:, 6, :4] = np.einsum("ni,nij->nj", l3, P3)
             r = ratio(M, 5)
         elif kind == "LLL":
-            M = np.stack([np.einsum("nij,i->nj", P, l) for P, l in zip(cams, (u, v, w))],
+            M = np.stack([np.einsum("nij,ni->nj", P, l) for P, l in zip(cams, (u, v, w))],
                          axis=2)
             r = ratio(M, 2)
         elif kind == "PLL":
             # closed-form T (= Definition 12 for A = [I|0]); the ratio is scale-free
             T = (np.einsum("nji,nk->nijk", R2, t[:, 3:])
                  - np.einsum("nj,nki->nijk", t[:, :3], R3))
-            val = np.einsum("nijk,i,j,k->n", T, u, v, w)
+            val = np.einsum("nijk,ni,nj,nk->n", T, u, v, w)
             nT = np.linalg.norm(T.reshape(N, 27), axis=1)
             r = np.where(nT > 0, np.abs(val) / np.where(nT > 0, nT, 1.0), np.inf)
         else:
@@ -136,17 +146,37 @@ def cheirality(cams, correspondences):
     n_behind is n_in_front of the configuration with t negated: it has the same images,
     the same triangulated points with w negated, and every depth negated.
     """
-    front = back = total = 0
+    front, back, total = cheirality_many(*(np.asarray(P)[None] for P in cams),
+                                         correspondences)
+    return int(front[0]), int(back[0]), int(total[0])
+
+
+def cheirality_many(A, B, C, correspondences):
+    """cheirality for N real configurations (A, B, C: (N, 3, 4)) at once: arrays
+    (n_in_front, n_behind, n_points) of shape (N,). A view's data is (3,) for all N or
+    (N, 3), as in tight_residuals. Each point is triangulated as triangulate does (DLT
+    from its point views; the SVD's sign of X does not change a depth, a ratio)."""
+    N = len(A)
+    cams = (A, B, C)
+    front, back, total = (np.zeros(N, int) for _ in range(3))
     for kind, views in correspondences:
-        X = triangulate(cams, views, kind)
-        if X is None:
+        pts = [(P, np.broadcast_to(np.asarray(v).real, (N, 3)))
+               for P, v, f in zip(cams, views, kind) if f == "P"]
+        if len(pts) < 2:
             continue
-        d = depths(cams, X)
-        if d is None:
-            continue
-        total += 1
-        front += all(z > 0 for z in d)
-        back += all(z < 0 for z in d)
+        rows = []
+        for P, x in pts:
+            rows += [x[:, 0, None] * P[:, 2] - x[:, 2, None] * P[:, 0],
+                     x[:, 1, None] * P[:, 2] - x[:, 2, None] * P[:, 1],
+                     x[:, 0, None] * P[:, 1] - x[:, 1, None] * P[:, 0]]
+        X = np.linalg.svd(np.stack(rows, axis=1))[2][:, -1]  # (N, 4)
+        w = X[:, 3]
+        finite = np.abs(w) >= AT_INFINITY_W_TOL * np.abs(X).max(axis=1)
+        d = np.stack([np.einsum("nj,nj->n", P[:, 2], X) for P in cams], axis=1)
+        d = d / np.where(finite, w, 1.0)[:, None]
+        total += finite
+        front += finite & np.all(d > 0, axis=1)
+        back += finite & np.all(d < 0, axis=1)
     return front, back, total
 
 
@@ -171,7 +201,8 @@ def centre_ratios(R2, R3, t):
 
 def epipole_warnings(R2, R3, t, correspondences):
     """Lemma 10's avoidance of epipoles, for N configurations at once: per solution, a
-    list of warnings for points at an epipole and lines through one."""
+    list of warnings for points at an epipole and lines through one. A view's data is
+    (3,) for all N or (N, 3), as in tight_residuals."""
     N = len(R2)
     cams = [reference_camera(N),
             np.concatenate([R2, t[:, :3, None]], axis=2),
@@ -180,8 +211,8 @@ def epipole_warnings(R2, R3, t, correspondences):
     kinds = [k for k, _ in correspondences]
     out = [[] for _ in range(N)]
     for v in range(3):
-        # every correspondence's feature in view v at once: (C, 3) unit vectors
-        feats = np.array([_unit(vs[v]) for _, vs in correspondences])
+        # every correspondence's feature in view v at once: (N, C, 3) unit vectors
+        feats = np.stack([_unit_rows(vs[v], N) for _, vs in correspondences], axis=1)
         is_line = np.array([k[v] == "L" for k in kinds])
         for w in range(3):
             if w == v:
@@ -189,8 +220,8 @@ def epipole_warnings(R2, R3, t, correspondences):
             e = np.einsum("nij,nj->ni", cams[v], Z[:, w])  # (N, 3) epipole of w in v
             ne = np.linalg.norm(e, axis=1)
             ne = np.where(ne > 0, ne, np.inf)[:, None]
-            through = np.abs(e @ feats.T) / ne  # lines: |l·e| / |e|
-            at = np.linalg.norm(np.cross(e[:, None, :], feats[None]), axis=2) / ne
+            through = np.abs(np.einsum("nj,ncj->nc", e, feats)) / ne  # lines: |l·e| / |e|
+            at = np.linalg.norm(np.cross(e[:, None, :], feats), axis=2) / ne
             close = np.where(is_line[None], through, at) < EPIPOLE_TOL  # (N, C)
             for n, ci in zip(*np.nonzero(close)):
                 what = "a line through" if is_line[ci] else "a point at"

@@ -57,8 +57,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from flint import acb, acb_mat, arb, ctx
-from threadpoolctl import ThreadpoolController
 
+from .blas import one_blas_thread
 from .system import convert_chart, trifocal_system
 
 BITS = (53, 106, 212)
@@ -871,21 +871,17 @@ def certify_points(problem, corr, system, X, bits=BITS, deadline=None):
     after `deadline` (time.monotonic()) are not attempted (PointCertificate.skipped)."""
     # BLAS on one thread: the float estimates are small products, which a second
     # thread only slows down (4× in CPU time on two busy cores)
-    if not _BLAS:
-        _BLAS.append(ThreadpoolController())  # finding the libraries takes milliseconds
     # no cyclic garbage is made here, only many small ball objects, whose allocations
     # would start collections of the caller's whole heap (5-8 % of the time)
     collect = gc.isenabled()
     gc.disable()
     try:
-        with _BLAS[0].limit(limits=1):
+        with one_blas_thread():
             return _certify_points(problem, corr, system, X, bits, deadline)
     finally:
         if collect:
             gc.enable()
 
-
-_BLAS = []
 
 
 def _certify_points(problem, corr, system, X, bits, deadline=None):

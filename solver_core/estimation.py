@@ -68,6 +68,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import __version__
+from .blas import one_blas_thread
 from .estimation_input import (
     ESTIMATION_PROBLEMS,
     EstimationInput,
@@ -310,9 +311,7 @@ def _iterations_needed(best, data, problems, success, prob):
 
 
 def run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=1):
+    with one_blas_thread():
         return _run_ransac(inp, progress)
 
 

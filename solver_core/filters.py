@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 
 from .cameras import (
     centre_ratios,
-    cheirality,
+    cheirality_many,
     epipole_warnings,
     is_real,
     normal_forms,
@@ -165,28 +165,58 @@ def duplicate_paths(sols, tol=DISTINCT_TOL):
     return sorted(dup)
 
 
+def finish_real(R2, R3, t2, t3, corr):
+    """finish_solutions on N real configurations as arrays (a view's data (3,) for all
+    or (N, 3), as cameras.tight_residuals): (t2, t3 with the sign cheirality picks,
+    cheiral (N,) bool or None where no point has two point views, warnings per row)."""
+    N = len(R2)
+    A = np.broadcast_to(np.hstack([np.eye(3), np.zeros((3, 1))]), (N, 3, 4))
+    B = np.concatenate([R2, t2[:, :, None]], axis=2)
+    C = np.concatenate([R3, t3[:, :, None]], axis=2)
+    front, back, total = cheirality_many(A, B, C, corr)
+    # negating t keeps every image and reverses every depth
+    flip = (total > 0) & (back > front)
+    sign = np.where(flip, -1.0, 1.0)[:, None]
+    t2, t3 = sign * t2, sign * t3
+    cheiral = [bool(max(f, b) == n) if n else None for f, b, n in zip(front, back, total)]
+    t = np.concatenate([t2, t3], axis=1)
+    return t2, t3, cheiral, _warnings(R2, R3, t, corr)
+
+
+def _warnings(R2, R3, t, corr):
+    ratios = centre_ratios(R2, R3, t)
+    epi = epipole_warnings(R2, R3, t, corr)
+    out = []
+    for ratio, w in zip(ratios, epi):
+        if ratio < CENTRES_TOL:
+            w = [f"centres nearly collinear (σ3/σ1 = {ratio:.1e}): Theorem 8's "
+                 "equations may not cut out the multi-view variety", *w]
+        out.append(w)
+    return out
+
+
 def finish_solutions(sols, corr):
     """Sign of real translations by cheirality, then the checks that only warn."""
-    for s in sols:
-        if not s.real:
-            continue
-        s.R2, s.R3, s.t2, s.t3 = s.R2.real, s.R3.real, s.t2.real, s.t3.real
-        A, B, C = (P.real for P in s.cameras())
-        front, back, total = cheirality((A, B, C), corr)
-        if total:
-            if back > front:  # negating t keeps every image and reverses every depth
-                s.t2, s.t3 = -s.t2, -s.t3
-                front = back
-            s.cheiral = bool(front == total)
+    real = [s for s in sols if s.real]
+    if real:
+        for s in real:
+            s.R2, s.R3, s.t2, s.t3 = s.R2.real, s.R3.real, s.t2.real, s.t3.real
+        R2 = np.array([s.R2 for s in real])
+        R3 = np.array([s.R3 for s in real])
+        B = np.concatenate([R2, np.array([s.t2 for s in real])[:, :, None]], axis=2)
+        C = np.concatenate([R3, np.array([s.t3 for s in real])[:, :, None]], axis=2)
+        A = np.broadcast_to(np.hstack([np.eye(3), np.zeros((3, 1))]), B.shape)
+        front, back, total = cheirality_many(A, B, C, corr)
+        for s, f, b, n in zip(real, front, back, total):
+            if n:
+                if b > f:  # negating t keeps every image and reverses every depth
+                    s.t2, s.t3 = -s.t2, -s.t3
+                    f = b
+                s.cheiral = bool(f == n)
     if not sols:
         return
     R2 = np.array([s.R2 for s in sols], complex)
     R3 = np.array([s.R3 for s in sols], complex)
     t = np.array([np.concatenate([s.t2, s.t3]) for s in sols], complex)
-    ratios = centre_ratios(R2, R3, t)
-    epi = epipole_warnings(R2, R3, t, corr)
-    for s, ratio, w in zip(sols, ratios, epi):
-        if ratio < CENTRES_TOL:
-            s.warnings.append(f"centres nearly collinear (σ3/σ1 = {ratio:.1e}): Theorem 8's "
-                              "equations may not cut out the multi-view variety")
+    for s, w in zip(sols, _warnings(R2, R3, t, corr)):
         s.warnings.extend(w)

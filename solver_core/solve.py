@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import __version__, start_systems
+from .blas import one_blas_thread
 from .cameras import tight_residuals
 from .certify import certify_solutions
 from .filters import (
@@ -35,6 +36,7 @@ from .filters import (
     Filtered,
     empty_stages,
     filter_endpoints,
+    finish_real,
     finish_solutions,
     merge_solutions,
 )
@@ -277,23 +279,37 @@ def check_anchor_input(problem, corr):
 
 def solve_anchor(problem, corr, *, t0, base, seed_stats, tries=DEFAULT_ANCHOR_TRIES):
     """The anchor method on canonical, canonically ordered, real correspondences
-    (check_anchor_input): the real configurations that the paths of `tries` ranked
-    anchors reach (solver_core.anchors), each kept only if its tight residual is
-    ≤ TIGHT_TOL (the filters' threshold), then distinct (DISTINCT_TOL, as the filters)
-    and finished as the ladder's solutions (cheirality sign, warnings). InputError
-    (loc options.method) if the problem's anchor set is not stored."""
+    (check_anchor_input): solve_anchor_many of one instance."""
+    with one_blas_thread():
+        [res] = solve_anchor_many(problem, [(corr, base, seed_stats)], tries=tries, t0=t0)
+    return res
+
+
+def solve_anchor_many(problem, items, *, tries=DEFAULT_ANCHOR_TRIES, t0=None):
+    """The anchor method on N instances of one problem, items [(corr, base,
+    seed_stats)] (corr canonical, canonically ordered, real: check_anchor_input), in
+    one kernel call: the real configurations that the paths of `tries` ranked anchors
+    reach (solver_core.anchors), each kept only if its tight residual is ≤ TIGHT_TOL
+    (the filters' threshold), then distinct (DISTINCT_TOL, as the filters) and finished
+    as the ladder's solutions (cheirality sign, warnings), all instances' solutions
+    checked at once. Each instance's result is the one it gets alone; stats.seconds is
+    the call's time per instance (one's share of the batch). InputError (loc
+    options.method) if the problem's anchor set is not stored."""
     from . import anchors
 
+    t0 = time.perf_counter() if t0 is None else t0
+    real = [[(k, tuple(np.real(v) for v in vs)) for k, vs in corr] for corr, _, _ in items]
     # the directory is read at call time (tests and tools point anchors.ANCHOR_DIR elsewhere)
-    out = anchors.solve_correspondences(problem.name, [(k, tuple(np.real(v) for v in vs))
-                                                       for k, vs in corr],
-                                        tries=tries, directory=anchors.ANCHOR_DIR)
+    out = anchors.solve_correspondences_many(problem.name, real, tries=tries,
+                                             directory=anchors.ANCHOR_DIR)
     if out is None:
         raise _anchor_input_error(f"no anchor set stored for {problem.name} (build it with "
                                   f"`trifocal anchors build --problem {problem.name}`); use "
                                   "'auto', 'optimal' or 'witness'")
-    raw, astats = out
-    sols = []
+    owner = np.array([n for n, (raw, _) in enumerate(out) for _ in raw], int)
+    raw = [r for sols, _ in out for r in sols]
+    sols_of = [[] for _ in items]
+    n_tight = np.zeros(len(items), int)
     if raw:
         R2 = np.array([r[0] for r in raw], float)
         R3 = np.array([r[2] for r in raw], float)
@@ -303,36 +319,87 @@ def solve_anchor(problem, corr, *, t0, base, seed_stats, tries=DEFAULT_ANCHOR_TR
         # decides the sign afterwards, as for the ladder's solutions
         big = t[np.arange(len(t)), np.argmax(np.abs(t), axis=1)]
         t = np.where((big < 0)[:, None], -t, t)
-        res = tight_residuals(corr, R2, R3, t)
-        sols = [Solution(R2[i], R3[i], t[i, :3].copy(), t[i, 3:].copy(), True, float(res[i]),
-                         path=int(raw[i][4])) for i in np.flatnonzero(res <= TIGHT_TOL)]
-    n_tight = len(sols)
-    if sols:  # two anchors reaching the same configuration: one solution
-        keep = PointSet(24, DISTINCT_TOL).add_mask(solution_keys(sols))
-        sols = [s for s, k in zip(sols, keep) if k]
-    finish_solutions(sols, corr)
-    sols.sort(key=lambda s: s.residual)
-    tried, reached, n = astats["anchors_tried"], astats["anchors_reached"], len(sols)
-    stages = empty_stages()
-    stages.update(endpoints=tried, in_L_special=reached, physical=reached, tight=n_tight,
-                  distinct=n)
-    stats = {"method": ANCHOR, "paths": tried, "failed_paths": tried - reached,
-             "seconds": 0.0, **seed_stats, "anchors_tried": tried,
-             "anchors_reached": reached, "anchors": astats["anchors"],
-             "anchor_tries": int(tries), "tight_rejected": reached - n_tight}
-    base["versions"]["anchor_set"] = astats["anchor_set"]
-    if n:
-        status = "partial"
-        warnings = [f"the anchor method returns only the real solutions its paths reached "
-                    f"({n} of at most {problem.degree}); use 'auto' for the complete set"]
-    else:
-        status = "no_solution"
-        warnings = [f"no anchor path reached a solution ({tried} anchors tried): the "
-                    "instance may still have real solutions; use 'auto' for the complete "
-                    "set"]
-    stats["seconds"] = round(time.perf_counter() - t0, 4)
-    return SolveResult(status=status, warnings=warnings, solutions=sols, stages=stages,
-                       stats=stats, **base)
+        # every solution's own instance's data, one row each: (kind, views (M, 3))
+        rows = [(k, tuple(np.array([real[n][c][1][v] for n in owner]) for v in range(3)))
+                for c, (k, _) in enumerate(real[0])]
+        res = tight_residuals(rows, R2, R3, t)
+        tight = np.flatnonzero(res <= TIGHT_TOL)
+        for i in tight:
+            n_tight[owner[i]] += 1
+            sols_of[owner[i]].append((i, Solution(R2[i], R3[i], t[i, :3].copy(),
+                                                  t[i, 3:].copy(), True, float(res[i]),
+                                                  path=int(raw[i][4]))))
+        kept = []
+        for n, pairs in enumerate(sols_of):
+            if len(pairs) > 1:  # two anchors reaching the same configuration: one solution
+                keep = PointSet(24, DISTINCT_TOL).add_mask(solution_keys([s for _, s in
+                                                                          pairs]))
+                pairs = [p for p, k in zip(pairs, keep) if k]
+                sols_of[n] = pairs
+            kept += [i for i, _ in pairs]
+        if kept:
+            kept = np.array(kept)
+            krows = [(k, tuple(v[kept] for v in vs)) for k, vs in rows]
+            t2, t3, cheiral, warns = finish_real(R2[kept], R3[kept], t[kept, :3],
+                                                 t[kept, 3:], krows)
+            fin = {int(i): (t2[j], t3[j], cheiral[j], warns[j]) for j, i in enumerate(kept)}
+            for pairs in sols_of:
+                for i, s in pairs:
+                    s.t2, s.t3, s.cheiral, w = fin[i]
+                    s.warnings.extend(w)
+    seconds = round((time.perf_counter() - t0) / max(1, len(items)), 4)
+    results = []
+    for (_, base, seed_stats), (_, astats), pairs, nt in zip(items, out, sols_of, n_tight):
+        sols = sorted((s for _, s in pairs), key=lambda s: s.residual)
+        tried, reached, n = astats["anchors_tried"], astats["anchors_reached"], len(sols)
+        stages = empty_stages()
+        stages.update(endpoints=tried, in_L_special=reached, physical=reached,
+                      tight=int(nt), distinct=n)
+        stats = {"method": ANCHOR, "paths": tried, "failed_paths": tried - reached,
+                 "seconds": seconds, **seed_stats, "anchors_tried": tried,
+                 "anchors_reached": reached, "anchors": astats["anchors"],
+                 "anchor_tries": int(tries), "tight_rejected": reached - int(nt)}
+        base["versions"]["anchor_set"] = astats["anchor_set"]
+        if n:
+            status = "partial"
+            warnings = [f"the anchor method returns only the real solutions its paths "
+                        f"reached ({n} of at most {problem.degree}); use 'auto' for the "
+                        "complete set"]
+        else:
+            status = "no_solution"
+            warnings = [f"no anchor path reached a solution ({tried} anchors tried): the "
+                        "instance may still have real solutions; use 'auto' for the "
+                        "complete set"]
+        results.append(SolveResult(status=status, warnings=warnings, solutions=sols,
+                                   stages=stages, stats=stats, **base))
+    return results
+
+
+def _prepare(problem, correspondences, *, t0, seed, seed_derived, view_order,
+             input_problem, real_only, method, ws, certify):
+    """What every method starts from: (canonically ordered corr, stacked rows, the
+    result's base fields, seed stats), or the finished SolveResult of degenerate data.
+    InputError where the anchor method does not apply."""
+    corr = canonical_order(list(correspondences))
+    rows = stacked_rows(corr)
+    versions = {"trifocal": __version__, "witness_set": None if ws is None else ws.version,
+                "start_system": None}
+    if method == ANCHOR:
+        check_anchor_input(problem, corr)
+        if certify:
+            raise InputError([certify_anchor_error()])
+        versions["anchor_set"] = None
+    base = dict(problem=problem.name, input_problem=input_problem or problem.name,
+                degree=problem.degree, view_order=tuple(view_order),
+                versions=versions, real_only=real_only)
+    seed_stats = {"seed": int(seed), "seed_derived": bool(seed_derived)}
+    degenerate = rank_deficiency(problem, rows)
+    if degenerate:  # say so instead of tracking a set that is not finite
+        stats = {"method": method, "paths": 0, "failed_paths": 0,
+                 "seconds": round(time.perf_counter() - t0, 4), **seed_stats}
+        return SolveResult(status="degenerate", warnings=[degenerate], solutions=[],
+                           stages=empty_stages(), stats=stats, **base)
+    return corr, rows, base, seed_stats
 
 
 def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
@@ -364,26 +431,13 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
     deadline = time.monotonic() + time_limit_s
     threads = threads or solver_threads()
     ws = None if method == ANCHOR else (witness_set or load_witness_set())
-    corr = canonical_order(list(correspondences))
-    rows = stacked_rows(corr)
-    versions = {"trifocal": __version__, "witness_set": None if ws is None else ws.version,
-                "start_system": None}
-    if method == ANCHOR:
-        check_anchor_input(problem, corr)
-        if certify:
-            raise InputError([certify_anchor_error()])
-        versions["anchor_set"] = None
-    base = dict(problem=problem.name, input_problem=input_problem or problem.name,
-                degree=problem.degree, view_order=tuple(view_order),
-                versions=versions, real_only=real_only)
-    seed_stats = {"seed": int(seed), "seed_derived": bool(seed_derived)}
-
-    degenerate = rank_deficiency(problem, rows)
-    if degenerate:  # say so instead of tracking a set that is not finite
-        stats = {"method": method, "paths": 0, "failed_paths": 0,
-                 "seconds": round(time.perf_counter() - t0, 4), **seed_stats}
-        return SolveResult(status="degenerate", warnings=[degenerate], solutions=[],
-                           stages=empty_stages(), stats=stats, **base)
+    ready = _prepare(problem, correspondences, t0=t0, seed=seed, seed_derived=seed_derived,
+                     view_order=view_order, input_problem=input_problem,
+                     real_only=real_only, method=method, ws=ws, certify=certify)
+    if isinstance(ready, SolveResult):
+        return ready
+    corr, rows, base, seed_stats = ready
+    versions = base["versions"]
     if method == ANCHOR:
         return solve_anchor(problem, corr, t0=t0, base=base, seed_stats=seed_stats,
                             tries=anchor_tries)
@@ -473,6 +527,13 @@ def solve(payload, *, method=None, seed=None, witness_set=None, threads=None,
     method is an InputError at loc "method", not a silent default). The one entry point
     used by the CLI and the worker. Raises payload.InputError for invalid input.
     """
+    inst = instance_of(payload, method=method, seed=seed, certify=certify)
+    return solve_instance(inst, witness_set=witness_set, threads=threads, progress=progress)
+
+
+def instance_of(payload, *, method=None, seed=None, certify=None):
+    """The validated Instance solve() runs for a payload (dict, JSON text or Instance)
+    with its overrides; InputError for invalid input."""
     from .payload import (
         InputError,
         Instance,
@@ -506,4 +567,49 @@ def solve(payload, *, method=None, seed=None, witness_set=None, threads=None,
                            "msg": f"no optimal start system for {inst.problem.name} "
                                   "(build it with `trifocal starts build`); use "
                                   "'auto' or 'witness'"}])
-    return solve_instance(inst, witness_set=witness_set, threads=threads, progress=progress)
+    return inst
+
+
+def solve_many(payloads, *, threads=None):
+    """solve() of each payload, with the anchor method's instances of one problem (and
+    one anchor_tries) solved together in one kernel call (solve_anchor_many): per
+    payload its SolveResult, or the InputError solve() would raise for it. Each result
+    is the one solve() gives; an anchor instance's stats.seconds is its share of its
+    group's time. For RANSAC-sized batches: one instance alone costs ~2 ms of Python
+    around a ~0.1 ms kernel call, most of which a batch shares."""
+    with one_blas_thread():
+        return _solve_many(payloads, threads)
+
+
+def _solve_many(payloads, threads):
+    out: list = [None] * len(payloads)
+    groups: dict = {}
+    for i, p in enumerate(payloads):
+        try:
+            inst = instance_of(p)
+            if inst.method != ANCHOR:
+                out[i] = solve_instance(inst, threads=threads)
+                continue
+            ready = _prepare(inst.problem, inst.canonical_correspondences(),
+                             t0=time.perf_counter(), seed=inst.seed,
+                             seed_derived=inst.seed_derived, view_order=inst.view_order,
+                             input_problem=inst.relabelling.input_problem,
+                             real_only=inst.real_only, method=ANCHOR, ws=None,
+                             certify=inst.certify)
+        except InputError as e:
+            out[i] = e
+            continue
+        if isinstance(ready, SolveResult):
+            out[i] = ready
+            continue
+        corr, _, base, seed_stats = ready
+        groups.setdefault((inst.problem.name, inst.anchor_tries), (inst.problem, []))[1] \
+            .append((i, (corr, base, seed_stats)))
+    for (_, tries), (problem, members) in groups.items():
+        try:
+            res = solve_anchor_many(problem, [m for _, m in members], tries=tries)
+        except InputError as e:  # no anchor set stored for the problem
+            res = [e] * len(members)
+        for (i, _), r in zip(members, res):
+            out[i] = r
+    return out

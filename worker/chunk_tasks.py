@@ -11,23 +11,25 @@ from rq import get_current_job
 
 from service.metrics import bucket
 from service.store import Keys
+from solver_core.payload import InputError
 from solver_core.settings import get_settings
 
-from .tasks import encode_result, run_solve
+from .tasks import SolveOutcome, encode_result, run_solve
 
 log = logging.getLogger("trifocal.worker")
 
 # a chunk's window: items marked started together and stored together (one pipeline
 # each), about this many seconds of solving, at most WINDOW_MAX items
 WINDOW_S = 0.25
-WINDOW_MAX = 64
+WINDOW_MAX = 256
 
 
 def solve_chunk(item_ids: list[str]) -> dict:
     """Run a chunk job's batch items (service/chunks.py) in windows: one pipeline marks a
     window's items started (START: items already finished or cancelled are skipped, so
-    a retried chunk resumes), each is solved as solve_job would (run_solve), one
-    pipeline stores their results and ends them (END). Returns counts."""
+    a retried chunk resumes), the window is solved (run_window: what solve_job would
+    store for each, the anchor method's items in one kernel call), one pipeline stores
+    their results and ends them (END). Returns counts."""
     from rq.job import Job
     from rq.serializers import JSONSerializer
     from rq.utils import now, utcformat
@@ -59,7 +61,8 @@ def solve_chunk(item_ids: list[str]) -> dict:
         todo = [it for it, ok in zip(items, started) if ok]
         skipped += len(items) - len(todo)
         t0 = time.perf_counter()
-        done = [(it, run_solve(it.args[0], it.id)) for it in todo]
+        done = list(zip(todo, run_window([it.args[0] for it in todo],
+                                         [it.id for it in todo])))
         if done:
             per_item = 0.5 * per_item + 0.5 * (time.perf_counter() - t0) / len(done)
         _store_items(conn, keys, s, end, done)
@@ -67,6 +70,38 @@ def solve_chunk(item_ids: list[str]) -> dict:
     log.info("chunk %s: %d items solved, %d skipped (ended or cancelled)", job.id, ran,
              skipped)
     return {"stored": True, "items": ran, "skipped": skipped}
+
+
+def run_window(payloads: list[dict], ids: list[str]) -> list[SolveOutcome]:
+    """run_solve of each payload, the anchor method's together (solve_many: one kernel
+    call for a problem's items, ~0.6 ms an item instead of ~2.5 alone); the rest, and
+    every item of a window whose batched solve raised, one by one as run_solve does
+    (which logs the traceback and fails only the item that raised). An anchor item's
+    seconds are its share of the batched call."""
+    from solver_core.solve import solve_many
+
+    out: list = [None] * len(payloads)
+    batch = [i for i, p in enumerate(payloads)
+             if isinstance(p.get("options"), dict) and p["options"].get("method") == "anchor"]
+    if len(batch) > 1:
+        t0 = time.perf_counter()
+        try:
+            results = solve_many([payloads[i] for i in batch],
+                                 threads=get_settings().threads)
+            jsons = [r if isinstance(r, InputError) else r.to_json() for r in results]
+        except Exception:  # each item again alone: run_solve says which one raised
+            log.warning("a batched anchor solve raised; solving its %d items one by one",
+                        len(batch), exc_info=True)
+            jsons = None
+        if jsons is not None:
+            seconds = (time.perf_counter() - t0) / len(batch)
+            for i, j in zip(batch, jsons):
+                if isinstance(j, InputError):
+                    out[i] = SolveOutcome(None, f"invalid input: {j}", "invalid", None)
+                else:  # the anchor method has no time limit to end at
+                    out[i] = SolveOutcome(j, None, j["status"], seconds)
+    return [o if o is not None else run_solve(p, jid)
+            for o, p, jid in zip(out, payloads, ids)]
 
 
 def _store_items(conn, keys, s, end, done):

@@ -207,3 +207,57 @@ def test_cli_anchors_build_and_verify(tmp_path, capsys):
     assert cli.main(["anchors", "verify", "--dir", str(d), "--problem", "1PPP+4PPL",
                      "--json"]) == 1
     assert json.loads(capsys.readouterr().out)["error"] == "not built"
+
+
+def _comparable(res):
+    out = res.to_json()
+    out["stats"].pop("seconds")  # a batched instance's is its share of the batch
+    return out
+
+
+def test_solve_many_gives_each_instance_what_solve_gives(rng, anchor_dir):
+    """One batched call (solve_many) over instances of several families, noise, anchor
+    tries, one degenerate and one invalid item: each result equals solve()'s of the same
+    payload, entry for entry (the same kernel paths and checks, batched), and the
+    invalid item's InputError names the same element as solve()'s."""
+    from solver_core.solve import solve_many
+
+    payloads = []
+    for f, fam in enumerate(("object", "forward", "sideways")):
+        S = anchors.scene_samples(PROBLEM, (fam,), 12, seed=_held_out_seed(rng),
+                                  noise_px=0.5 * f)
+        payloads += [_payload(S.data[i], method="anchor", anchor_tries=1 + i % 4,
+                              seed=i) for i in range(12)]
+    x = [0.1, 0.2, 1.0]  # identical points: rank-deficient rows
+    payloads.insert(5, {"correspondences": [{"type": k, "views": [x, x, [1.0, 0.0, -0.1]]
+                                             if k == "PPL" else [x, x, x]} for k in KINDS],
+                        "options": {"method": "anchor"}})
+    bad = _payload(S.data[0], method="anchor")
+    bad["correspondences"][2]["views"][1] = [0.0, 0.0, 0.0]
+    payloads.insert(9, bad)
+    many = solve_many(payloads)
+    assert len(many) == len(payloads)
+    solved = 0
+    for p, got in zip(payloads, many):
+        try:
+            want = solve(p)
+        except InputError as e:
+            assert isinstance(got, InputError) and got.errors == e.errors
+            assert any(err["loc"] == "correspondences[2].views[1]" for err in got.errors)
+            continue
+        assert _comparable(got) == _comparable(want)
+        solved += got.n_solutions > 0
+    assert many[5].status == "degenerate"
+    assert solved >= 5, f"only {solved} of 36 instances got a solution"
+
+
+def test_solve_many_refuses_what_solve_refuses(rng, monkeypatch, tmp_path):
+    """A problem whose anchor set is not stored: every item gets solve()'s InputError
+    (loc options.method), not an exception for the whole call."""
+    from solver_core.solve import solve_many
+
+    monkeypatch.setattr(anchors, "ANCHOR_DIR", tmp_path)
+    S = anchors.scene_samples(PROBLEM, ("object",), 2, seed=_held_out_seed(rng))
+    out = solve_many([_payload(S.data[i], method="anchor") for i in range(2)])
+    assert all(isinstance(e, InputError) for e in out)
+    assert all(e.errors[0]["loc"] == "options.method" for e in out)

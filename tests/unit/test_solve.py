@@ -330,3 +330,34 @@ def test_numba_cache_is_keyed_by_the_kernel_sources(tmp_path):
     with_kernels = {p.stem for p in here.glob("*.py")
                     if re.search(r"@(numba\.)?njit", p.read_text())}
     assert set(solver_core.KERNEL_MODULES) == with_kernels
+
+
+def test_batched_cheirality_matches_the_per_point_definition(rng):
+    """cheirality_many over N configurations with one instance's data per row counts
+    what triangulate + depths count for each configuration alone (the flipped and the
+    true configuration, on scenes of their own)."""
+    from solver_core.cameras import cheirality_many, depths, triangulate
+
+    p = REGISTRY["1PPP+2PPL+4PLL"]
+    flip = np.diag([1.0, 1.0, 1.0, -1.0])
+    cams, corrs = [], []
+    for n in range(8):
+        scene = synthetic_scene(rng)
+        corrs.append([scene.correspondence(k, rng) for k in p.kinds])
+        f = flip if n % 2 else np.eye(4)
+        cams.append((scene.A, scene.B @ f, scene.C @ f))
+    rows = [(k, tuple(np.array([np.real(c[i][1][v]) for c in corrs]) for v in range(3)))
+            for i, k in enumerate(p.kinds)]
+    A, B, C = (np.array([c[v] for c in cams]) for v in range(3))
+    front, back, total = cheirality_many(A, B, C, rows)
+    for n in range(8):
+        want = [0, 0, 0]
+        for kind, views in corrs[n]:
+            X = triangulate(cams[n], [np.real(v) for v in views], kind)
+            d = None if X is None else depths(cams[n], X)
+            if d is not None:
+                want[0] += all(z > 0 for z in d)
+                want[1] += all(z < 0 for z in d)
+                want[2] += 1
+        assert (front[n], back[n], total[n]) == tuple(want)
+        assert want == ([0, 3, 3] if n % 2 else [3, 0, 3])
