@@ -222,9 +222,12 @@ def _vector(x, letter: str | None, loc: str, errs: list):
     if n > 3:
         # Do not walk an arbitrarily long list: its length is already wrong.
         return None
-    vals = [_number(e, f"entry {j}", loc, errs) for j, e in enumerate(x)]
-    if not ok or any(v is None for v in vals):
-        return None
+    if ok and all(type(e) is float and -math.inf < e < math.inf for e in x):
+        vals = [e + 0.0 for e in x]  # finite floats (most data): _number's checks pass
+    else:
+        vals = [_number(e, f"entry {j}", loc, errs) for j, e in enumerate(x)]
+        if not ok or any(v is None for v in vals):
+            return None
     if n == 2:
         vals.append(1.0)  # a 2-vector is an affine point (x, y), w = 1
     m = max(abs(v) for v in vals)
