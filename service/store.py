@@ -158,6 +158,59 @@ return cur
 """
 
 
+# Claim a dedup key and queue the job that then holds it, in one step: the last command
+# of the transaction that writes the job's hash (Store.submit_one, _PushClaims). KEYS:
+# the dedup key, the queue, the job's hash; ARGV: the id expected to hold the key ('':
+# none), the job's id, the key's TTL, the queue's limit, RPUSH or LPUSH. The key is
+# claimed as _CLAIM does and the id pushed, unless the queue is full or another job
+# holds the key: then the job's hash just written is deleted. Returns {'claimed', id},
+# {'held', the holder's id ('' : none now)} or {'full'}.
+_CLAIM_PUSH = """
+local cur = redis.call('GET', KEYS[1])
+if (cur == false and ARGV[1] == '') or cur == ARGV[1] then
+  if redis.call('LLEN', KEYS[2]) + 1 > tonumber(ARGV[4]) then
+    redis.call('DEL', KEYS[3])
+    return {'full'}
+  end
+  redis.call('SET', KEYS[1], ARGV[2], 'EX', ARGV[3])
+  redis.call(ARGV[5], KEYS[2], ARGV[2])
+  return {'claimed', ARGV[2]}
+end
+redis.call('DEL', KEYS[3])
+return {'held', cur or ''}
+"""
+
+
+class _PushClaims:
+    """A transaction pipeline on which rq's enqueue runs as it is, except that its push
+    of the job id (the last command rq sends for a job) is _CLAIM_PUSH: the job is
+    queued only when its dedup key is claimed for it. EVAL, not EVALSHA: a pipeline
+    checks its scripts with SCRIPT EXISTS first (one more round trip), and a Redis
+    restarted since would answer NOSCRIPT inside the transaction."""
+
+    def __init__(self, pipe, dedup_key: str, expected: str, ttl: int, max_queue: int):
+        self._pipe = pipe
+        self._claim = (dedup_key, expected, ttl, max_queue)
+        self.pushed = False
+
+    def __getattr__(self, name):
+        return getattr(self._pipe, name)
+
+    def rpush(self, queue_key, job_id):
+        return self._push("RPUSH", queue_key, job_id)
+
+    def lpush(self, queue_key, job_id):
+        return self._push("LPUSH", queue_key, job_id)
+
+    def _push(self, command, queue_key, job_id):
+        if self.pushed:
+            raise RuntimeError("one job per claim")
+        self.pushed = True
+        dedup_key, expected, ttl, max_queue = self._claim
+        return self._pipe.eval(_CLAIM_PUSH, 3, dedup_key, queue_key, Job.key_for(job_id),
+                               expected, job_id, ttl, max_queue, command)
+
+
 class QueueFull(Exception):
     """More than Settings.max_queue jobs are waiting."""
 
@@ -342,6 +395,7 @@ def _row_status(status: bytes | None, meta: bytes | None, scope: str) -> str | N
 
 _OPEN = (JobStatus.QUEUED, JobStatus.STARTED)
 _UNSET = object()
+_CHUNK_ITEM = object()
 
 
 def _open_chunk(job: Job | None) -> str | None:
@@ -606,6 +660,38 @@ class Store:
             seen.add(k)
         return out
 
+    def submit_one(self, payload, instance, scope: str) -> tuple[JobView, bool] | None:
+        """Queue one (payload, Instance) as submit_many does, in one round trip when no
+        job holds its dedup key: the job's hash, the claim of the key and the push in
+        one transaction (_CLAIM_PUSH). Returns (JobView, deduplicated): a new job's view
+        as queued (no read back), or the queued, running or finished job that holds the
+        key; None when the key kept changing hands (the caller may retry)."""
+        key = dedup_key(instance)
+        dkey = self.keys.dedup(scope, key)
+        expected = ""
+        for _ in range(3):
+            jid = new_id()
+            data = self._job_data(jid, payload, instance, scope, key, None)
+            with self.redis.pipeline() as pipe:
+                claims = _PushClaims(pipe, dkey, expected, self.settings.result_ttl_s,
+                                     self.settings.max_queue)
+                [job] = self.queue.enqueue_many([data], pipeline=claims)
+                if not claims.pushed:
+                    raise RuntimeError("rq's enqueue pushed no job id: the claim did not run")
+                kind, *rest = [x.decode() for x in pipe.execute()[-1]]
+            if kind == "claimed":
+                return JobView(job.id, "queued", job.meta, _iso(job.created_at), None, None,
+                               job.retries_left, None, job, 0), False
+            if kind == "full":
+                raise QueueFull()
+            holder = rest[0]
+            if holder:
+                [v] = self._reusable([holder], scope)
+                if v is not None:
+                    return v, True
+            expected = holder  # failed, cancelled or gone: replace it
+        return None
+
     def _enqueue(self, new, first, scope, batch_id):
         """Queue the new jobs [(dedup key, job id)]: a batch's small items in chunk jobs
         (service/chunks.py), everything else as a job of its own."""
@@ -712,6 +798,66 @@ class Store:
                                           block=max(1, int(min(left, 0.25) * 1000)))
             if got:
                 last = got[0][1][-1][0]
+
+    async def wait_view(self, job_id: str, scope: str, timeout_s: float,
+                        real_only: bool = False, new: bool = False
+                        ) -> tuple[JobView | None, bytes | None]:
+        """wait, then the job's view and its stored result bytes (result_json): (None,
+        None) when there is no such job in this scope. Each step is one round trip: the
+        XREAD on the job's result stream (blocking up to 250 ms) and, after it on the
+        same connection, the job's hash, attempts and result, so the end is read as soon
+        as the worker's transaction that writes it (status, result and stream entry
+        together: worker/main.py) has woken the wait. new: a job just queued (no
+        entry in its stream yet), so the first step blocks; else it reads first."""
+        end = time.monotonic() + max(0.0, timeout_s)
+        stream = Result.get_key(job_id)
+        field = "real" if real_only else "full"
+        last = "0-0"  # results already read (a retried attempt leaves one) wake no one
+        block = new
+        while True:
+            left = end - time.monotonic()
+            block = block and left > 0
+            pipe = self.aredis.pipeline(transaction=False)
+            if block:
+                pipe.xread({stream: last}, count=1, block=max(1, int(min(left, 0.25) * 1000)))
+            pipe.hgetall(Job.key_for(job_id))
+            pipe.get(self.keys.attempts(job_id))
+            pipe.hget(self.keys.result(job_id), field)
+            got = await pipe.execute()
+            if block:
+                woke, got = got[0], got[1:]
+                if woke:
+                    last = woke[0][1][-1][0]
+            raw, attempts, result = got
+            view = self._raw_view(job_id, raw, attempts, scope)
+            if view is _CHUNK_ITEM:  # its chunk's state decides: the general path
+                await self.wait(job_id, scope, left)
+                view = await asyncio.to_thread(self.fetch, job_id, scope)
+                if view is None:
+                    return None, None
+                return view, await asyncio.to_thread(self.result_json, view, real_only)
+            if view is None or view.status in ENDED or left <= 0:
+                break
+            block = True
+        if view is None or view.status not in ("finished", "failed"):
+            return view, None
+        if result is None:  # a result kept in rq's return value (_rq_result)
+            result = await asyncio.to_thread(_rq_result, view, real_only)
+        return view, result
+
+    def _raw_view(self, job_id: str, raw: dict, attempts, scope: str):
+        """The view of a job from its hash as read (HGETALL), or None (no such job in
+        this scope), or _CHUNK_ITEM: a chunked batch item not ended (its chunk's state
+        needs reads of its own)."""
+        if not raw:
+            return None
+        job = Job(job_id, connection=self.redis, serializer=JSONSerializer)
+        job.restore(raw)
+        if job.meta.get("scope") != scope:
+            return None
+        if _open_chunk(job) is not None:
+            return _CHUNK_ITEM
+        return self._view(job, scope, attempts)
 
     async def appears(self, job_id: str, scope: str, timeout_s: float) -> bool:
         """Whether the job exists within timeout_s: a concurrent identical submission

@@ -108,19 +108,24 @@ class _BoundedUnsubscribe:
 
 class _CountAttempts:
     """Counts each start of a job (store.Keys.attempts) in the worker itself, before it
-    forks: a horse that dies before the job function runs has still been an attempt."""
+    forks: a horse that dies before the job function runs has still been an attempt. (A
+    simple worker counts it in the transaction that starts the job: _OneTripPerStep.)"""
 
     trifocal_settings = None  # set by build_worker
 
-    def execute_job(self, job, queue):
+    def _count_attempt(self, job, pipe):
         from service.store import Keys
 
         s = self.trifocal_settings
         key = Keys(s.key_prefix).attempts(job.id)
-        with self.connection.pipeline() as pipe:
-            pipe.incr(key)
-            pipe.expire(key, s.result_ttl_s)
-            pipe.execute()
+        pipe.incr(key)
+        pipe.expire(key, s.result_ttl_s)
+
+    def execute_job(self, job, queue):
+        if not getattr(self, "_counts_at_start", False):  # see _OneTripPerStep
+            with self.connection.pipeline() as pipe:
+                self._count_attempt(job, pipe)
+                pipe.execute()
         return super().execute_job(job, queue)
 
     def handle_job_failure(self, job, queue, started_job_registry=None, exc_string="",
@@ -147,6 +152,194 @@ class _CountAttempts:
         except BaseException:
             log.exception("job %s: the work horse failed outside the job", job.id)
             raise
+
+
+class _PipelinedHeartbeat:
+    """rq's heartbeat sends its three commands (last_heartbeat, the TTLs of the worker's
+    key and of its executions) one round trip each: one pipeline instead."""
+
+    def heartbeat(self, timeout=None, pipeline=None):
+        if pipeline is not None:
+            return super().heartbeat(timeout, pipeline=pipeline)
+        with self.connection.pipeline(transaction=False) as pipe:
+            super().heartbeat(timeout, pipeline=pipe)
+            pipe.execute()
+
+
+class _EndInOneTransaction:
+    """A job's end in one transaction: what the job function hands over to be written at
+    its end (worker.tasks.finish: meta, the result's bytes, counters) together with rq's
+    own record of the success (status, result stream, registries, the worker's counts).
+    rq wrote them in 5 round trips (the job's heartbeat, a WATCH and a read of its
+    dependents, then its transaction) after the job's 2; the waiting API is woken by the
+    result stream, so it now reads a job whose end is written whole. The service queues
+    no job with dependencies (no depends_on), so rq's dependents step is left out; a job
+    that repeats or is rate limited goes through rq's own handling."""
+
+    def perform_job(self, job, queue, execution):
+        job.trifocal_end = []  # filled by worker.tasks.finish during the job
+        return super().perform_job(job, queue, execution)
+
+    def handle_execution_ended(self, job, queue, heartbeat_ttl):
+        from rq.job import JobStatus
+        from rq.utils import now
+
+        if job.get_status(refresh=False) == JobStatus.FAILED:
+            return super().handle_execution_ended(job, queue, heartbeat_ttl)
+        # a success: the job's save in handle_job_success writes both fields
+        job.ended_at = now()
+        job.last_heartbeat = job.ended_at
+
+    def handle_job_failure(self, job, queue, started_job_registry=None, exc_string="",
+                           execution=None):
+        # an end handed over by the job is not written when rq fails the job after it
+        if getattr(job, "trifocal_end", None):
+            job.trifocal_end = []
+        return super().handle_job_failure(job, queue, started_job_registry, exc_string,
+                                          execution)
+
+    def handle_job_success(self, job, queue, started_job_registry, execution):
+        from rq.job import JobStatus
+        from rq.rate_limit import release_slot
+
+        writes = getattr(job, "trifocal_end", None) or []
+        job.trifocal_end = []
+        if (not isinstance(getattr(self, "executions", None), dict)  # rq < 3
+                or getattr(job, "repeats_left", None) or getattr(job, "has_rate_limit", False)):
+            if writes:
+                with self.connection.pipeline() as pipe:
+                    for write in writes:
+                        write(pipe)
+                    pipe.execute()
+            return super().handle_job_success(job, queue, started_job_registry, execution)
+        with self.connection.pipeline() as pipe:
+            for write in writes:
+                write(pipe)
+            self.increment_successful_job_count(pipeline=pipe)
+            self.increment_total_working_time(job.ended_at - job.started_at, pipe)
+            result_ttl = job.get_result_ttl(self.default_result_ttl)
+            if result_ttl != 0:
+                job._handle_success(result_ttl, pipeline=pipe, worker_name=self.name,
+                                    execution_id=execution.id,
+                                    execution_started_at=execution.created_at,
+                                    execution_ended_at=job.ended_at)
+            job.cleanup(result_ttl, pipeline=pipe, remove_from_queue=False)
+            job._status = JobStatus.FINISHED
+            self.cleanup_execution(job, pipeline=pipe, execution=execution)
+            pipe.execute()
+        release_slot(job)
+        log.info("job %s finished in %ss", job.id, job.ended_at - job.started_at)
+
+
+# A heartbeat written less than this long ago (with the same TTL) is not written again
+# by a simple worker's loop (_OneTripPerStep): rq's loop beats 2-4 times between jobs.
+_FRESH_BEAT_S = 1.0
+
+
+class _OneTripPerStep:
+    """A simple worker's bookkeeping in one round trip per step, where rq's loop spent
+    about 20 per job (each a write, so an fsync with appendfsync always):
+      - start: the attempt's count, the execution and its registries, the worker busy,
+        the job started (status, started_at, heartbeat) and its first stage
+        (worker.tasks.start_meta), in one transaction (rq: 3 round trips, and 1 for the
+        count, 1 for the stage);
+      - end: _EndInOneTransaction;
+      - between jobs: the worker idle, its heartbeat and rq's suspension check in one
+        pipeline (rq: the state twice, the heartbeat 4 times, the check), then the
+        blocking dequeue.
+    What is written, and in what order within each step, is rq's own; only the round
+    trips are fewer."""
+
+    _after_job = False     # the loop's next step (check_for_suspension) writes idle
+    _beat_at = None        # monotonic time of the last default-TTL heartbeat written
+    _idle_at = None        # ... of the last write of the idle state
+    _prepared = None       # id of the job whose start prepare_execution wrote
+
+    def _lean(self):
+        # rq ≥ 3's bookkeeping (an execution per job, worker.executions); else rq's own
+        return isinstance(getattr(self, "executions", None), dict)
+
+    @property
+    def _counts_at_start(self):  # prepare_execution counts the attempt (_CountAttempts)
+        return self._lean()
+
+    def heartbeat(self, timeout=None, pipeline=None):
+        if pipeline is None and timeout is None:
+            if self._after_job:
+                return  # check_for_suspension beats next, with the idle state
+            if self._beat_at is not None and time.monotonic() - self._beat_at < _FRESH_BEAT_S:
+                return
+        super().heartbeat(timeout, pipeline=pipeline)
+        self._beat_at = time.monotonic() if timeout is None else None
+
+    def set_state(self, state, pipeline=None):
+        from rq.worker import WorkerStatus
+
+        if pipeline is None and state == WorkerStatus.IDLE:
+            if self._after_job or (self._state == state and self._idle_at is not None
+                                   and time.monotonic() - self._idle_at < _FRESH_BEAT_S):
+                self._state = state  # written by check_for_suspension's pipeline
+                return
+        super().set_state(state, pipeline=pipeline)
+        self._idle_at = time.monotonic() if state == WorkerStatus.IDLE else None
+
+    def check_for_suspension(self, burst):
+        from rq.suspension import WORKERS_SUSPENDED
+        from rq.worker import WorkerStatus
+
+        after, self._after_job = self._after_job, False
+        with self.connection.pipeline() as pipe:
+            if after:
+                self.set_state(WorkerStatus.IDLE, pipeline=pipe)
+            self.heartbeat(pipeline=pipe)
+            pipe.exists(WORKERS_SUSPENDED)
+            suspended = pipe.execute()[-1]
+        self._beat_at = time.monotonic()
+        if suspended:
+            return super().check_for_suspension(burst)
+
+    def prepare_execution(self, job):
+        if not self._lean():
+            return super().prepare_execution(job)
+        from rq import Queue
+        from rq.executions import Execution
+        from rq.utils import now
+        from rq.worker import WorkerStatus
+
+        from worker.tasks import start_meta
+
+        ttl = self.get_heartbeat_ttl(job)
+        with self.connection.pipeline() as pipe:
+            self._count_attempt(job, pipe)
+            # rq's prepare_execution
+            execution = Execution.create(job, ttl, pipeline=pipe, worker_name=self.name)
+            self.executions[execution.id] = execution
+            self.set_state(WorkerStatus.BUSY, pipeline=pipe)
+            # rq's prepare_job_execution
+            self.heartbeat(ttl, pipeline=pipe)
+            job.heartbeat(now(), ttl, pipeline=pipe)
+            job.prepare_for_execution(self.name, pipeline=pipe)
+            pipe.persist(job.key)
+            if len(self.queues) == 1:
+                pipe.lrem(Queue(job.origin, connection=self.connection).intermediate_queue_key,
+                          1, job.id)
+            if start_meta(job):
+                pipe.hset(job.key, "meta", job.serializer.dumps(job.meta))
+            pipe.execute()
+        self._prepared = job.id
+        return execution
+
+    def prepare_job_execution(self, job, remove_from_intermediate_queue=False):
+        if self._prepared == job.id:  # written with the execution (prepare_execution)
+            self._prepared = None
+            return
+        return super().prepare_job_execution(job, remove_from_intermediate_queue)
+
+    def perform_job(self, job, queue, execution):
+        try:
+            return super().perform_job(job, queue, execution)
+        finally:
+            self._after_job = True
 
 
 class _HeartbeatWhileSolving:
@@ -249,9 +442,10 @@ def _worker_class(mode: str):
 
     mixins = (_BoundedUnsubscribe, _CountAttempts)
     if mode == "simple":
-        mixins += (_HeartbeatWhileSolving, _StopBetweenSteps)
+        mixins += (_HeartbeatWhileSolving, _StopBetweenSteps, _OneTripPerStep)
     else:
         mixins += (_HorseDiesWithWorker,)
+    mixins += (_EndInOneTransaction, _PipelinedHeartbeat)
     base = SimpleWorker if mode == "simple" else Worker
     return type(f"Trifocal{base.__name__}", (*mixins, base), {})
 

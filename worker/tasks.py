@@ -50,37 +50,89 @@ def encode_result(out: dict) -> dict[str, bytes]:
     return {"full": orjson.dumps(out), "real": orjson.dumps(real_only(out))}
 
 
-def _record(job, outcome: str, seconds: float | None, result: dict | None = None):
-    """Counters for /metrics, the result's bytes (store.Keys.result), and keep the batch
-    and dedup keys as long as the result."""
-    if job is None:
-        return
+def _record(job, outcome: str, seconds: float | None, encoded: dict | None = None,
+            pipe=None):
+    """Counters for /metrics, the result's bytes (encode_result: store.Keys.result), and
+    keep the batch and dedup keys as long as the result; onto pipe."""
     s = get_settings()
     keys = Keys(s.key_prefix)
+    if encoded is not None:
+        pipe.delete(keys.result(job.id))
+        pipe.hset(keys.result(job.id), mapping=encoded)
+        pipe.expire(keys.result(job.id), s.result_ttl_s)
+    pipe.hincrby(keys.outcomes, outcome, 1)
+    if seconds is not None:
+        pipe.hincrby(keys.solve_seconds, bucket(seconds), 1)
+        pipe.hincrbyfloat(keys.solve_seconds, "sum", seconds)
+    ttl = s.result_ttl_s
+    if job.meta.get("batch"):
+        pipe.expire(keys.batch(job.meta["batch"]), ttl)
+        pipe.expire(keys.batch_jobs(job.meta["batch"]), ttl)
+    if job.meta.get("dedup"):
+        pipe.expire(keys.dedup(job.meta["scope"], job.meta["dedup"]), ttl)
+
+
+def finish(job, outcome: str, seconds: float | None, result: dict | None = None):
+    """The job's end: its meta (final stage, error), the result's bytes and the counters
+    (_record). A worker that takes them (worker/main.py's _EndInOneTransaction sets
+    job.trifocal_end) writes them in the transaction that records the job's success, so
+    the result, the meta and the finished status appear together, in one round trip;
+    elsewhere (another worker class) they are written here, in one."""
+    if job is None:
+        return
+    meta = job.serializer.dumps(job.meta)
+    encoded = None if result is None else encode_result(result)
+
+    def write(pipe):
+        pipe.hset(job.key, "meta", meta)
+        _record(job, outcome, seconds, encoded, pipe)
+
+    end = getattr(job, "trifocal_end", None)
+    if isinstance(end, list):
+        end.append(write)
+        return
     with job.connection.pipeline() as pipe:
-        if result is not None:
-            pipe.delete(keys.result(job.id))
-            pipe.hset(keys.result(job.id), mapping=encode_result(result))
-            pipe.expire(keys.result(job.id), s.result_ttl_s)
-        pipe.hincrby(keys.outcomes, outcome, 1)
-        if seconds is not None:
-            pipe.hincrby(keys.solve_seconds, bucket(seconds), 1)
-            pipe.hincrbyfloat(keys.solve_seconds, "sum", seconds)
-        ttl = s.result_ttl_s
-        if job.meta.get("batch"):
-            pipe.expire(keys.batch(job.meta["batch"]), ttl)
-            pipe.expire(keys.batch_jobs(job.meta["batch"]), ttl)
-        if job.meta.get("dedup"):
-            pipe.expire(keys.dedup(job.meta["scope"], job.meta["dedup"]), ttl)
+        write(pipe)
         pipe.execute()
+
+
+# The first stage of the jobs of this module, by function name (start_meta)
+_START_STAGE = {"solve_job": "solving", "estimate_job": "estimating"}
+
+
+def start_meta(job) -> bool:
+    """Set the meta a job of this module starts with (no error, its first stage) on
+    job.meta; True when it is one of them. A simple worker writes it in the transaction
+    that starts the job (worker/main.py), and the job then needs no write of its own
+    (_begin)."""
+    try:
+        module, _, name = (job.func_name or "").rpartition(".")
+    except Exception:  # undecodable data: rq fails the job when it runs it
+        return False
+    stage = _START_STAGE.get(name) if module == __name__ else None
+    if stage is None:
+        return False
+    job.meta.pop("error", None)
+    job.meta["progress"] = {"stage": stage}
+    return True
+
+
+def _begin(job, stage: str):
+    """A job's first step: no error, meta progress {"stage": stage}; written unless the
+    worker wrote just that when it started the job (start_meta)."""
+    if job is None:
+        return
+    if "error" in job.meta or job.meta.get("progress") != {"stage": stage}:
+        job.meta.pop("error", None)
+        _progress(job, stage)
 
 
 def _failed(job, reason: str, outcome: str) -> dict:
     """End the job as failed with reason (meta["error"]) and no result, unretried."""
     if job is not None:
         job.meta["error"] = reason
-    _progress(job, "done")
-    _record(job, outcome, None)
+        job.meta["progress"] = {"stage": "done"}
+    finish(job, outcome, None)
     return {"result": None}
 
 
@@ -161,9 +213,8 @@ def solve_job(payload: dict) -> dict:
     returns {"result": pinned solve JSON}. A failure ends the job with its reason in
     meta["error"]."""
     job = get_current_job()
-    if job is not None:  # (the worker counted this attempt before forking: worker/main.py)
-        job.meta.pop("error", None)
-    _progress(job, "solving")
+    # (the worker counted this attempt when it started the job: worker/main.py)
+    _begin(job, "solving")
     r = run_solve(payload, job.id if job is not None else "-", _paths_progress(job))
     if r.out is None:
         return _failed(job, r.error, r.outcome)
@@ -171,8 +222,7 @@ def solve_job(payload: dict) -> dict:
         if r.error:
             job.meta["error"] = r.error
         job.meta["progress"] = {"stage": "done", "paths": r.out["stats"].get("paths")}
-        job.save_meta()
-    _record(job, r.outcome, r.seconds, r.out)
+    finish(job, r.outcome, r.seconds, r.out)
     log.info("solved %s: %s, %d solutions in %.3f s", r.out["problem"], r.out["status"],
              r.out["n_solutions"], r.seconds)
     # outside a job (a direct call) the result is returned; in one, it is stored as bytes
@@ -189,9 +239,7 @@ def estimate_job(payload: dict) -> dict:
     from solver_core.estimation_input import parse_estimation
 
     job = get_current_job()
-    if job is not None:
-        job.meta.pop("error", None)
-    _progress(job, "estimating")
+    _begin(job, "estimating")
     t0 = time.perf_counter()
     last = [0.0]
 
@@ -215,8 +263,7 @@ def estimate_job(payload: dict) -> dict:
     seconds = time.perf_counter() - t0
     if job is not None:
         job.meta["progress"] = {"stage": "done", "samples": out["iterations"]}
-        job.save_meta()
-    _record(job, "estimation_" + out["status"], seconds, out)
+    finish(job, "estimation_" + out["status"], seconds, out)
     log.info("estimated: %s (%s), %d samples in %.3f s", out["status"], out["stopped"],
              out["iterations"], seconds)
     return {"result": out} if job is None else {"stored": True}

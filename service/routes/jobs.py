@@ -16,21 +16,13 @@ router = APIRouter(tags=["jobs"])
 # redis.asyncio and holds no thread; their short rq calls go to the thread pool.
 
 
-def _submit(store: Store, payload, inst, scope) -> tuple[str, bool, JobView | None]:
-    [(job_id, dedup)] = store.submit_many([(payload, inst)], scope)
-    return job_id, dedup, store.fetch(job_id, scope)
-
-
 async def submit_one(store: Store, payload, inst, scope) -> tuple[JobView, bool]:
-    """(JobView, deduplicated). A concurrent identical submission may have claimed the
-    job id a moment before enqueueing it: wait for it briefly, and claim anew if its
-    submitter died in between (the key then names no job)."""
+    """(JobView, deduplicated): Store.submit_one, once more if the job's dedup key kept
+    changing hands (concurrent identical submissions)."""
     for _ in range(2):
-        job_id, dedup, v = await run_in_threadpool(_submit, store, payload, inst, scope)
-        if v is None and await store.appears(job_id, scope, 2.0):
-            v = await run_in_threadpool(store.fetch, job_id, scope)
-        if v is not None:
-            return v, dedup
+        got = await run_in_threadpool(store.submit_one, payload, inst, scope)
+        if got is not None:
+            return got
     raise ApiError(503, "could not queue the job; retry", headers={"Retry-After": "1"})
 
 
@@ -118,18 +110,6 @@ def list_solutions(job_id: str, store: StoreDep, scope: ScopeDep,
                      "next_cursor": None if nxt is None else str(nxt)})
 
 
-def _solve_answer(store: Store, job_id: str, scope: str, dedup: bool, real_only: bool,
-                  response: Response):
-    v = store.fetch(job_id, scope)
-    if v is None:
-        raise ApiError(404, f"job {job_id} expired")
-    if v.status in ("queued", "running"):
-        response.status_code = 202
-        return v.public(deduplicated=dedup)
-    return raw_json(v.public(result=raw_or_none(store.result_json(v, real_only)),
-                             deduplicated=dedup), headers={"Location": f"/v1/jobs/{job_id}"})
-
-
 @router.post("/v1/solve", operation_id="solve", response_model=JobPublic,
              responses={202: {"model": JobPublic, "description": "not finished in time"},
                         **error_responses(401, 404, 413, 415, 422, 429, 503)})
@@ -142,7 +122,14 @@ async def solve(body: SolveRequest, store: StoreDep, settings: SettingsDep, scop
     payload, inst = body.to_instance(settings)
     wait = settings.solve_wait_s if wait_s is None else min(wait_s, settings.max_solve_wait_s)
     v, dedup = await submit_one(store, payload, inst, scope)
-    response.headers["Location"] = f"/v1/jobs/{v.id}"
-    await store.wait(v.id, scope, wait)
-    return await run_in_threadpool(_solve_answer, store, v.id, scope, dedup, real_only,
-                                   response)
+    job_id = v.id
+    response.headers["Location"] = f"/v1/jobs/{job_id}"
+    # the wait reads the ended job and its result in the round trip that sees it end
+    v, raw = await store.wait_view(job_id, scope, wait, real_only, new=not dedup)
+    if v is None:
+        raise ApiError(404, f"job {job_id} expired")
+    if v.status in ("queued", "running"):
+        response.status_code = 202
+        return v.public(deduplicated=dedup)
+    return raw_json(v.public(result=raw_or_none(raw), deduplicated=dedup),
+                    headers={"Location": f"/v1/jobs/{job_id}"})
