@@ -37,6 +37,12 @@ class BuildOptions:
     min_gain: int = 2  # stop the greedy cover when an anchor adds fewer scenes
     train: int = 2000  # labelled training scenes per family
     label_anchors: int = 0  # anchors tracked for each training scene (0: all)
+    # more labelled scenes per family for the MLP selector's training only, not stored
+    # (the vote selector's tree and the package keep the `train` ones): the selector,
+    # not coverage, is what limits success (3PPP+1PPL: some anchor reaches 77-90 % of
+    # held-out scenes, the top-1 choice 20-29 % with 7200 training scenes, 27-33 % with
+    # 25,200)
+    selector_train: int = 0
     tol: float = 1e-6  # "reaches the true configuration": every entry within this
     threads: int = 2
 
@@ -206,9 +212,27 @@ def build_anchor_set(problem, options=BuildOptions(), partial=None, progress=Non
         "code_version": commit(),
     }
     aset = an.AnchorSet(problem, anchors.data, x, chart, all_feats, L, mask, meta)
+    extra = None
+    if o.selector_train:
+        more = an.scene_samples(problem, FAMILIES, o.selector_train, seed=o.seed,
+                                start=o.candidates + o.train)
+        if "selector_hit" not in state:
+            sp = _nearest_pairs(cKDTree(an.selector_features(anchors.data, mask)),
+                                an.selector_features(more.data, mask), 0, False)
+            sh = reach(problem, (anchors.data, x, chart), more, sp, o.threads, tol=o.tol,
+                       progress=progress and (lambda n: progress("selector labels", n,
+                                                                 len(sp))))
+            state.update(selector_hit=sh)
+            save()
+        # all pairs, anchor-major: (anchors, scenes) → per scene, the anchors reaching it
+        Y = state["selector_hit"].reshape(len(chosen), len(more)).T
+        extra = (an.selector_features(more.data, mask), Y)
+        meta["selector_scenes"] = int(len(all_feats) + len(more))
+        meta["selector_labelled"] = float(np.mean(np.concatenate(
+            [L[:, 0] >= 0, Y.any(axis=1)])))
     if progress:
         progress("selector", 0, 1)
-    train_selector(aset)
+    train_selector(aset, extra=extra)
     aset.meta["seconds"] = round(time.perf_counter() - t0, 1)
     return aset
 
@@ -256,8 +280,9 @@ class SelectorOptions:
     seed: int = 7
 
 
-def train_selector(aset, options=SelectorOptions()):
-    """Fit the MLP selector to the set's labelled training scenes: features → for each
+def train_selector(aset, options=SelectorOptions(), extra=None):
+    """Fit the MLP selector to the set's labelled training scenes (and extra: (features
+    (M, f), reached (M, n_anchors) bool) of scenes not stored): features → for each
     anchor, the probability that its path reaches the scene's true configuration
     (two ReLU layers, sigmoid outputs, binary cross-entropy, Adam). Stores the weights
     in aset.selector (anchors.AnchorSet.ranked_anchors "mlp") and returns the final
@@ -268,6 +293,9 @@ def train_selector(aset, options=SelectorOptions()):
     Y = np.zeros((len(X), A))
     for r, lab in enumerate(aset.train_labels.astype(np.int64)):
         Y[r, lab[lab >= 0]] = 1.0
+    if extra is not None:
+        X = np.vstack([X, np.asarray(extra[0], np.float64)])
+        Y = np.vstack([Y, np.asarray(extra[1], np.float64)])
     mu, sd = X.mean(axis=0), X.std(axis=0) + 1e-9
     Xn = (X - mu) / sd
     rng = np.random.default_rng(o.seed)

@@ -371,7 +371,8 @@ def _anchors_build(args):
     from .anchor_build import BuildOptions, build_anchor_set
 
     out = Path(args.out) if args.out else anchors.ANCHOR_DIR
-    given = {k: getattr(args, k) for k in ("seed", "candidates", "train", "threads")
+    given = {k: getattr(args, k) for k in ("seed", "candidates", "train", "threads",
+                                           "selector_train")
              if getattr(args, k) is not None}
     options = BuildOptions(**given)
     for name in args.problem or anchors.ANCHOR_PROBLEMS:
@@ -578,6 +579,9 @@ def build_parser():
                     help="candidate scenes per family (default: BuildOptions')")
     ab.add_argument("--train", type=int, default=None,
                     help="training scenes per family (default: BuildOptions')")
+    ab.add_argument("--selector-train", type=int, default=None,
+                    help="more labelled scenes per family for the MLP selector only, not "
+                         "stored (default: BuildOptions')")
     ab.add_argument("--out", default=None, help="directory (default: the packaged one)")
     ab.add_argument("--force", action="store_true", help="rebuild existing ones")
     ab.add_argument("--threads", type=int, default=None)

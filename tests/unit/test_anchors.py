@@ -4,6 +4,8 @@ data, one real path to a nearby instance, the builder's cover, and the solver's 
 on hidden scenes (only configurations that pass the tight checks, the truth among them).
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -12,6 +14,7 @@ from solver_core import depth_tracker as dt
 from solver_core import real_tracker as rt
 from solver_core.cameras import tight_residuals
 from solver_core.geometry import constraint_rows, random_rotation, stacked_rows
+from solver_core.scenes import FAMILIES
 from solver_core.tolerances import TIGHT_TOL
 from tests.unit.tiers import tiered
 
@@ -200,6 +203,38 @@ def test_a_small_build_covers_and_verifies():
     assert aset.train_labels.shape[0] == len(aset.train_features) == 3 * (40 + 40)
     v = ab.verify_anchor_set(aset, count=10)
     assert v["anchor_start_residual"] < an.ROW_TOL
+
+
+def test_selector_training_scenes_train_the_mlp_and_are_not_stored(tmp_path):
+    """selector_train: more labelled scenes for the MLP only. The anchors and the stored
+    training scenes are those of the build without them (the same seeded stages); the
+    MLP is trained on both (meta counts them) and its weights differ; the file keeps
+    only the stored scenes; an extra scene's label is what its path gives (checked by
+    tracking the anchors that label says reach it, and one it says does not)."""
+    from solver_core import anchor_build as ab
+
+    base = ab.BuildOptions(candidates=40, train=40, seed=99)
+    plain = ab.build_anchor_set("3PPP+1PPL", base)
+    more = ab.build_anchor_set("3PPP+1PPL", dataclasses.replace(base, selector_train=30),
+                               partial=tmp_path / "p.npz")
+    assert np.array_equal(plain.data, more.data)
+    assert np.array_equal(plain.train_features, more.train_features)
+    assert more.meta["selector_scenes"] == 3 * (40 + 40 + 30)
+    assert not np.allclose(plain.selector["w4"], more.selector["w4"])
+    with np.load(tmp_path / "p.npz") as f:
+        hit = f["selector_hit"].reshape(more.n_anchors, 90)
+    extra = an.scene_samples("3PPP+1PPL", FAMILIES, 30, seed=99, start=80)
+    scenes = [j for j in range(90) if hit[:, j].any()][:3]
+    assert scenes, "no extra scene reached by any anchor"
+    for j in scenes:
+        a_yes = int(np.flatnonzero(hit[:, j])[0])
+        a_no = int(np.flatnonzero(~hit[:, j])[0])
+        got = ab.reach("3PPP+1PPL", (more.data, more.x, more.chart), extra,
+                       np.array([[a_yes, j], [a_no, j]]), threads=1)
+        assert got.tolist() == [True, False]
+    saved = more.save(tmp_path)
+    assert len(an.load_anchor_set("3PPP+1PPL", tmp_path).train_features) == 3 * 80
+    assert saved.exists()
 
 
 def test_constraint_rows_kernel_matches_geometry():
