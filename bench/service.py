@@ -3,6 +3,9 @@
 On a live loopback stack (own redis-server, the API under uvicorn, real workers):
   1. overhead: --overhead-jobs sequential POST /v1/solve of distinct 1PPP+4PPL
      instances on 1 worker; overhead = client wall time − the solver's own seconds.
+     Redis fsyncs its append-only file per write (--overhead-fsync always, the default
+     and the condition of the earlier figures) or once a second (everysec: what
+     `trifocal serve` and docker-compose.yml run).
   2. throughput: --jobs distinct 1PPP+4PPL instances submitted in batches of
      --batch-size to 2 workers; lost = jobs that never reached a terminal state.
      The raw solver on the same 2 cores (2 forked processes, --raw-jobs of the same
@@ -261,6 +264,10 @@ def main():
                 submit_jobs=300, clients=8, seed=20261212)
     ap.add_argument("--overhead-modes", nargs="*", default=["fork", "simple"],
                     help="worker modes whose per-job overhead is measured")
+    ap.add_argument("--overhead-fsync", nargs="*", default=["always"],
+                    choices=["always", "everysec"],
+                    help="Redis appendfsync of the overhead stacks (one run per value; "
+                         "results keyed mode, or mode/everysec)")
     ap.add_argument("--throughput-mode", default="fork")
     ap.add_argument("--parts", nargs="*", default=["overhead", "throughput", "anchor_batch"],
                     choices=["overhead", "throughput", "anchor_batch"],
@@ -278,10 +285,12 @@ def main():
     a, b = args.overhead_jobs, args.overhead_jobs + args.jobs
     out["overhead"] = {}
     for mode in args.overhead_modes if "overhead" in args.parts else ():
-        with Stack(work / f"one-{mode}", workers=1,
-                   env={"TRIFOCAL_WORKER_MODE": mode}) as stack:
-            out["overhead"][mode] = overhead(stack, pay[:a])
-        print(mode, json.dumps(out["overhead"][mode]), file=sys.stderr)
+        for fsync in args.overhead_fsync:
+            name = mode if fsync == "always" else f"{mode}/{fsync}"
+            with Stack(work / f"one-{mode}-{fsync}", workers=1, appendfsync=fsync,
+                       env={"TRIFOCAL_WORKER_MODE": mode}) as stack:
+                out["overhead"][name] = {"appendfsync": fsync, **overhead(stack, pay[:a])}
+            print(name, json.dumps(out["overhead"][name]), file=sys.stderr)
     if "anchor_batch" in args.parts:
         anchor = anchor_instances(args.anchor_jobs, args.seed)
         with Stack(work / "anchor", workers=2, appendfsync="everysec",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 from contextlib import asynccontextmanager
 
 import redis.asyncio as aioredis
@@ -23,8 +24,18 @@ consistent with them, real and complex. Errors are RFC 9457 problem+json.
 """
 
 
+def _freeze_heap():
+    """Once per process: collect, then move the app as loaded (~77,000 objects: FastAPI,
+    pydantic, solver_core's tables) out of the garbage collector's reach (gc.freeze): a
+    full collection of it took ~20 ms, inside whichever request set it off."""
+    if gc.get_freeze_count() == 0:
+        gc.collect()
+        gc.freeze()
+
+
 @asynccontextmanager
 async def _lifespan(app: FastAPI):
+    _freeze_heap()
     yield
     # the waits' connections belong to this event loop: close them with it
     await app.state.store.aredis.aclose()

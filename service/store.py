@@ -16,8 +16,9 @@ service adds, under its key prefix (Keys names every one of them):
   {p}:metrics:item_seconds → hash      mean solve seconds per "problem:method" of the
                                        chunked batch items (service/chunks.py)
 
-Waits (Store.wait, Store.appears) run on redis.asyncio, so a waiting request holds no
-thread; everything else is rq's, on the synchronous client.
+Waits (Store.wait, Store.wait_view) run on redis.asyncio, so a waiting request holds no
+thread; everything else is rq's, on the synchronous client. A single submission
+(Store.submit_one) claims its dedup key and queues its job in one transaction.
 """
 
 from __future__ import annotations
@@ -858,16 +859,6 @@ class Store:
         if _open_chunk(job) is not None:
             return _CHUNK_ITEM
         return self._view(job, scope, attempts)
-
-    async def appears(self, job_id: str, scope: str, timeout_s: float) -> bool:
-        """Whether the job exists within timeout_s: a concurrent identical submission
-        may have claimed its id a moment before enqueueing it."""
-        end = time.monotonic() + timeout_s
-        while await self.status(job_id, scope) is None:
-            if time.monotonic() > end:
-                return False
-            await asyncio.sleep(0.005)
-        return True
 
     # -- batches
     def create_batch(self, items, scope) -> tuple[str, list[tuple[str, bool]]]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import gc
 import logging
 import os
 import signal
@@ -88,8 +89,19 @@ def _warm_anchors_in_background():
             log.exception("warming the anchor sets failed")
             return
         log.info("anchor sets warm in %.1f s (%d sets)", time.perf_counter() - t0, n)
+        _freeze_heap()
 
     threading.Thread(target=run, name="warm-anchors", daemon=True).start()
+
+
+def _freeze_heap():
+    """Collect once, then move everything alive (the warmed solver: ~140,000 objects) out
+    of the garbage collector's reach (gc.freeze): a full collection of the warmed worker
+    took 40-50 ms, and a job's allocations set one off now and then, inside some job's
+    time. A forked horse then also leaves the parent's pages unwritten by the collector
+    (the gc documentation's advice before fork)."""
+    gc.collect()
+    gc.freeze()
 
 
 class _BoundedUnsubscribe:
@@ -562,6 +574,7 @@ def main(argv=None) -> int:
         warm(anchors=not simple)
         if simple:
             _warm_anchors_in_background()
+    _freeze_heap()
     log.info("worker pid %d listening on queue %r (%s mode)", os.getpid(), settings.queue,
              settings.worker_mode)
     from redis.exceptions import ConnectionError, TimeoutError
