@@ -267,12 +267,3 @@ def estimate_job(payload: dict) -> dict:
     log.info("estimated: %s (%s), %d samples in %.3f s", out["status"], out["stopped"],
              out["iterations"], seconds)
     return {"result": out} if job is None else {"stored": True}
-
-
-def __getattr__(name):
-    # chunk jobs queued before solve_chunk moved to worker.chunk_tasks name it here
-    if name == "solve_chunk":
-        from .chunk_tasks import solve_chunk
-
-        return solve_chunk
-    raise AttributeError(name)
