@@ -15,7 +15,9 @@ On a live loopback stack (own redis-server, the API under uvicorn, real workers)
   4. anchor_batch: --anchor-jobs 3PPP+1PPL anchor-method instances (the three scene
      families) in batches of --anchor-batch-size on 2 workers, end to end (submit, wait,
      read every result page); the same instances through solve() in 2 forked warmed
-     processes give the raw throughput; anchor_ratio is the target (≥ 0.8).
+     processes give the raw throughput (anchor_ratio), and through solve_many in the
+     worker's windows, as a chunk runs them (anchor_ratio_batched); the target is
+     ≥ 0.8.
 Prints one JSON object (and writes it to --out).
 
   python bench/service.py --jobs 1000 --out results/service.json
@@ -222,23 +224,42 @@ def _raw_many_cpu(ps):
     return out, time.process_time() - t
 
 
-def raw_anchor(payloads, procs=2, chunk=100):
-    """The same instances solved by solve() in procs forked processes, warmed as a
-    worker is: the solver's own throughput on these cores."""
+def _raw_batched_cpu(ps):
+    """solve_many() of the payloads in the worker's windows (WINDOW_MAX items), results
+    encoded as JSON as a chunk stores them: (whether each returned a solution, CPU
+    seconds of all)."""
+    from solver_core.solve import solve_many
+    from worker.chunk_tasks import WINDOW_MAX
+
+    t = time.process_time()
+    out = []
+    for i in range(0, len(ps), WINDOW_MAX):
+        out += [r.to_json()["n_solutions"] > 0 for r in solve_many(ps[i:i + WINDOW_MAX],
+                                                                   threads=1)]
+    return out, time.process_time() - t
+
+
+def raw_anchor(payloads, procs=2, chunk=100, batched=False):
+    """The same instances solved in procs forked processes, warmed as a worker is: the
+    solver's own throughput on these cores, one solve() per instance, or (batched)
+    solve_many over the worker's windows, as a chunk job runs them."""
     import multiprocessing as mp
 
     from worker.main import warm
 
     warm()
     ctx = mp.get_context("fork")
+    if batched:
+        chunk = max(chunk, -(-len(payloads) // procs))
     parts = [payloads[i:i + chunk] for i in range(0, len(payloads), chunk)]
     t0 = time.perf_counter()
     with ctx.Pool(procs) as pool:
-        got = pool.map(_raw_many_cpu, parts)
+        got = pool.map(_raw_batched_cpu if batched else _raw_many_cpu, parts)
     wall = time.perf_counter() - t0
     out = [x for part, _ in got for x in part]
     cpu = sum(c for _, c in got)
-    return {"instances": len(out), "procs": procs, "wall_s": round(wall, 2),
+    return {"instances": len(out), "procs": procs, "batched": batched,
+            "wall_s": round(wall, 2),
             "instances_per_s": round(len(out) / wall, 1), "with_a_solution": int(sum(out)),
             "cpu_ms_per_instance": round(1e3 * cpu / len(out), 3)}
 
@@ -299,10 +320,16 @@ def main():
                                    "workers": 2,
                                    **anchor_batch(stack, anchor, args.anchor_batch_size)}
         print(json.dumps(out["anchor_batch"]), file=sys.stderr)
+        # the raw solver two ways: solve() per instance (as a user calls it), and
+        # solve_many over the worker's windows (what a chunk runs: the stricter baseline)
         out["anchor_raw"] = raw_anchor(anchor)
-        out["anchor_ratio"] = round(out["anchor_batch"]["instances_per_s"]
-                                    / out["anchor_raw"]["instances_per_s"], 3)
-        print(json.dumps(out["anchor_raw"]), out["anchor_ratio"], file=sys.stderr)
+        out["anchor_raw_batched"] = raw_anchor(anchor, batched=True)
+        rate = out["anchor_batch"]["instances_per_s"]
+        out["anchor_ratio"] = round(rate / out["anchor_raw"]["instances_per_s"], 3)
+        out["anchor_ratio_batched"] = round(
+            rate / out["anchor_raw_batched"]["instances_per_s"], 3)
+        print(json.dumps(out["anchor_raw"]), json.dumps(out["anchor_raw_batched"]),
+              out["anchor_ratio"], out["anchor_ratio_batched"], file=sys.stderr)
     if "throughput" not in args.parts:
         emit(out, args.out)
         return
