@@ -515,9 +515,12 @@ class AnchorSet:
 
     @cached_property
     def version(self):
-        """Content hash of the set (computed once: the arrays are not changed)."""
+        """Content hash of the set, its selector's weights included: two sets with the
+        same anchors and another selector try other anchors (computed once: the arrays
+        are not changed)."""
+        weights = [np.asarray(self.selector[k]) for k in sorted(self.selector or {})]
         return content_version(FORMAT_VERSION, (self.data, self.x, self.train_features,
-                                                self.train_labels))
+                                                self.train_labels, *weights))
 
     def feature_vectors(self, data):
         return selector_features(data, self.feature_mask)

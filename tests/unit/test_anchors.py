@@ -221,6 +221,7 @@ def test_selector_training_scenes_train_the_mlp_and_are_not_stored(tmp_path):
     assert np.array_equal(plain.train_features, more.train_features)
     assert more.meta["selector_scenes"] == 3 * (40 + 40 + 30)
     assert not np.allclose(plain.selector["w4"], more.selector["w4"])
+    assert plain.version != more.version  # a result names which selector picked anchors
     with np.load(tmp_path / "p.npz") as f:
         hit = f["selector_hit"].reshape(more.n_anchors, 90)
     extra = an.scene_samples("3PPP+1PPL", FAMILIES, 30, seed=99, start=80)
