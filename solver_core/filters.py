@@ -21,6 +21,7 @@ from .cameras import (
     epipole_warnings,
     is_real,
     normal_forms,
+    reference_camera,
     tight_residuals,
 )
 from .monodromy import PointSet
@@ -165,22 +166,26 @@ def duplicate_paths(sols, tol=DISTINCT_TOL):
     return sorted(dup)
 
 
-def finish_real(R2, R3, t2, t3, corr):
-    """finish_solutions on N real configurations as arrays (a view's data (3,) for all
-    or (N, 3), as cameras.tight_residuals): (t2, t3 with the sign cheirality picks,
-    cheiral (N,) bool or None where no point has two point views, warnings per row)."""
-    N = len(R2)
-    A = np.broadcast_to(np.hstack([np.eye(3), np.zeros((3, 1))]), (N, 3, 4))
+def cheirality_signs(R2, R3, t2, t3, corr):
+    """The sign of N real translations by cheirality (cameras.cheirality_many; a view's
+    data (3,) for all or (N, 3), as cameras.tight_residuals): (t2, t3 negated where
+    more points are behind than in front, cheiral (N,): True when every triangulated
+    point is in front, None where no correspondence has two point views)."""
+    A = reference_camera(len(R2), float)
     B = np.concatenate([R2, t2[:, :, None]], axis=2)
     C = np.concatenate([R3, t3[:, :, None]], axis=2)
     front, back, total = cheirality_many(A, B, C, corr)
     # negating t keeps every image and reverses every depth
-    flip = (total > 0) & (back > front)
-    sign = np.where(flip, -1.0, 1.0)[:, None]
-    t2, t3 = sign * t2, sign * t3
+    sign = np.where((total > 0) & (back > front), -1.0, 1.0)[:, None]
     cheiral = [bool(max(f, b) == n) if n else None for f, b, n in zip(front, back, total)]
-    t = np.concatenate([t2, t3], axis=1)
-    return t2, t3, cheiral, _warnings(R2, R3, t, corr)
+    return sign * t2, sign * t3, cheiral
+
+
+def finish_real(R2, R3, t2, t3, corr):
+    """finish_solutions on N real configurations as arrays: (t2, t3 with the sign
+    cheirality picks, cheiral per row, warnings per row)."""
+    t2, t3, cheiral = cheirality_signs(R2, R3, t2, t3, corr)
+    return t2, t3, cheiral, _warnings(R2, R3, np.concatenate([t2, t3], axis=1), corr)
 
 
 def _warnings(R2, R3, t, corr):
@@ -199,20 +204,13 @@ def finish_solutions(sols, corr):
     """Sign of real translations by cheirality, then the checks that only warn."""
     real = [s for s in sols if s.real]
     if real:
-        for s in real:
-            s.R2, s.R3, s.t2, s.t3 = s.R2.real, s.R3.real, s.t2.real, s.t3.real
-        R2 = np.array([s.R2 for s in real])
-        R3 = np.array([s.R3 for s in real])
-        B = np.concatenate([R2, np.array([s.t2 for s in real])[:, :, None]], axis=2)
-        C = np.concatenate([R3, np.array([s.t3 for s in real])[:, :, None]], axis=2)
-        A = np.broadcast_to(np.hstack([np.eye(3), np.zeros((3, 1))]), B.shape)
-        front, back, total = cheirality_many(A, B, C, corr)
-        for s, f, b, n in zip(real, front, back, total):
-            if n:
-                if b > f:  # negating t keeps every image and reverses every depth
-                    s.t2, s.t3 = -s.t2, -s.t3
-                    f = b
-                s.cheiral = bool(f == n)
+        t2, t3, cheiral = cheirality_signs(
+            np.array([s.R2.real for s in real]), np.array([s.R3.real for s in real]),
+            np.array([s.t2.real for s in real]), np.array([s.t3.real for s in real]), corr)
+        for s, a, b, c in zip(real, t2, t3, cheiral):
+            s.R2, s.R3, s.t2, s.t3 = s.R2.real, s.R3.real, a, b
+            if c is not None:
+                s.cheiral = c
     if not sols:
         return
     R2 = np.array([s.R2 for s in sols], complex)

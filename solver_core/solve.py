@@ -280,8 +280,7 @@ def check_anchor_input(problem, corr):
 def solve_anchor(problem, corr, *, t0, base, seed_stats, tries=DEFAULT_ANCHOR_TRIES):
     """The anchor method on canonical, canonically ordered, real correspondences
     (check_anchor_input): solve_anchor_many of one instance."""
-    with one_blas_thread():
-        [res] = solve_anchor_many(problem, [(corr, base, seed_stats)], tries=tries, t0=t0)
+    [res] = solve_anchor_many(problem, [(corr, base, seed_stats)], tries=tries, t0=t0)
     return res
 
 
@@ -292,12 +291,18 @@ def solve_anchor_many(problem, items, *, tries=DEFAULT_ANCHOR_TRIES, t0=None):
     reach (solver_core.anchors), each kept only if its tight residual is ≤ TIGHT_TOL
     (the filters' threshold), then distinct (DISTINCT_TOL, as the filters) and finished
     as the ladder's solutions (cheirality sign, warnings), all instances' solutions
-    checked at once. Each instance's result is the one it gets alone; stats.seconds is
-    the call's time per instance (one's share of the batch). InputError (loc
-    options.method) if the problem's anchor set is not stored."""
+    checked at once, BLAS on one thread (solver_core.blas). Each instance's result is
+    the one it gets alone; stats.seconds is the call's time per instance (one's share
+    of the batch). InputError (loc options.method) if the problem's anchor set is not
+    stored."""
+    t0 = time.perf_counter() if t0 is None else t0
+    with one_blas_thread():
+        return _solve_anchor_many(problem, items, tries, t0)
+
+
+def _solve_anchor_many(problem, items, tries, t0):
     from . import anchors
 
-    t0 = time.perf_counter() if t0 is None else t0
     real = [[(k, tuple(np.real(v) for v in vs)) for k, vs in corr] for corr, _, _ in items]
     # the directory is read at call time (tests and tools point anchors.ANCHOR_DIR elsewhere)
     out = anchors.solve_correspondences_many(problem.name, real, tries=tries,
@@ -575,13 +580,9 @@ def solve_many(payloads, *, threads=None):
     one anchor_tries) solved together in one kernel call (solve_anchor_many): per
     payload its SolveResult, or the InputError solve() would raise for it. Each result
     is the one solve() gives; an anchor instance's stats.seconds is its share of its
-    group's time. For RANSAC-sized batches: one instance alone costs ~2 ms of Python
-    around a ~0.1 ms kernel call, most of which a batch shares."""
-    with one_blas_thread():
-        return _solve_many(payloads, threads)
-
-
-def _solve_many(payloads, threads):
+    group's time. For RANSAC-sized batches of 3PPP+1PPL: ~2.5 ms of CPU an instance
+    alone, ~0.6 ms in batches of 256, of which the kernel is ~0.18 ms (three anchor
+    paths) and parsing ~0.08 ms."""
     out: list = [None] * len(payloads)
     groups: dict = {}
     for i, p in enumerate(payloads):

@@ -14,7 +14,7 @@ from service.store import Keys
 from solver_core.payload import InputError
 from solver_core.settings import get_settings
 
-from .tasks import SolveOutcome, encode_result, run_solve
+from .tasks import SolveOutcome, encode_result, invalid_outcome, run_solve, solve_outcome
 
 log = logging.getLogger("trifocal.worker")
 
@@ -74,10 +74,10 @@ def solve_chunk(item_ids: list[str]) -> dict:
 
 def run_window(payloads: list[dict], ids: list[str]) -> list[SolveOutcome]:
     """run_solve of each payload, the anchor method's together (solve_many: one kernel
-    call for a problem's items, ~0.6 ms an item instead of ~2.5 alone); the rest, and
-    every item of a window whose batched solve raised, one by one as run_solve does
-    (which logs the traceback and fails only the item that raised). An anchor item's
-    seconds are its share of the batched call."""
+    call for a problem's items, ~0.6 ms an item instead of ~2.5 alone), their outcomes
+    as run_solve's (solve_outcome); the rest, and every item of a window whose batched
+    solve raised, one by one by run_solve (which logs the traceback and fails only the
+    item that raised). An anchor item's seconds are its share of the batched call."""
     from solver_core.solve import solve_many
 
     out: list = [None] * len(payloads)
@@ -95,11 +95,11 @@ def run_window(payloads: list[dict], ids: list[str]) -> list[SolveOutcome]:
             jsons = None
         if jsons is not None:
             seconds = (time.perf_counter() - t0) / len(batch)
+            default = get_settings().time_limit_s
             for i, j in zip(batch, jsons):
-                if isinstance(j, InputError):
-                    out[i] = SolveOutcome(None, f"invalid input: {j}", "invalid", None)
-                else:  # the anchor method has no time limit to end at
-                    out[i] = SolveOutcome(j, None, j["status"], seconds)
+                limit = payloads[i]["options"].get("time_limit_s") or default
+                out[i] = (invalid_outcome(j) if isinstance(j, InputError)
+                          else solve_outcome(j, seconds, limit))
     return [o if o is not None else run_solve(p, jid)
             for o, p, jid in zip(out, payloads, ids)]
 

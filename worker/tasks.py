@@ -185,26 +185,34 @@ def run_solve(payload: dict, job_id: str = "-", progress=None) -> SolveOutcome:
         # solve() refuses what this worker cannot do (an anchor set not stored here)
         res = solve(inst, threads=get_settings().threads, progress=progress)
     except InputError as e:
-        return SolveOutcome(None, f"invalid input: {e}", "invalid", None)
+        return invalid_outcome(e)
     except Exception as e:
         # a bug, not a dead worker: rerunning the same solve would fail the same way
         log.exception("job %s: the solver raised", job_id)
         return SolveOutcome(None, f"internal error in the solver: {exception_words(e)}",
                             "error", None)
-    out = res.to_json()
-    seconds = time.perf_counter() - t0
+    return solve_outcome(res.to_json(), time.perf_counter() - t0, inst.time_limit_s)
+
+
+def invalid_outcome(e: InputError) -> SolveOutcome:
+    """The failure of input the API should have refused."""
+    return SolveOutcome(None, f"invalid input: {e}", "invalid", None)
+
+
+def solve_outcome(out: dict, seconds: float, time_limit_s: float) -> SolveOutcome:
+    """A finished solve's outcome: its pinned JSON, failed with the reason when it ended
+    at its time limit (solving or certifying; the partial result is kept)."""
     error = None
     skipped = (out["stats"].get("certificates") or {}).get("skipped")
     if out["status"] == "time_limit" and skipped:
         error = (f"time limit: certification stopped at the time limit of "
-                 f"{inst.time_limit_s:g} s ({skipped} of {out['n_solutions']} solutions "
+                 f"{time_limit_s:g} s ({skipped} of {out['n_solutions']} solutions "
                  "not certified)")
     elif out["status"] == "time_limit":
         error = (f"time limit: the solve stopped after its time limit of "
-                 f"{inst.time_limit_s:g} s ({out['n_solutions']} of "
+                 f"{time_limit_s:g} s ({out['n_solutions']} of "
                  f"{out['degree']} solutions found)")
-    outcome = "time_limit" if out["status"] == "time_limit" else out["status"]
-    return SolveOutcome(out, error, outcome, seconds)
+    return SolveOutcome(out, error, out["status"], seconds)
 
 
 def solve_job(payload: dict) -> dict:
