@@ -23,7 +23,9 @@ The chunk job is an ordinary rq job: retried when its worker dies (rq's maintena
 from __future__ import annotations
 
 import math
+import zlib
 
+import orjson
 from rq import Queue, Retry
 from rq.job import Job, JobStatus
 
@@ -63,6 +65,21 @@ if ARGV[3] ~= '' then
   redis.call('EXPIRE', KEYS[2], ARGV[5])
 end
 return 1
+"""
+
+# Items' job hashes (save_items): KEYS the hashes; ARGV[1] the TTL, ARGV[2] the count
+# of shared fields, then those (field, value) pairs, then each item's data and meta.
+SAVE_ITEMS = """
+local n = tonumber(ARGV[2])
+local base = {}
+for i = 1, 2 * n do base[i] = ARGV[2 + i] end
+local off = 2 + 2 * n
+for k = 1, #KEYS do
+  redis.call('HSET', KEYS[k], 'data', ARGV[off + 2 * k - 1], 'meta', ARGV[off + 2 * k],
+             unpack(base))
+  redis.call('EXPIRE', KEYS[k], ARGV[1])
+end
+return #KEYS
 """
 
 CANCEL = """
@@ -144,18 +161,55 @@ def chunk_data(queue: Queue, chunk_id: str, item_ids: list[str], time_limits: li
               "items": len(item_ids)})
 
 
-def save_items(queue: Queue, datas, pipeline, ttl_s: int) -> list[Job]:
+def save_items(queue: Queue, datas, pipeline, ttl_s: int) -> int:
     """The items' job hashes, status queued, not pushed onto the queue (their chunk is).
     rq expires a job's hash when it ends; an item's ends by END or CANCEL, which expire
     it after ttl_s, and it gets that expiry now too, so that the hash of an item whose
-    chunk failed (it never ends) does not stay in Redis for ever."""
-    jobs = []
+    chunk failed (it never ends) does not stay in Redis for ever. Returns the count."""
+    # one SAVE_ITEMS call per run of items with the same fields besides data and meta
+    # (one per chunk, as a rule): an HSET per item of ~20 fields cost the API more in
+    # redis-py's command packing than building the fields did
+    groups: list[tuple[tuple, list]] = []
+    for d, m in zip(datas, item_hashes(queue, datas)):
+        base = tuple((k, v) for k, v in m.items() if k not in ("data", "meta"))
+        if not groups or groups[-1][0] != base:
+            groups.append((base, []))
+        groups[-1][1].append((Job.key_for(d.job_id), m["data"], m["meta"]))
+    for base, items in groups:
+        args = [ttl_s, len(base)]
+        for k, v in base:
+            args += [k, v]
+        for _, data, meta in items:
+            args += [data, meta]
+        pipeline.eval(SAVE_ITEMS, len(items), *[key for key, _, _ in items], *args)
+    return len(datas)
+
+
+def item_hashes(queue: Queue, datas) -> list[dict]:
+    """Each item's job hash, field for field what rq's Job.to_dict writes for
+    queue.create_job(..., status=queued), `data` and `meta` as the same JSON values
+    (tests/svc/test_chunks.py holds them equal),
+    built from one rq Job per distinct (function, timeout, TTLs, description, retry)
+    with only the payload (`data`) and `meta` per item: building an rq Job per item
+    cost ~0.25 ms of the API's ~1.2 ms per batch item (its serializer check alone
+    ~0.1 ms), for 10,000-item batches."""
+    templates: dict[tuple, dict] = {}
+    out = []
     for d in datas:
-        job = queue.create_job(
-            d.func, args=d.args, kwargs=d.kwargs, timeout=d.timeout, result_ttl=d.result_ttl,
-            ttl=d.ttl, failure_ttl=d.failure_ttl, description=d.description,
-            job_id=d.job_id, meta=d.meta, status=JobStatus.QUEUED, retry=d.retry)
-        job.save(pipeline=pipeline)
-        pipeline.expire(job.key, ttl_s)
-        jobs.append(job)
-    return jobs
+        shape = (d.func, d.timeout, d.result_ttl, d.ttl, d.failure_ttl, d.description,
+                 None if d.retry is None else (d.retry.max, tuple(d.retry.intervals)))
+        base = templates.get(shape)
+        if base is None:
+            job = queue.create_job(
+                d.func, args=(), kwargs=None, timeout=d.timeout, result_ttl=d.result_ttl,
+                ttl=d.ttl, failure_ttl=d.failure_ttl, description=d.description,
+                job_id=d.job_id, meta={}, status=JobStatus.QUEUED, retry=d.retry)
+            base = templates[shape] = job.to_dict()
+        m = dict(base)
+        # Job.data: the serializer's (function name, instance, args, kwargs), compressed
+        # (orjson: the same JSON values as rq's json.dumps, a few times faster)
+        m["data"] = zlib.compress(orjson.dumps(
+            (d.func, None, tuple(d.args or ()), dict(d.kwargs or {}))))
+        m["meta"] = orjson.dumps(d.meta or {})
+        out.append(m)
+    return out

@@ -147,23 +147,32 @@ def dedup_key(instance) -> str:
     return hashlib.sha256(f"{instance.data_hash()}:{seed}".encode()).hexdigest()[:32]
 
 
-# Compare-and-set of a dedup key: claim it for a new job unless a concurrent identical
-# submission already replaced what we read (returns the id that holds the key).
-_CLAIM = """
-local cur = redis.call('GET', KEYS[1])
-if (cur == false and ARGV[1] == '') or cur == ARGV[1] then
-  redis.call('SET', KEYS[1], ARGV[2], 'EX', ARGV[3])
-  return ARGV[2]
+# Compare-and-set of dedup keys, many in one call (a batch's new items): claim each for
+# its new job unless a concurrent identical submission already replaced what we read.
+# KEYS the dedup keys; ARGV[1] the TTL, then per key the id expected to hold it ('':
+# none) and the new job's id. Returns the id that holds each key afterwards.
+_CLAIM_MANY = """
+local out = {}
+for k = 1, #KEYS do
+  local want, new = ARGV[2 * k], ARGV[2 * k + 1]
+  local cur = redis.call('GET', KEYS[k])
+  if (cur == false and want == '') or cur == want then
+    redis.call('SET', KEYS[k], new, 'EX', ARGV[1])
+    out[k] = new
+  else
+    out[k] = cur
+  end
 end
-return cur
+return out
 """
+CLAIMS_PER_CALL = 1000  # keys per _CLAIM_MANY call: Redis blocks while a script runs
 
 
 # Claim a dedup key and queue the job that then holds it, in one step: the last command
 # of the transaction that writes the job's hash (Store.submit_one, _PushClaims). KEYS:
 # the dedup key, the queue, the job's hash; ARGV: the id expected to hold the key ('':
 # none), the job's id, the key's TTL, the queue's limit, RPUSH or LPUSH. The key is
-# claimed as _CLAIM does and the id pushed, unless the queue is full or another job
+# claimed as _CLAIM_MANY does and the id pushed, unless the queue is full or another job
 # holds the key: then the job's hash just written is deleted. Returns {'claimed', id},
 # {'held', the holder's id ('' : none now)} or {'full'}.
 _CLAIM_PUSH = """
@@ -458,7 +467,7 @@ class Store:
         self.settings = settings
         self.keys = Keys(settings.key_prefix)
         self.queue = Queue(settings.queue, connection=redis, serializer=JSONSerializer)
-        self._claim = redis.register_script(_CLAIM)
+        self._claim_many = redis.register_script(_CLAIM_MANY)
         self._cancel_item = redis.register_script(chunks.CANCEL)
 
     # -- jobs
@@ -538,6 +547,33 @@ class Store:
                 pipe.hget(self.keys.result(i), field)
             got = iter(pipe.execute())
         return [None if v is None else (next(got) or _rq_result(v, real_only)) for v in want]
+
+    def batch_results(self, ids: list[str], scope: str, real_only: bool = False
+                      ) -> list[tuple[str, str | None, bytes | None] | None]:
+        """(API status, error, stored result JSON) of each job, None when it is gone or
+        not in this scope: fetch_many and results_json's answers, in one round trip for
+        the finished ones (status, meta and result fields only: no rq Job per item,
+        which cost ~0.35 ms an item of a 200-item page); the others, whose status can
+        depend on their chunk or whose reason is in rq's fields, go through fetch_many."""
+        field = "real" if real_only else "full"
+        with self.redis.pipeline(transaction=False) as pipe:
+            for i in ids:
+                pipe.hmget(Job.key_for(i), "status", "meta")
+                pipe.hget(self.keys.result(i), field)
+            got = pipe.execute()
+        out: list = [None] * len(ids)
+        slow = []
+        for k in range(len(ids)):
+            (status, meta), raw = got[2 * k], got[2 * k + 1]
+            if raw and status == b"finished" and _row_status(status, meta, scope) == "finished":
+                out[k] = ("finished", None, raw)
+            else:
+                slow.append(k)
+        if slow:
+            views = self.fetch_many([ids[k] for k in slow], scope)
+            for k, v, raw in zip(slow, views, self.results_json(views, real_only)):
+                out[k] = None if v is None else (v.status, v.error, raw)
+        return out
 
     def live_workers(self) -> tuple[int, int]:
         """(workers listening on the queue with a live heartbeat, workers registered on
@@ -636,14 +672,15 @@ class Store:
             first.setdefault(k, (payload, inst))
         old_of = dict(zip(unique, existing))
         ttl = self.settings.result_ttl_s
-        claims = []
-        with self.redis.pipeline(transaction=False) as pipe:
-            for k in to_create:
-                jid = new_id()
-                self._claim(keys=[self.keys.dedup(scope, k)], args=[old_of[k] or "", jid, ttl],
-                            client=pipe)
-                claims.append((k, jid))
-            winners = pipe.execute() if claims else []
+        claims = [(k, new_id()) for k in to_create]
+        winners = []
+        for a in range(0, len(claims), CLAIMS_PER_CALL):
+            part = claims[a:a + CLAIMS_PER_CALL]
+            args = [ttl]
+            for k, jid in part:
+                args += [old_of[k] or "", jid]
+            winners += self._claim_many(keys=[self.keys.dedup(scope, k) for k, _ in part],
+                                        args=args)
         new = []
         for (k, jid), w in zip(claims, winners):
             w = w.decode() if isinstance(w, bytes) else w

@@ -98,6 +98,12 @@ def problem_name(weights) -> str:
     w = tuple(weights)
     if len(w) != 5:
         raise ValueError(f"problem_name: expected 5 weights, got {len(w)}")
+    return _joined_name(w)
+
+
+@functools.lru_cache(maxsize=1024)
+def _joined_name(w: tuple) -> str:
+    # cached: a batch's API request names each item's problem several times
     return "+".join(f"{c}{k}" for k, c in zip(KINDS5, w, strict=True) if c)
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import logging
 import time
+import zlib
+from dataclasses import dataclass
 
 import numpy as np
 import orjson
@@ -30,8 +32,6 @@ def solve_chunk(item_ids: list[str]) -> dict:
     a retried chunk resumes), the window is solved (run_window: what solve_job would
     store for each, the anchor method's items in one kernel call), one pipeline stores
     their results and ends them (END). Returns counts."""
-    from rq.job import Job
-    from rq.serializers import JSONSerializer
     from rq.utils import now, utcformat
 
     from service.chunks import END, PRIOR_SECONDS, START
@@ -49,8 +49,7 @@ def solve_chunk(item_ids: list[str]) -> dict:
         size = max(1, min(WINDOW_MAX, int(WINDOW_S / max(per_item, 1e-6))))
         ids = item_ids[pos:pos + size]
         pos += len(ids)
-        items = Job.fetch_many(ids, connection=conn, serializer=JSONSerializer)
-        items = [it for it in items if it is not None]
+        items = fetch_items(conn, ids)
         with conn.pipeline(transaction=False) as pipe:
             for it in items:
                 meta = {**it.meta, "progress": {"stage": "solving"}}
@@ -61,7 +60,7 @@ def solve_chunk(item_ids: list[str]) -> dict:
         todo = [it for it, ok in zip(items, started) if ok]
         skipped += len(items) - len(todo)
         t0 = time.perf_counter()
-        done = list(zip(todo, run_window([it.args[0] for it in todo],
+        done = list(zip(todo, run_window([it.payload for it in todo],
                                          [it.id for it in todo])))
         if done:
             per_item = 0.5 * per_item + 0.5 * (time.perf_counter() - t0) / len(done)
@@ -70,6 +69,38 @@ def solve_chunk(item_ids: list[str]) -> dict:
     log.info("chunk %s: %d items solved, %d skipped (ended or cancelled)", job.id, ran,
              skipped)
     return {"stored": True, "items": ran, "skipped": skipped}
+
+
+@dataclass(frozen=True)
+class ChunkItem:
+    """What a chunk needs of an item's job hash: its id, key, meta and payload."""
+
+    id: str
+    key: str
+    meta: dict
+    payload: dict
+
+
+def fetch_items(conn, ids: list[str]) -> list[ChunkItem]:
+    """The items that still exist, in one round trip: two fields of each job hash
+    instead of rq's Job.fetch_many (a Job object per item, its whole hash read: ~0.1
+    ms an item of a ~0.6 ms batched solve). The payload is the first argument of the
+    job's data (rq's compressed serializer tuple: function, instance, args, kwargs)."""
+    from rq.job import Job
+    from rq.serializers import JSONSerializer
+
+    with conn.pipeline(transaction=False) as pipe:
+        for i in ids:
+            pipe.hmget(Job.key_for(i), "data", "meta")
+        rows = pipe.execute()
+    out = []
+    for i, (data, meta) in zip(ids, rows):
+        if data is None:
+            continue  # expired or deleted: as Job.fetch_many's None
+        _, _, args, _ = JSONSerializer.loads(zlib.decompress(data))
+        out.append(ChunkItem(i, Job.key_for(i), JSONSerializer.loads(meta) if meta else {},
+                             args[0]))
+    return out
 
 
 def run_window(payloads: list[dict], ids: list[str]) -> list[SolveOutcome]:

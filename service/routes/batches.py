@@ -62,15 +62,14 @@ def get_batch_results(batch_id: str, store: StoreDep, scope: ScopeDep,
     b = _get(store, batch_id, scope)
     ids = store.batch_job_ids(batch_id, cursor, cursor + limit - 1)
     items = []
-    views = store.fetch_many(ids, scope)
-    results = store.results_json(views, real_only)
-    for k, (jid, v, raw) in enumerate(zip(ids, views, results)):
-        if v is None:
+    for k, (jid, row) in enumerate(zip(ids, store.batch_results(ids, scope, real_only))):
+        if row is None:
             items.append({"index": cursor + k, "job_id": jid, "status": "failed",
                           "error": "expired: the result is no longer stored"})
             continue
-        items.append({"index": cursor + k, "job_id": jid, "status": v.status,
-                      "error": v.error, "result": raw_or_none(raw)})
+        status, error, raw = row
+        items.append({"index": cursor + k, "job_id": jid, "status": status,
+                      "error": error, "result": raw_or_none(raw)})
     nxt = cursor + limit if cursor + limit < b["size"] else None
     return raw_json({"batch_id": batch_id, "items": items,
                      "next_cursor": None if nxt is None else str(nxt)})

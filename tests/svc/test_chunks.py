@@ -5,6 +5,7 @@ items making them failed (never lost)."""
 
 import json
 import time
+import zlib
 
 import numpy as np
 import pytest
@@ -55,6 +56,59 @@ def test_plan_fixed_sizes_and_no_chunks():
     assert groups == [[0, 1, 2], [3, 4, 5]] and solo == [6, 7]  # a chunk of one: solo
     # few small items: no chunk of one
     assert chunks.plan([0.005] * 3, Settings()) == ([0, 1, 2], [])
+
+
+def test_item_hashes_are_what_rq_writes(settings, redis):
+    """chunks.item_hashes builds each item's hash without an rq Job per item: it must be
+    field for field Job.to_dict of the Job rq would create (and read back by rq as the
+    same job), for items of different functions, time limits, metas and retry rules."""
+    from rq import Retry
+
+    q = _queue(settings, redis)
+    pays = anchor_payloads(3)
+    datas = [
+        Queue.prepare_data("worker.tasks.solve_job", args=(pays[0],), timeout=65,
+                           result_ttl=100, failure_ttl=100, ttl=None, job_id="a1",
+                           meta={"scope": "s", "chunk": "c1", "n": 1}, retry=Retry(max=2),
+                           description="solve 3PPP+1PPL"),
+        Queue.prepare_data("worker.tasks.solve_job", args=(pays[1],), timeout=65,
+                           result_ttl=100, failure_ttl=100, ttl=None, job_id="a2",
+                           meta={"scope": "s", "chunk": "c1", "n": 2}, retry=Retry(max=2),
+                           description="solve 3PPP+1PPL"),
+        Queue.prepare_data("worker.tasks.solve_job", args=(pays[2],), timeout=7,
+                           result_ttl=50, failure_ttl=60, ttl=None, job_id="a3",
+                           meta={"scope": "t"}, retry=None, description="solve 1PPP+4PPL"),
+        Queue.prepare_data("worker.tasks.estimate_job", args=({"points": [[1.5, 2]]},),
+                           timeout=30, result_ttl=100, failure_ttl=100, ttl=None,
+                           job_id="a4", meta={"scope": "s", "kind": "estimation"},
+                           retry=Retry(max=1), description="estimation"),
+    ]
+    lean = chunks.item_hashes(q, datas)
+    for d, m in zip(datas, lean):
+        job = q.create_job(d.func, args=d.args, kwargs=d.kwargs, timeout=d.timeout,
+                           result_ttl=d.result_ttl, ttl=d.ttl, failure_ttl=d.failure_ttl,
+                           description=d.description, job_id=d.job_id, meta=d.meta,
+                           status=JobStatus.QUEUED, retry=d.retry)
+        ref = job.to_dict()
+        assert set(m) == set(ref), d.job_id
+        for f in ref:
+            if f in ("data", "meta"):  # the same JSON values (orjson's spacing)
+                dec = (lambda b: JSONSerializer.loads(zlib.decompress(b))) if f == "data" \
+                    else JSONSerializer.loads
+                assert dec(m[f]) == dec(ref[f]), (d.job_id, f)
+            elif f != "created_at":  # a batch's items share one creation time
+                assert m[f] == ref[f], (d.job_id, f)
+    with redis.pipeline() as pipe:
+        assert chunks.save_items(q, datas, pipe, 100) == 4
+        pipe.execute()
+    for d in datas:
+        back = Job.fetch(d.job_id, connection=redis, serializer=JSONSerializer)
+        assert back.func_name == d.func and list(back.args) == list(d.args)
+        assert back.meta == d.meta and back.timeout == d.timeout
+        assert back.get_status() == JobStatus.QUEUED
+        assert back.retries_left == (d.retry.max if d.retry else None)
+        assert 0 < redis.ttl(Job.key_for(d.job_id)) <= 100
+        redis.delete(Job.key_for(d.job_id))
 
 
 # ----------------------------------------------------------------------------------
