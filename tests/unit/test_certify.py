@@ -192,15 +192,35 @@ def test_certify_is_refused_with_the_anchor_method(example5_text):
     assert any(err["loc"] == "options.certify" for err in e.value.errors)
 
 
-def test_an_excess_scene_holds_a_proven_duplicate():
-    """The solve benchmark's 3PPP+1LLL scene 9 (results/solve.jsonl: excess, 217 of
-    216): two of the 217 are one zero (each box holds the other's enclosure), so the
-    certified answer is 216 distinct solutions, complete."""
+def test_an_excess_set_holds_a_proven_duplicate(monkeypatch):
+    """An ill-conditioned solution reached by two paths whose endpoints the distinctness
+    check does not merge makes the set "excess" (the solve benchmark's 3PPP+1LLL scene 9
+    did: 217 of 216, on one CPU and not on another: which scene does it depends on the
+    last bits of the arithmetic). Made here on purpose, on every machine: a second
+    copy of one solution 1e-11 away is added before the solution checks. The certificate
+    proves the two are one zero (each box holds the other's enclosure): 216 distinct
+    solutions, complete."""
+    import dataclasses
+
+    import solver_core.solve as solve_module
+
     p = REGISTRY["3PPP+1LLL"]
-    seed = 2003993064  # crc32("bench-solve:3PPP+1LLL:9"), bench/solve.py's scene seed
+    seed = 20261221
     rng = np.random.default_rng(seed)
     scene = synthetic_scene(rng)
     corr = [scene.correspondence(k, rng) for k in p.kinds]
+    base = solve_canonical(p, corr, seed=seed, method="optimal", threads=1)
+    assert base.status == "complete" and base.n_solutions == 216  # a well-posed scene
+
+    finish = solve_module.finish_solutions
+
+    def with_a_near_duplicate(sols, corr_):
+        s = sols[len(sols) // 2]
+        x = s.x * (1 + 1e-11) + 1e-11  # a second endpoint of the same zero
+        sols.append(dataclasses.replace(s, x=x, path=-2))
+        return finish(sols, corr_)
+
+    monkeypatch.setattr(solve_module, "finish_solutions", with_a_near_duplicate)
     plain = solve_canonical(p, corr, seed=seed, method="optimal", threads=1)
     res = solve_canonical(p, corr, seed=seed, method="optimal", threads=1, certify=True)
     assert plain.status == "excess" and plain.n_solutions == 217

@@ -216,7 +216,14 @@ def test_estimate_summary_and_json_find_the_cameras(capsys):
     from solver_core.scenes import pose_errors_deg, robust_instance
 
     inst = robust_instance("forward", 2026, 0, 200, 50, 1.0, 0.3, options={"seed": 1})
-    assert json.loads(Path(ESTIMATION).read_text()) == json.loads(json.dumps(inst.request))
+    stored = json.loads(Path(ESTIMATION).read_text())
+    assert stored["options"] == inst.request["options"]
+    assert np.allclose(stored["intrinsics"], inst.request["intrinsics"], rtol=1e-12)
+    # the scene's pixels to rounding: its rotations and projections go through BLAS,
+    # whose last bits differ between CPUs (the file was written on another machine)
+    for key in ("points", "lines"):
+        assert np.shape(stored[key]) == np.shape(inst.request[key])
+        assert np.allclose(stored[key], inst.request[key], rtol=1e-12, atol=1e-9), key
     assert cli.main(["estimate", ESTIMATION, "--quiet"]) == 0
     out = capsys.readouterr().out
     assert out.startswith("estimation: ok (converged)")

@@ -82,7 +82,7 @@ def test_relabelled_input_uses_the_canonical_start_system(rng):
     assert out["stats"]["method"] == "optimal" and out["status"] == "complete"
 
 
-def _solve_with_lost_starts(rng, monkeypatch, lost=3):
+def _solve_with_lost_starts(rng, monkeypatch, lost=3, certify=False):
     """Solve a 3PPP+1LLL scene from a start system with `lost` solutions removed."""
     ss = load_start_system("3PPP+1LLL")
     crippled = dataclasses.replace(ss, points=ss.points[:-lost])
@@ -90,7 +90,7 @@ def _solve_with_lost_starts(rng, monkeypatch, lost=3):
     p = REGISTRY["3PPP+1LLL"]
     scene = synthetic_scene(rng)
     corr = [scene.correspondence(k, rng) for k in p.kinds]
-    return p, solve_canonical(p, corr, seed=1, method="auto")
+    return p, solve_canonical(p, corr, seed=1, method="auto", certify=certify)
 
 
 def test_lost_start_solutions_found_by_a_second_gamma(rng, monkeypatch):
@@ -105,10 +105,20 @@ def test_lost_start_solution_falls_back_to_the_witness_method(rng, monkeypatch):
     import solver_core.solve as solve_module
 
     monkeypatch.setattr(solve_module, "OPTIMAL_EXTRA_GAMMAS", 0)
-    p, res = _solve_with_lost_starts(rng, monkeypatch)
+    p, res = _solve_with_lost_starts(rng, monkeypatch, certify=True)
     assert res.stats["method"] == "optimal+witness"
     assert res.stats["optimal_found"] == p.degree - 3
-    assert res.status == "complete" and res.n_solutions == p.degree
+    # the three lost solutions are back: every one of the 216 proven a distinct zero
+    st = res.stats["certificates"]
+    assert st["unique_zero"] == st["distinct"] == p.degree
+    # On one CPU the set is exactly these (complete); on another (AMD EPYC, OpenBLAS)
+    # the witness run of this scene also returned 2 points with residuals ~1e-15 that
+    # no certificate confirms: then the status says so (excess), and those are the
+    # only points without a unique-zero certificate.
+    assert res.status in ("complete", "excess")
+    extra = [s for s in res.solutions if not s.certified["unique_zero"]]
+    assert res.n_solutions == p.degree + len(extra)
+    assert (res.status == "complete") == (not extra)
 
 
 def test_retrack_keeps_a_solution_whose_coinciding_paths_both_fail(rng, monkeypatch):
