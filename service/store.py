@@ -30,6 +30,7 @@ import os
 import re
 import secrets
 import signal
+import threading
 import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -166,6 +167,10 @@ end
 return out
 """
 CLAIMS_PER_CALL = 1000  # keys per _CLAIM_MANY call: Redis blocks while a script runs
+# batch_counts: final item states kept this long per batch, for this many batches
+ENDED_CACHE_S = 30.0
+ENDED_CACHE_BATCHES = 256
+_FINAL = ("finished", "failed", "cancelled")
 
 
 # Claim a dedup key and queue the job that then holds it, in one step: the last command
@@ -468,6 +473,8 @@ class Store:
         self.keys = Keys(settings.key_prefix)
         self.queue = Queue(settings.queue, connection=redis, serializer=JSONSerializer)
         self._claim_many = redis.register_script(_CLAIM_MANY)
+        self._ended: dict[tuple[str, str], tuple[float, dict[int, str]]] = {}
+        self._ended_lock = threading.Lock()
         self._cancel_item = redis.register_script(chunks.CANCEL)
 
     # -- jobs
@@ -934,31 +941,63 @@ class Store:
             return pipe.execute()
 
     def batch_counts(self, bid: str, scope: str) -> dict[str, int]:
+        """The batch's items per API status. Items read as finished, failed or cancelled
+        never change again (until their hash expires), so their states are kept per batch
+        (ENDED_CACHE_S) and a poll reads only the items still open: a client polling a
+        10,000-item batch every second made each poll read all 10,000 (~18 % of the
+        API's time in an anchor batch, py-spy)."""
         counts = dict.fromkeys(("queued", "running", "finished", "failed", "cancelled"), 0)
         counts["expired"] = 0
         ids = self.batch_job_ids(bid)
+        ended = self._ended_states(bid, scope)
+        known = dict(ended)  # one snapshot: concurrent polls of the batch add to `ended`
+        for st in known.values():
+            counts[st] += 1
+        todo = [k for k in range(len(ids)) if k not in known]
         # status and meta only: the payload and result stay in Redis
-        for start in range(0, len(ids), 500):
-            part = ids[start:start + 500]
-            rows = self._rows(part)
-            states = [_row_status(status, meta, scope) for status, meta in rows]
-            # chunked items still queued or started whose chunk has ended (chunk_outcome)
-            open_chunks = {k: _row_chunk(*row) for k, (row, st) in enumerate(zip(rows, states))
-                           if st in ("queued", "running")}
-            open_chunks = {k: c for k, c in open_chunks.items() if c}
-            if open_chunks:
-                cids = list(dict.fromkeys(open_chunks.values()))
-                with self.redis.pipeline(transaction=False) as pipe:
-                    for c in cids:
-                        pipe.hget(Job.key_for(c), "status")
-                    cstat = dict(zip(cids, map(_job_status, pipe.execute())))
-                ended = {k: chunk_outcome(cstat[c]) for k, c in open_chunks.items()}
-                ended = {k: e for k, e in ended.items() if e}
-                # read those items again: an item's end is written before its chunk's
-                again = self._rows([part[k] for k in ended])
-                for (k, e), row in zip(ended.items(), again):
-                    st = _row_status(*row, scope)
-                    states[k] = e[0] if st in ("queued", "running") else st
-            for st in states:
+        for a in range(0, len(todo), 500):
+            part = todo[a:a + 500]
+            for k, (st, read) in zip(part, self._states([ids[k] for k in part], scope)):
+                if read and st in _FINAL:
+                    ended[k] = st
                 counts[st or "expired"] += 1
         return counts
+
+    def _ended_states(self, bid: str, scope: str) -> dict[int, str]:
+        """The batch's cached {index: final state}, emptied every ENDED_CACHE_S (a hash
+        expires result_ttl_s after its item ended: counts show it as expired at most
+        that much later)."""
+        now = time.monotonic()
+        with self._ended_lock:
+            got = self._ended.pop((bid, scope), None)
+            if got is None or now - got[0] > ENDED_CACHE_S:
+                got = (now, {})
+            self._ended[(bid, scope)] = got  # most recently used last
+            while len(self._ended) > ENDED_CACHE_BATCHES:
+                self._ended.pop(next(iter(self._ended)))
+            return got[1]
+
+    def _states(self, ids: list[str], scope: str) -> list[tuple[str | None, bool]]:
+        """(API status, read from the item itself) of each job (None: gone or not in
+        this scope); a chunked item still queued or started whose chunk has ended has
+        the status chunk_outcome gives it, not read from the item (False): its chunk's
+        verdict is not cached as final."""
+        rows = self._rows(ids)
+        states = [(_row_status(status, meta, scope), True) for status, meta in rows]
+        open_chunks = {k: _row_chunk(*row) for k, (row, (st, _)) in enumerate(zip(rows, states))
+                       if st in ("queued", "running")}
+        open_chunks = {k: c for k, c in open_chunks.items() if c}
+        if open_chunks:
+            cids = list(dict.fromkeys(open_chunks.values()))
+            with self.redis.pipeline(transaction=False) as pipe:
+                for c in cids:
+                    pipe.hget(Job.key_for(c), "status")
+                cstat = dict(zip(cids, map(_job_status, pipe.execute())))
+            gone = {k: chunk_outcome(cstat[c]) for k, c in open_chunks.items()}
+            gone = {k: e for k, e in gone.items() if e}
+            # read those items again: an item's end is written before its chunk's
+            again = self._rows([ids[k] for k in gone])
+            for (k, e), row in zip(gone.items(), again):
+                st = _row_status(*row, scope)
+                states[k] = (e[0], False) if st in ("queued", "running") else (st, True)
+        return states

@@ -160,6 +160,43 @@ def test_batch_counts_agree_with_each_jobs_status(client, settings, redis, rng):
         "failed", "finished", "failed", "running", "cancelled", "expired"]
 
 
+def test_batch_counts_read_only_the_open_items_again(client, settings, redis, rng,
+                                                     monkeypatch):
+    """A poll reads again only the items that had not ended at the last one (final
+    states are kept per batch for store.ENDED_CACHE_S); an item that expired after it
+    ended shows as expired once that cache is renewed."""
+    from rq.job import Job, JobStatus
+    from rq.serializers import JSONSerializer
+
+    import service.store as store_module
+
+    items = [_instance(rng)[0] for _ in range(4)]
+    batch = client.post("/v1/batches", json={"items": items}).json()
+    ids = batch["job_ids"]
+    jobs = [Job.fetch(i, connection=redis, serializer=JSONSerializer) for i in ids]
+    jobs[0].set_status(JobStatus.FINISHED)
+    jobs[1].set_status(JobStatus.FAILED)
+    url = f"/v1/batches/{batch['id']}"
+    assert client.get(url).json()["counts"] == {
+        "queued": 2, "running": 0, "finished": 1, "failed": 1, "cancelled": 0, "expired": 0}
+    store = client.app.state.store
+    read = []
+    rows = store._rows
+    monkeypatch.setattr(store, "_rows", lambda part: read.extend(part) or rows(part))
+    jobs[2].set_status(JobStatus.FINISHED)
+    assert client.get(url).json()["counts"]["finished"] == 2
+    assert sorted(read) == sorted(ids[2:])  # the two open ones, not the ended ones
+    read.clear()
+    redis.delete(Job.key_for(ids[0]))  # its hash expired after it ended
+    counts = client.get(url).json()["counts"]
+    assert read == [ids[3]] and counts["finished"] == 2 and counts["expired"] == 0
+    monkeypatch.setattr(store_module, "ENDED_CACHE_S", 0.0)
+    counts = client.get(url).json()["counts"]
+    assert counts == {"queued": 1, "running": 0, "finished": 1, "failed": 1,
+                      "cancelled": 0, "expired": 1}
+    assert sorted(read[1:]) == sorted(ids)  # renewed: every item read again
+
+
 def test_batch_in_input_order_with_duplicates(client, settings, redis, rng):
     a, sa = _instance(rng)
     b, sb = _instance(rng, "3PPP+1PPL")
