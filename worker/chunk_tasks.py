@@ -97,7 +97,11 @@ def fetch_items(conn, ids: list[str]) -> list[ChunkItem]:
     for i, (data, meta) in zip(ids, rows):
         if data is None:
             continue  # expired or deleted: as Job.fetch_many's None
-        _, _, args, _ = JSONSerializer.loads(zlib.decompress(data))
+        try:  # compressed, as rq writes it (rq's restore also takes it uncompressed)
+            data = zlib.decompress(data)
+        except zlib.error:
+            pass
+        _, _, args, _ = JSONSerializer.loads(data)
         out.append(ChunkItem(i, Job.key_for(i), JSONSerializer.loads(meta) if meta else {},
                              args[0]))
     return out

@@ -111,6 +111,31 @@ def test_item_hashes_are_what_rq_writes(settings, redis):
         redis.delete(Job.key_for(d.job_id))
 
 
+def test_a_chunk_reads_its_items_payload_and_meta(settings, redis):
+    """worker.chunk_tasks.fetch_items: the payload and meta of each item that still
+    exists, from rq's compressed data (and uncompressed, which rq's restore accepts)."""
+    from worker.chunk_tasks import fetch_items
+
+    q = _queue(settings, redis)
+    pays = anchor_payloads(2)
+    datas = [Queue.prepare_data("worker.tasks.solve_job", args=(p,), timeout=65,
+                                result_ttl=100, failure_ttl=100, ttl=None, job_id=f"f{i}",
+                                meta={"scope": "s", "i": i}, description="solve")
+             for i, p in enumerate(pays)]
+    with redis.pipeline() as pipe:
+        chunks.save_items(q, datas, pipe, 100)
+        pipe.execute()
+    raw = JSONSerializer.dumps(["worker.tasks.solve_job", None, [pays[1]], {}])
+    redis.hset(Job.key_for("f1"), "data", raw)  # uncompressed
+    try:
+        got = fetch_items(redis, ["f0", "gone", "f1"])
+        assert [g.id for g in got] == ["f0", "f1"]  # a missing hash is skipped
+        assert [g.payload for g in got] == pays
+        assert [g.meta for g in got] == [{"scope": "s", "i": 0}, {"scope": "s", "i": 1}]
+    finally:
+        redis.delete(Job.key_for("f0"), Job.key_for("f1"))
+
+
 # ----------------------------------------------------------------------------------
 # the API and a worker
 
