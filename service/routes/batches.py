@@ -43,7 +43,9 @@ def create_batch(body: BatchCreate, store: StoreDep, settings: SettingsDep, scop
             responses=error_responses(401, 404, 422, 503))
 def get_batch(batch_id: str, store: StoreDep, scope: ScopeDep,
               job_ids: Annotated[bool, Query(description="list the job ids")] = False):
-    """Counts of the batch's jobs per status."""
+    """Counts of the batch's jobs per status. An item that has ended keeps its count
+    (finished, failed or cancelled) for up to 30 s after its stored result expires,
+    then counts as expired."""
     b = _get(store, batch_id, scope)
     out = {**b, "counts": store.batch_counts(batch_id, scope)}
     if job_ids:
