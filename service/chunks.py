@@ -166,18 +166,17 @@ def save_items(queue: Queue, datas, pipeline, ttl_s: int) -> int:
     rq expires a job's hash when it ends; an item's ends by END or CANCEL, which expire
     it after ttl_s, and it gets that expiry now too, so that the hash of an item whose
     chunk failed (it never ends) does not stay in Redis for ever. Returns the count."""
-    # one SAVE_ITEMS call per run of items with the same fields besides data and meta
-    # (one per chunk, as a rule): an HSET per item of ~20 fields cost the API more in
-    # redis-py's command packing than building the fields did
-    groups: list[tuple[tuple, list]] = []
-    for d, m in zip(datas, item_hashes(queue, datas)):
-        base = tuple((k, v) for k, v in m.items() if k not in ("data", "meta"))
-        if not groups or groups[-1][0] != base:
-            groups.append((base, []))
-        groups[-1][1].append((Job.key_for(d.job_id), m["data"], m["meta"]))
-    for base, items in groups:
+    # one SAVE_ITEMS call per run of items sharing a template (one per chunk, as a
+    # rule): under cProfile, 2500 items, redis-py's packing of an HSET of ~20 fields per
+    # item took 0.87 s, building the fields 0.44 s
+    runs: list[tuple[dict, list]] = []
+    for d, (base, data, meta) in zip(datas, _item_fields(queue, datas)):
+        if not runs or runs[-1][0] is not base:
+            runs.append((base, []))
+        runs[-1][1].append((Job.key_for(d.job_id), data, meta))
+    for base, items in runs:
         args = [ttl_s, len(base)]
-        for k, v in base:
+        for k, v in base.items():
             args += [k, v]
         for _, data, meta in items:
             args += [data, meta]
@@ -188,11 +187,17 @@ def save_items(queue: Queue, datas, pipeline, ttl_s: int) -> int:
 def item_hashes(queue: Queue, datas) -> list[dict]:
     """Each item's job hash, field for field what rq's Job.to_dict writes for
     queue.create_job(..., status=queued), `data` and `meta` as the same JSON values
-    (tests/svc/test_chunks.py holds them equal),
-    built from one rq Job per distinct (function, timeout, TTLs, description, retry)
-    with only the payload (`data`) and `meta` per item: building an rq Job per item
-    cost ~0.25 ms of the API's ~1.2 ms per batch item (its serializer check alone
-    ~0.1 ms), for 10,000-item batches."""
+    (tests/svc/test_chunks.py holds them equal): what save_items writes."""
+    return [{**base, "data": data, "meta": meta}
+            for base, data, meta in _item_fields(queue, datas)]
+
+
+def _item_fields(queue: Queue, datas) -> list[tuple[dict, bytes, bytes]]:
+    """(shared fields, data, meta) of each item: the shared fields come from one rq Job
+    per distinct (function, timeout, TTLs, description, retry), the same dict object for
+    every item of that shape, so only the payload (`data`) and `meta` are built per item
+    (under cProfile, 2500 items: rq's create_job took 0.26 ms an item, 0.19 ms of it
+    its serializer's runtime Protocol check)."""
     templates: dict[tuple, dict] = {}
     out = []
     for d in datas:
@@ -204,12 +209,11 @@ def item_hashes(queue: Queue, datas) -> list[dict]:
                 d.func, args=(), kwargs=None, timeout=d.timeout, result_ttl=d.result_ttl,
                 ttl=d.ttl, failure_ttl=d.failure_ttl, description=d.description,
                 job_id=d.job_id, meta={}, status=JobStatus.QUEUED, retry=d.retry)
-            base = templates[shape] = job.to_dict()
-        m = dict(base)
+            base = templates[shape] = {k: v for k, v in job.to_dict().items()
+                                       if k not in ("data", "meta")}
         # Job.data: the serializer's (function name, instance, args, kwargs), compressed
         # (orjson: the same JSON values as rq's json.dumps, a few times faster)
-        m["data"] = zlib.compress(orjson.dumps(
+        data = zlib.compress(orjson.dumps(
             (d.func, None, tuple(d.args or ()), dict(d.kwargs or {}))))
-        m["meta"] = orjson.dumps(d.meta or {})
-        out.append(m)
+        out.append((base, data, orjson.dumps(d.meta or {})))
     return out

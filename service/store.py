@@ -115,6 +115,10 @@ def heartbeat_period_s(settings: Settings) -> int:
 # A worker whose last heartbeat is older than its period plus this is counted dead
 # (rq keeps a killed worker's key for its TTL, worker_ttl + 60 s: 91 s by default).
 HEARTBEAT_GRACE_S = 5
+# batch_counts: final item states kept this long per batch, for this many batches
+ENDED_CACHE_S = 30.0
+ENDED_CACHE_BATCHES = 256
+_FINAL = ("finished", "failed", "cancelled")
 
 
 def new_id() -> str:
@@ -167,10 +171,6 @@ end
 return out
 """
 CLAIMS_PER_CALL = 1000  # keys per _CLAIM_MANY call: Redis blocks while a script runs
-# batch_counts: final item states kept this long per batch, for this many batches
-ENDED_CACHE_S = 30.0
-ENDED_CACHE_BATCHES = 256
-_FINAL = ("finished", "failed", "cancelled")
 
 
 # Claim a dedup key and queue the job that then holds it, in one step: the last command
@@ -559,8 +559,9 @@ class Store:
                       ) -> list[tuple[str, str | None, bytes | None] | None]:
         """(API status, error, stored result JSON) of each job, None when it is gone or
         not in this scope: fetch_many and results_json's answers, in one round trip for
-        the finished ones (status, meta and result fields only: no rq Job per item,
-        which cost ~0.35 ms an item of a 200-item page); the others, whose status can
+        the finished ones (status, meta and result fields only: no rq Job per item;
+        a page read through fetch_many cost 0.35 ms an item, 2500 items in pages of
+        200, measured in-process); the others, whose status can
         depend on their chunk or whose reason is in rq's fields, go through fetch_many."""
         field = "real" if real_only else "full"
         with self.redis.pipeline(transaction=False) as pipe:

@@ -83,11 +83,11 @@ class ChunkItem:
 
 def fetch_items(conn, ids: list[str]) -> list[ChunkItem]:
     """The items that still exist, in one round trip: two fields of each job hash
-    instead of rq's Job.fetch_many (a Job object per item, its whole hash read: ~0.1
-    ms an item of a ~0.6 ms batched solve). The payload is the first argument of the
-    job's data (rq's compressed serializer tuple: function, instance, args, kwargs)."""
+    instead of rq's Job.fetch_many (a Job object per item, its whole hash read; 0.1 ms
+    an item, measured alone on an earlier machine). The payload is the first argument
+    of the job's data (rq's compressed serializer tuple: function, instance, args,
+    kwargs; JSON, as rq's JSONSerializer and service.chunks write it)."""
     from rq.job import Job
-    from rq.serializers import JSONSerializer
 
     with conn.pipeline(transaction=False) as pipe:
         for i in ids:
@@ -101,8 +101,8 @@ def fetch_items(conn, ids: list[str]) -> list[ChunkItem]:
             data = zlib.decompress(data)
         except zlib.error:
             pass
-        _, _, args, _ = JSONSerializer.loads(data)
-        out.append(ChunkItem(i, Job.key_for(i), JSONSerializer.loads(meta) if meta else {},
+        _, _, args, _ = orjson.loads(data)
+        out.append(ChunkItem(i, Job.key_for(i), orjson.loads(meta) if meta else {},
                              args[0]))
     return out
 
