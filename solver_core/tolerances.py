@@ -19,8 +19,12 @@ L_SPECIAL_TOL = 1e-6
 PHYSICAL_TOL = 1e-10
 PHYSICAL_ERROR = 1e-12
 # both quaternions this close to isotropic: the T ≡ 0 family (its stalled points carry
-# condition estimates of only 1e2..1e7, so the forward-error rule alone admits them)
-BOTH_ISOTROPIC_TOL = 1e-6
+# condition estimates of only 1e2..1e7, so the forward-error rule alone admits them).
+# Measured: two such points of a witness run at max(q·q/|q|²) = 1.6e-6 and 1.8e-6
+# (condition 1e3, tight residuals 7e-16 and 1e-12, no Krawczyk certificate; 1e-6 let
+# them through as an "excess" set), against ≥ 5.3e-4 for every one of 136,576
+# certified solutions (126 scenes of the 63 optimal-method problems).
+BOTH_ISOTROPIC_TOL = 1e-5
 
 # Tight Theorem 8 residual of a solution: true solutions sit near 1e-14, spurious
 # near-solutions at 1e-9..1e-7 (DESIGN §10: 1e-6 kept 166 of 160).

@@ -111,14 +111,11 @@ def test_lost_start_solution_falls_back_to_the_witness_method(rng, monkeypatch):
     # the three lost solutions are back: every one of the 216 proven a distinct zero
     st = res.stats["certificates"]
     assert st["unique_zero"] == st["distinct"] == p.degree
-    # On one CPU the set is exactly these (complete); on another (AMD EPYC, OpenBLAS)
-    # the witness run of this scene also returned 2 points with residuals ~1e-15 that
-    # no certificate confirms: then the status says so (excess), and those are the
-    # only points without a unique-zero certificate.
-    assert res.status in ("complete", "excess")
-    extra = [s for s in res.solutions if not s.certified["unique_zero"]]
-    assert res.n_solutions == p.degree + len(extra)
-    assert (res.status == "complete") == (not extra)
+    # On an AMD EPYC machine the witness run of this scene also returned 2 stalled
+    # points of the T ≡ 0 family (both quaternions isotropic to ~2e-6, residuals ~1e-15,
+    # no certificate): the physical filter (BOTH_ISOTROPIC_TOL) must drop them.
+    assert res.status == "complete" and res.n_solutions == p.degree
+    assert all(s.certified["unique_zero"] for s in res.solutions)
 
 
 def test_retrack_keeps_a_solution_whose_coinciding_paths_both_fail(rng, monkeypatch):
@@ -232,11 +229,17 @@ def test_physical_mask_separates_genuine_from_non_physical_points(rng):
     X = np.array([np.concatenate([near(1e-8), q, t]),      # genuine, well conditioned
                   np.concatenate([near(1e-8), q, t]),      # same point, condition 1e6
                   np.concatenate([near(1e-13), q, t]),     # on the locus (rounding)
-                  np.concatenate([near(1e-8), near(1e-8), t])])  # T ≡ 0 family
-    cond = np.array([1e3, 1e6, 1e2, 1e2])
+                  np.concatenate([near(1e-8), near(1e-8), t]),   # T ≡ 0 family
+                  # a stalled point of that family as a witness run returned one
+                  # (isotropies ~2e-6, condition 1e3), and a genuine solution with both
+                  # quaternions nearer isotropic than any certified one measured (5e-4)
+                  np.concatenate([near(2e-6), near(2e-6), t]),
+                  np.concatenate([near(2e-4), near(2e-4), t])])
+    cond = np.array([1e3, 1e6, 1e2, 1e2, 1e3, 1e3])
     iso = isotropy(X[:, 0:4])
     assert np.all((iso[[0, 1, 3]] > 1e-9) & (iso[[0, 1, 3]] < 1e-7))
-    assert physical_mask(X, cond).tolist() == [True, False, False, False]
+    assert np.all((isotropy(X[4:, 4:8]) > [5e-7, 5e-5]) & (isotropy(X[4:, 4:8]) < [5e-6, 5e-4]))
+    assert physical_mask(X, cond).tolist() == [True, False, False, False, False, True]
 
 
 def test_polished_start_points_are_cached_and_identical(tmp_path, monkeypatch):
