@@ -472,3 +472,40 @@ def canonical_order(correspondences):
 def stacked_rows(correspondences):
     """All Prop. 13 rows (k × 27) of (kind, views) correspondences, in their order."""
     return np.vstack([constraint_rows(k, v) for k, v in correspondences])
+
+
+def _cross_many(v):
+    """[v]x of each row of v (N, 3): (N, 3, 3)."""
+    X = np.zeros(v.shape[:1] + (3, 3), v.dtype)
+    X[:, 0, 1], X[:, 0, 2] = -v[:, 2], v[:, 1]
+    X[:, 1, 0], X[:, 1, 2] = v[:, 2], -v[:, 0]
+    X[:, 2, 0], X[:, 2, 1] = -v[:, 1], v[:, 0]
+    return X
+
+
+def constraint_rows_many(kind, u, v, w):
+    """constraint_rows of N instances of one kind at once: views u, v, w as (N, 3);
+    (N, k, 27). The same rows up to the rounding of the products' order."""
+    if kind == "PLL":
+        r = np.einsum("ni,nj,nk->nijk", u, v, w)[:, None]
+    elif kind == "LLL":
+        r = np.einsum("nai,nj,nk->naijk", _cross_many(u), v, w)
+    elif kind == "PLP":
+        r = np.einsum("ni,nj,nak->naijk", u, v, _cross_many(w))
+    elif kind == "PPL":
+        r = np.einsum("ni,naj,nk->naijk", u, _cross_many(v), w)
+    elif kind == "PPP":
+        r = np.einsum("ni,naj,nkb->nabijk", u, _cross_many(v), _cross_many(w))
+    else:
+        raise ValueError(f"constraint_rows: kind {kind!r} gives no linear rows on T")
+    return r.reshape(len(u), -1, 27)
+
+
+def stacked_rows_many(corrs):
+    """stacked_rows of N instances with one sequence of kinds (the canonically ordered
+    correspondences of one problem): (N, k, 27)."""
+    parts = []
+    for c, (kind, _) in enumerate(corrs[0]):
+        u, v, w = (np.array([corr[c][1][j] for corr in corrs]) for j in range(3))
+        parts.append(constraint_rows_many(kind, u, v, w))
+    return np.concatenate(parts, axis=1)

@@ -105,6 +105,19 @@ class PointSet:
         return keep
 
 
+def first_distinct_mask(X, tol=DISTINCT_CHART_TOL):
+    """PointSet(n, tol).add_mask(X) on a new set, by direct comparison: for the few
+    rows of one anchor solve (a k-d tree per instance cost ~0.1 ms of ~1 ms)."""
+    X = np.atleast_2d(X)
+    Y = np.hstack([X.real, X.imag])
+    r = tol * np.maximum(1.0, np.max(np.abs(X), axis=1))
+    keep = np.ones(len(X), bool)
+    for a in range(1, len(X)):
+        d = np.max(np.abs(Y[:a][keep[:a]] - Y[a]), axis=1)
+        keep[a] = not np.any(d <= r[a])
+    return keep
+
+
 def distinct(X, tol=DISTINCT_CHART_TOL):
     """True when the rows of X are pairwise distinct at relative tolerance tol."""
     s = PointSet(X.shape[1], tol)

@@ -14,6 +14,7 @@ TRIFOCAL_MAX_TIME_LIMIT_S), read when a payload is validated.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -124,7 +125,18 @@ class Instance:
 
 def _data_hash(kinds, views, method, real_only, time_limit_s,
                anchor_tries=DEFAULT_ANCHOR_TRIES, certify=False) -> str:
-    h = hashlib.sha256(b"trifocal-data-v1\0")
+    h = hashlib.sha256(_hash_head(tuple(kinds), method, bool(real_only), float(time_limit_s),
+                                  int(anchor_tries), bool(certify)))
+    # Every vector has 3 entries and len(kinds) is in the header: fixed framing.
+    h.update(b"".join(np.ascontiguousarray(v, dtype="<f8").tobytes()
+                      for triple in views for v in triple))
+    return h.hexdigest()
+
+
+@functools.lru_cache(maxsize=1024)
+def _hash_head(kinds, method, real_only, time_limit_s, anchor_tries, certify) -> bytes:
+    """The framing and header bytes _data_hash starts with (cached: a batch's items
+    mostly share them)."""
     head = {
         "kinds": list(kinds),
         "method": method,
@@ -138,13 +150,8 @@ def _data_hash(kinds, views, method, real_only, time_limit_s,
         head["anchor_tries"] = int(anchor_tries)
     if certify:  # only when set: the hashes of payloads without it are unchanged
         head["certify"] = True
-    h.update(json.dumps(head, sort_keys=True, separators=(",", ":")).encode())
-    h.update(b"\0")
-    # Every vector has 3 entries and len(kinds) is in the header: fixed framing.
-    for triple in views:
-        for v in triple:
-            h.update(np.ascontiguousarray(v, dtype="<f8").tobytes())
-    return h.hexdigest()
+    return (b"trifocal-data-v1\0"
+            + json.dumps(head, sort_keys=True, separators=(",", ":")).encode() + b"\0")
 
 
 # ----------------------------------------------------------------------------------
@@ -315,6 +322,9 @@ def _correspondences(obj, errs: list):
             }
         )
         return None
+    fast = _well_formed_views(obj)
+    if fast is not None:
+        return fast
     kinds, views = [], []
     for i, item in enumerate(obj):
         iloc = f"{loc}[{i}]"
@@ -369,6 +379,46 @@ def _correspondences(obj, errs: list):
         if kind is not None and all(v is not None for v in triple):
             views[i] = triple
     return kinds, views
+
+
+_KIND_SET = frozenset(ALL_KINDS)
+_ITEM_KEY_SET = frozenset(_ITEM_KEYS)
+
+
+def _well_formed_views(obj):
+    """_correspondences' answer for a list that needs no error message: dicts of exactly
+    a known type and three finite float vectors of the right lengths. Their vectors
+    are normalised in one numpy call, the same IEEE divisions as _vector's (equal
+    bytes, equal hashes); None when anything is unusual, and the element-wise path
+    names it (a batch of 2500 items spent ~40 % of its validation in _vector)."""
+    kinds, rows = [], []
+    for item in obj:
+        if type(item) is not dict or item.keys() != _ITEM_KEY_SET:
+            return None
+        kind, vs = item["type"], item["views"]
+        if type(kind) is not str or kind not in _KIND_SET or type(vs) is not list \
+                or len(vs) != 3:
+            return None
+        for letter, x in zip(kind, vs):
+            if type(x) is not list:
+                return None
+            n = len(x)
+            if n == 3:
+                rows.append(x)
+            elif n == 2 and letter == "P":
+                rows.append([x[0], x[1], 1.0])  # an affine point (x, y), w = 1
+            else:
+                return None
+        kinds.append(kind)
+    if {type(e) for x in rows for e in x} != {float}:  # ints, bools, nulls: element-wise
+        return None
+    a = np.array(rows, dtype=np.float64)
+    m = np.abs(a).max(axis=1, keepdims=True)
+    if not np.isfinite(a).all() or not (m > 0.0).all():
+        return None
+    a = a / m + 0.0
+    a.setflags(write=False)
+    return kinds, [(a[3 * i], a[3 * i + 1], a[3 * i + 2]) for i in range(len(kinds))]
 
 
 def _intrinsics(obj, errs: list):

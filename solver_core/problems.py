@@ -284,7 +284,20 @@ class Relabelling:
 
 def relabel(kinds) -> Relabelling:
     """The view order that turns the user's kinds (3-letter strings over {P, L}, one
-    letter per user view) into one of the 66 problems (DESIGN §1), or ProblemError."""
+    letter per user view) into one of the 66 problems (DESIGN §1), or ProblemError.
+    Cached per sequence of kinds (a batch's items mostly share one)."""
+    kinds = tuple(kinds)
+    if all(type(k) is str for k in kinds):
+        return _relabel_cached(kinds)
+    return _relabel(kinds)  # ProblemError naming the bad kind
+
+
+@functools.lru_cache(maxsize=4096)
+def _relabel_cached(kinds: tuple) -> Relabelling:
+    return _relabel(kinds)
+
+
+def _relabel(kinds) -> Relabelling:
     kinds = _check_kinds(kinds)
     counts = Counter(kinds)
     total = _codim_sum(counts)

@@ -40,8 +40,8 @@ from .filters import (
     finish_solutions,
     merge_solutions,
 )
-from .geometry import canonical_order, stacked_rows
-from .monodromy import PointSet
+from .geometry import canonical_order, stacked_rows, stacked_rows_many
+from .monodromy import first_distinct_mask
 from .payload import DEFAULT_ANCHOR_TRIES, InputError, certify_anchor_error  # TRIES = anchors'
 from .problems import auto_method
 from .result import Solution, SolveResult, solution_keys
@@ -248,14 +248,20 @@ def solve_instance(instance, witness_set=None, threads=None, options=DEFAULT, pr
 def rank_deficiency(problem, rows):
     """A warning when the stacked rows have rank below min(11 + #PPP, k) (duplicated,
     coincident or otherwise dependent data: the solution set is not finite), else None."""
+    return rank_deficiencies(problem, rows[None])[0]
+
+
+def rank_deficiencies(problem, rows):
+    """rank_deficiency of each of N instances' stacked rows (N, k, 27), in one batched
+    SVD (one per instance cost ~0.25 ms of the anchor method's ~1 ms in batches)."""
     sv = np.linalg.svd(rows, compute_uv=False)
-    expected = min(11 + problem.weights[0], rows.shape[0])
-    rank = int(np.sum(sv > RANK_TOL * sv[0])) if sv[0] > 0 else 0
-    if rank >= expected:
-        return None
-    return (f"the {rows.shape[0]} constraint rows have rank {rank} < {expected} = 11 + #PPP: "
-            "the correspondences are degenerate (duplicated, coincident or otherwise "
-            "dependent data)")
+    k = rows.shape[1]
+    expected = min(11 + problem.weights[0], k)
+    ranks = np.where(sv[:, 0] > 0, np.sum(sv > RANK_TOL * sv[:, :1], axis=1), 0)
+    return [None if rank >= expected else
+            (f"the {k} constraint rows have rank {rank} < {expected} = 11 + #PPP: the "
+             "correspondences are degenerate (duplicated, coincident or otherwise dependent "
+             "data)") for rank in ranks.tolist()]
 
 
 def _anchor_input_error(msg):
@@ -337,8 +343,8 @@ def _solve_anchor_many(problem, items, tries, t0):
         kept = []
         for n, pairs in enumerate(sols_of):
             if len(pairs) > 1:  # two anchors reaching the same configuration: one solution
-                keep = PointSet(24, DISTINCT_TOL).add_mask(solution_keys([s for _, s in
-                                                                          pairs]))
+                keep = first_distinct_mask(solution_keys([s for _, s in pairs]),
+                                           DISTINCT_TOL)
                 pairs = [p for p, k in zip(pairs, keep) if k]
                 sols_of[n] = pairs
             kept += [i for i, _ in pairs]
@@ -381,12 +387,14 @@ def _solve_anchor_many(problem, items, tries, t0):
 
 
 def _prepare(problem, correspondences, *, t0, seed, seed_derived, view_order,
-             input_problem, real_only, method, ws, certify):
+             input_problem, real_only, method, ws, certify, check_rank=True):
     """What every method starts from: (canonically ordered corr, stacked rows, the
     result's base fields, seed stats), or the finished SolveResult of degenerate data.
-    InputError where the anchor method does not apply."""
+    InputError where the anchor method does not apply. The anchor method needs no
+    rows (None): its rank check is batched (stacked_rows_many), and solve_many makes
+    it for a whole group (check_rank=False here)."""
     corr = canonical_order(list(correspondences))
-    rows = stacked_rows(corr)
+    rows = None if method == ANCHOR else stacked_rows(corr)
     versions = {"trifocal": __version__, "witness_set": None if ws is None else ws.version,
                 "start_system": None}
     if method == ANCHOR:
@@ -398,13 +406,21 @@ def _prepare(problem, correspondences, *, t0, seed, seed_derived, view_order,
                 degree=problem.degree, view_order=tuple(view_order),
                 versions=versions, real_only=real_only)
     seed_stats = {"seed": int(seed), "seed_derived": bool(seed_derived)}
-    degenerate = rank_deficiency(problem, rows)
-    if degenerate:  # say so instead of tracking a set that is not finite
-        stats = {"method": method, "paths": 0, "failed_paths": 0,
-                 "seconds": round(time.perf_counter() - t0, 4), **seed_stats}
-        return SolveResult(status="degenerate", warnings=[degenerate], solutions=[],
-                           stages=empty_stages(), stats=stats, **base)
+    if check_rank:
+        degenerate = (rank_deficiencies(problem, stacked_rows_many([corr]))[0]
+                      if rows is None else rank_deficiency(problem, rows))
+        if degenerate:
+            return degenerate_result(degenerate, method, t0, base, seed_stats)
     return corr, rows, base, seed_stats
+
+
+def degenerate_result(warning, method, t0, base, seed_stats):
+    """The result of degenerate data: said so instead of tracking a set that is not
+    finite."""
+    stats = {"method": method, "paths": 0, "failed_paths": 0,
+             "seconds": round(time.perf_counter() - t0, 4), **seed_stats}
+    return SolveResult(status="degenerate", warnings=[warning], solutions=[],
+                       stages=empty_stages(), stats=stats, **base)
 
 
 def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
@@ -580,9 +596,10 @@ def solve_many(payloads, *, threads=None):
     one anchor_tries) solved together in one kernel call (solve_anchor_many): per
     payload its SolveResult, or the InputError solve() would raise for it. Each result
     is the one solve() gives; an anchor instance's stats.seconds is its share of its
-    group's time. For RANSAC-sized batches of 3PPP+1PPL: ~2.5 ms of CPU an instance
-    alone, ~0.6 ms in batches of 256, of which the kernel is ~0.18 ms (three anchor
-    paths) and parsing ~0.08 ms."""
+    group's time. For 3PPP+1PPL in the worker's windows (256), three anchor paths:
+    ~0.8 ms of CPU an instance on a 2-core AMD EPYC (1.5 ms before the group's rank
+    check was batched and validation vectorised), of which the kernel is ~0.25 ms,
+    validation ~0.15 ms and the tight checks' SVDs ~0.1 ms (cProfile)."""
     out: list = [None] * len(payloads)
     groups: dict = {}
     for i, p in enumerate(payloads):
@@ -591,22 +608,28 @@ def solve_many(payloads, *, threads=None):
             if inst.method != ANCHOR:
                 out[i] = solve_instance(inst, threads=threads)
                 continue
-            ready = _prepare(inst.problem, inst.canonical_correspondences(),
-                             t0=time.perf_counter(), seed=inst.seed,
-                             seed_derived=inst.seed_derived, view_order=inst.view_order,
-                             input_problem=inst.relabelling.input_problem,
-                             real_only=inst.real_only, method=ANCHOR, ws=None,
-                             certify=inst.certify)
+            t0 = time.perf_counter()
+            corr, _, base, seed_stats = _prepare(
+                inst.problem, inst.canonical_correspondences(), t0=t0, seed=inst.seed,
+                seed_derived=inst.seed_derived, view_order=inst.view_order,
+                input_problem=inst.relabelling.input_problem, real_only=inst.real_only,
+                method=ANCHOR, ws=None, certify=inst.certify, check_rank=False)
         except InputError as e:
             out[i] = e
             continue
-        if isinstance(ready, SolveResult):
-            out[i] = ready
-            continue
-        corr, _, base, seed_stats = ready
         groups.setdefault((inst.problem.name, inst.anchor_tries), (inst.problem, []))[1] \
-            .append((i, (corr, base, seed_stats)))
-    for (_, tries), (problem, members) in groups.items():
+            .append((i, (corr, base, seed_stats), t0))
+    for (_, tries), (problem, group) in groups.items():
+        # the rank check of the whole group in one batched SVD (_prepare's, per instance)
+        degenerate = rank_deficiencies(problem, stacked_rows_many([m[0] for _, m, _ in group]))
+        members = []
+        for (i, m, t0), warning in zip(group, degenerate):
+            if warning:
+                out[i] = degenerate_result(warning, ANCHOR, t0, m[1], m[2])
+            else:
+                members.append((i, m))
+        if not members:
+            continue
         try:
             res = solve_anchor_many(problem, [m for _, m in members], tries=tries)
         except InputError as e:  # no anchor set stored for the problem

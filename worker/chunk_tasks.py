@@ -109,7 +109,7 @@ def fetch_items(conn, ids: list[str]) -> list[ChunkItem]:
 
 def run_window(payloads: list[dict], ids: list[str]) -> list[SolveOutcome]:
     """run_solve of each payload, the anchor method's together (solve_many: one kernel
-    call for a problem's items, ~0.6 ms an item instead of ~2.5 alone), their outcomes
+    call for a problem's items, ~0.8 ms an item instead of ~2.5 alone), their outcomes
     as run_solve's (solve_outcome); the rest, and every item of a window whose batched
     solve raised, one by one by run_solve (which logs the traceback and fails only the
     item that raised). An anchor item's seconds are its share of the batched call."""

@@ -284,6 +284,23 @@ def test_stacked_rank_is_11_plus_w1(rng, w):
     assert rel_violation(consistent, vecT) < 1e-12
 
 
+def test_batched_rows_are_the_rows_of_each_instance(rng):
+    """stacked_rows_many (the anchor method's batched rank check) gives each instance's
+    stacked_rows, real and complex, up to the rounding of the products' order."""
+    from solver_core.geometry import stacked_rows, stacked_rows_many
+
+    for w in WEIGHTS:
+        kinds = [k for k, n in zip(KINDS5, w) for _ in range(n)]
+        corrs = [[(k, tuple(cnormal(rng, 3, 3))) for k in kinds] for _ in range(2)]
+        sc = synthetic_scene(rng)
+        corrs.append([sc.correspondence(k, rng) for k in kinds])
+        many = stacked_rows_many(corrs)
+        assert many.shape == (3, sum(ROWS_PER_KIND[k] for k in kinds), 27)
+        for corr, rows in zip(corrs, many):
+            one = stacked_rows(corr)
+            assert np.abs(rows - one).max() <= 1e-15 * np.abs(one).max()
+
+
 # ---------------------------------------------------------------- tight residual
 
 

@@ -3,7 +3,13 @@
 import numpy as np
 import pytest
 
-from solver_core.monodromy import PointSet, distinct, monodromy_solve, trace_test
+from solver_core.monodromy import (
+    PointSet,
+    distinct,
+    first_distinct_mask,
+    monodromy_solve,
+    trace_test,
+)
 from solver_core.system import monomial_system
 
 
@@ -48,3 +54,17 @@ def test_point_set_dedupes_relative_to_size():
     assert s.add(X) == [0, 1, 2]
     assert s.add(X[[1, 4]] + 0j) == []
     assert len(s) == 3
+
+
+def test_first_distinct_mask_is_a_new_point_sets_mask(rng):
+    """The anchor method's direct comparison keeps what PointSet.add_mask keeps."""
+    for _ in range(500):
+        n = int(rng.integers(1, 6))
+        X = rng.standard_normal((n, 24)) + 1j * rng.standard_normal((n, 24))
+        X *= 10.0 ** rng.integers(-3, 4)
+        for a in range(1, n):
+            if rng.random() < 0.6:  # near copies of an earlier row, either side of tol
+                X[a] = X[rng.integers(0, a)] + rng.choice([1e-12, 1e-9, 1e-7]) * \
+                    rng.standard_normal(24)
+        keep = first_distinct_mask(X, 1e-8)
+        assert (keep == PointSet(24, 1e-8).add_mask(X)).all()

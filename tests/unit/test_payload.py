@@ -15,7 +15,7 @@ from solver_core.payload import (
     parse_payload,
     parse_payload_json,
 )
-from solver_core.problems import ALL_KINDS
+from solver_core.problems import ALL_KINDS, PROBLEMS
 from solver_core.settings import Settings, get_settings
 
 # The time limits are settings, read at validation: the environment's (defaults 60, 600).
@@ -313,6 +313,47 @@ def test_equivalent_spellings_of_the_same_vector_hash_alike():
     a = parse_payload(_one_ppp([[1, 2], [2, 4, 2], [3, 3, 3]]))
     b = parse_payload(_one_ppp([[0.5, 1.0, 0.5], [1.0, 2.0, 1.0], [1, 1, 1]]))
     assert a.data_hash() == b.data_hash()
+
+
+def test_the_vectorised_path_equals_the_element_wise_one(rng):
+    """Lists of finite floats take one numpy normalisation (_well_formed_views); any
+    other spelling (tuples, ints) the element-wise validators. Both must give the same
+    read-only float64 views, bit for bit, and so the same hash and derived seed."""
+    solved = 0
+    for _ in range(60):
+        # a minimal set in a random view order (relabelled), or a random non-minimal one
+        if rng.random() < 0.8:
+            perm = rng.permutation(3)
+            kinds = ["".join(k[j] for j in perm) for k in PROBLEMS[rng.integers(66)].kinds]
+        else:
+            kinds = [str(k) for k in rng.choice(ALL_KINDS, size=int(rng.integers(1, 6)))]
+        corr = []
+        for k in kinds:
+            views = []
+            for letter in k:
+                n = 2 if letter == "P" and rng.random() < 0.5 else 3
+                v = rng.standard_normal(n) * 10.0 ** rng.integers(-300, 300)
+                v[rng.random(n) < 0.2] = -0.0
+                views.append([float(x) for x in v])
+            corr.append({"type": k, "views": views})
+        fast = {"correspondences": corr}
+        slow = {"correspondences": [{"type": c["type"], "views": [tuple(v) for v in c["views"]]}
+                                    for c in corr]}
+        try:
+            a = parse_payload(fast)
+        except InputError as e:  # zero vectors, or not minimal: the same errors both ways
+            with pytest.raises(InputError) as f:
+                parse_payload(slow)
+            assert f.value.errors == e.errors
+            continue
+        b = parse_payload(slow)
+        assert a.data_hash() == b.data_hash() and a.seed == b.seed
+        for ta, tb in zip(a.views, b.views, strict=True):
+            for x, y in zip(ta, tb, strict=True):
+                assert x.dtype == y.dtype == np.float64 and x.tobytes() == y.tobytes()
+                assert not x.flags.writeable and not y.flags.writeable
+        solved += 1
+    assert solved >= 30
 
 
 # ----------------------------------------------------------------------------------
