@@ -168,12 +168,30 @@ def anchor_instances(n, seed):
     return out
 
 
-def anchor_batch(stack, payloads, batch_size):
+def _wait_batch(c, bid, limit_s=600):
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < limit_s:
+        k = c.get(f"/v1/batches/{bid}").json()["counts"]
+        if k["queued"] + k["running"] == 0:
+            return k
+        time.sleep(0.5)
+    raise RuntimeError(f"batch {bid} not done in {limit_s} s")
+
+
+def anchor_batch(stack, payloads, batch_size, warmup=()):
     """Submit payloads in batches, wait until every item ended, then read every result
     page (limit 200): end-to-end instances per second, what came back, and the CPU
-    seconds each process of the stack spent on it."""
+    seconds each process of the stack spent on it. The `warmup` payloads (other
+    instances: no dedup with the timed ones) are solved first, untimed: a simple
+    worker listens before its anchor sets are loaded and compiled (in a background
+    thread), and a service in use has warm workers."""
     procs = {"api": [stack.api.pid], "workers": [w.pid for w in stack.workers],
              "redis": [stack.redis.pid]}
+    if warmup:
+        with httpx.Client(base_url=stack.url, timeout=120) as c:
+            r = c.post("/v1/batches", json={"items": list(warmup)})
+            assert r.status_code == 202, r.text[:500]
+            _wait_batch(c, r.json()["id"])
     cpu0 = {k: sum(cpu_s(p) for p in v) for k, v in procs.items()}
     t0 = time.perf_counter()
     bids, submit_ms = [], []
@@ -207,6 +225,7 @@ def anchor_batch(stack, payloads, batch_size):
     cpu = {k: round(sum(cpu_s(p) for p in v) - cpu0[k], 2) for k, v in procs.items()}
     n = len(payloads)
     return {"instances": n, "batch_size": batch_size, "batches": len(bids),
+            "warmup_instances": len(warmup),
             "cpu_s": cpu, "worker_cpu_ms_per_instance": round(1e3 * cpu["workers"] / n, 3),
             "statuses": statuses, "lost": n - sum(statuses.values()),
             "results": results, "with_a_solution": solved,
@@ -296,6 +315,8 @@ def main():
                          "anchor_batch: --anchor-jobs anchor instances in batches)")
     ap.add_argument("--anchor-jobs", type=int, default=10_000)
     ap.add_argument("--anchor-batch-size", type=int, default=2500)
+    ap.add_argument("--anchor-warmup", type=int, default=200,
+                    help="anchor instances solved first, untimed (0: a cold start)")
     ap.add_argument("--anchor-mode", default="simple",
                     help="worker mode of the anchor batch (simple: trifocal serve's)")
     args = ap.parse_args()
@@ -314,11 +335,14 @@ def main():
             print(name, json.dumps(out["overhead"][name]), file=sys.stderr)
     if "anchor_batch" in args.parts:
         anchor = anchor_instances(args.anchor_jobs, args.seed)
+        warmup = anchor_instances(args.anchor_warmup, args.seed + 10**6) \
+            if args.anchor_warmup else []
         with Stack(work / "anchor", workers=2, appendfsync="everysec",
                    env={"TRIFOCAL_WORKER_MODE": args.anchor_mode}) as stack:
             out["anchor_batch"] = {"problem": ANCHOR_PROBLEM, "mode": args.anchor_mode,
                                    "workers": 2,
-                                   **anchor_batch(stack, anchor, args.anchor_batch_size)}
+                                   **anchor_batch(stack, anchor, args.anchor_batch_size,
+                                                  warmup)}
         print(json.dumps(out["anchor_batch"]), file=sys.stderr)
         # the raw solver two ways: solve() per instance (as a user calls it), and
         # solve_many over the worker's windows (what a chunk runs: the stricter baseline)
