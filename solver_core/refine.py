@@ -58,6 +58,50 @@ def rodrigues(w):
     return np.eye(3) + a * K + b * (K @ K)
 
 
+@njit(cache=True)
+def _rotate_by(R0, w, out):
+    """out (3, 3) = R0 @ rodrigues(w) for one rotation vector w (3,): rodrigues' formula
+    in scalars (the numpy version costs ~45 µs a call on 3-vectors, and the outer
+    problem's finite differences call it 44 times per Jacobian)."""
+    th = np.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    if th < 1e-8:
+        a, b = 1.0, 0.5
+    else:
+        a, b = np.sin(th) / th, (1.0 - np.cos(th)) / (th * th)
+    K = np.zeros((3, 3))
+    K[0, 1], K[0, 2], K[1, 2] = -w[2], w[1], -w[0]
+    K[1, 0], K[2, 0], K[2, 1] = w[2], -w[1], w[0]
+    E = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            kk = K[i, 0] * K[0, j] + K[i, 1] * K[1, j] + K[i, 2] * K[2, j]
+            E[i, j] = (1.0 if i == j else 0.0) + a * K[i, j] + b * kk
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = R0[i, 0] * E[0, j] + R0[i, 1] * E[1, j] + R0[i, 2] * E[2, j]
+
+
+@njit(cache=True)
+def _model_pixel_cams(K, RB0, RC0, tB0, tB_basis, tC0, p, cams, KP):
+    """The outer problem's cameras at parameters p (_Model.cams) into cams (3, 3, 4) and
+    K @ cams into KP (pixel_cams), in one call."""
+    cams[:] = 0.0
+    for i in range(3):
+        cams[0, i, i] = 1.0
+    _rotate_by(RB0, p[0:3], cams[1, :, :3])
+    _rotate_by(RC0, p[3:6], cams[2, :, :3])
+    tB = tB0 + p[6] * tB_basis[0] + p[7] * tB_basis[1]
+    tB = tB / np.sqrt(tB[0] * tB[0] + tB[1] * tB[1] + tB[2] * tB[2])
+    for i in range(3):
+        cams[1, i, 3] = tB[i]
+        cams[2, i, 3] = tC0[i] + p[8 + i]
+    for v in range(3):
+        for i in range(3):
+            for j in range(4):
+                KP[v, i, j] = (K[v, i, 0] * cams[v, 0, j] + K[v, i, 1] * cams[v, 1, j]
+                               + K[v, i, 2] * cams[v, 2, j])
+
+
 def _perp_basis(v):
     """Two unit vectors (..., 2, 3) orthogonal to unit v (..., 3) and to each other."""
     v = np.asarray(v, float)
@@ -417,24 +461,25 @@ def residuals_of(cams, tracks, X, P0, D):
 class _Model:
     def __init__(self, cams, tracks, start):
         self.tracks = tracks
-        self.RB0, self.RC0 = cams[1, :, :3], cams[2, :, :3]
+        self.RB0 = np.ascontiguousarray(cams[1, :, :3])
+        self.RC0 = np.ascontiguousarray(cams[2, :, :3])
         tB = cams[1, :, 3]
         self.tB0 = tB / np.linalg.norm(tB)
         self.tB_basis = _perp_basis(self.tB0)
         self.tC0 = cams[2, :, 3].copy()
+        self.K = np.ascontiguousarray(tracks.K, dtype=float)
         self._cache = None
         self.start = start
 
+    def pixel_cams(self, p):
+        """(cams, K @ cams) at parameters p."""
+        cams, KP = np.empty((3, 3, 4)), np.empty((3, 3, 4))
+        _model_pixel_cams(self.K, self.RB0, self.RC0, self.tB0, self.tB_basis, self.tC0,
+                          np.ascontiguousarray(p, dtype=float), cams, KP)
+        return cams, KP
+
     def cams(self, p):
-        RB = self.RB0 @ rodrigues(p[0:3])
-        RC = self.RC0 @ rodrigues(p[3:6])
-        tB = self.tB0 + p[6] * self.tB_basis[0] + p[7] * self.tB_basis[1]
-        tB = tB / np.linalg.norm(tB)
-        out = np.zeros((3, 3, 4))
-        out[0, :, :3] = np.eye(3)
-        out[1, :, :3], out[1, :, 3] = RB, tB
-        out[2, :, :3], out[2, :, 3] = RC, self.tC0 + p[8:11]
-        return out
+        return self.pixel_cams(p)[0]
 
     def structure(self, p):
         key = p.tobytes()
@@ -456,11 +501,11 @@ class _Model:
             h = _FD_STEP * (1.0 + abs(p[k]))
             q = p.copy()
             q[k] += h
-            residuals_kernel(pixel_cams(tr.K, self.cams(q)), tr.px, tr.seg, X, P0, D, rp)
+            residuals_kernel(self.pixel_cams(q)[1], tr.px, tr.seg, X, P0, D, rp)
             q[k] -= 2 * h
-            residuals_kernel(pixel_cams(tr.K, self.cams(q)), tr.px, tr.seg, X, P0, D, rm)
+            residuals_kernel(self.pixel_cams(q)[1], tr.px, tr.seg, X, P0, D, rm)
             Jt[:, k] = (rp - rm) / (2 * h)
-        project_out_structure(pixel_cams(tr.K, self.cams(p)), tr.px, tr.seg, X, P0, D, Jt)
+        project_out_structure(self.pixel_cams(p)[1], tr.px, tr.seg, X, P0, D, Jt)
         return np.where(np.isfinite(Jt), Jt, 0.0)
 
 

@@ -223,3 +223,27 @@ def test_a_boolean_coordinate_anywhere_is_named():
     with pytest.raises(InputError) as ei:
         parse_estimation(req)
     assert "a boolean" in _locs(ei)["points[5][2]"]
+
+
+def test_the_refinements_cameras_are_its_documented_parametrisation(rng):
+    """The outer problem's cameras (one numba call per evaluation) are R_B⁰ exp([ω_B]×),
+    R_C⁰ exp([ω_C]×), t_B⁰ + a e₁ + b e₂ normalised and t_C⁰ + δ (refine's docstring),
+    built with the numpy rodrigues, and K @ cams: small and large steps, and ω = 0."""
+    from solver_core.refine import _Model, pixel_cams
+
+    inst = robust_instance("object", 7, 0, 30, 0, noise_px=0.0)
+    cams = np.stack(inst.scene.cams).astype(float)
+    tracks = tracks_of(parse_estimation(inst.request))
+    model = _Model(cams, tracks, None)
+    for scale in (0.0, 1e-9, 1e-3, 0.5):
+        p = rng.normal(0, scale, 11) if scale else np.zeros(11)
+        tB = model.tB0 + p[6] * model.tB_basis[0] + p[7] * model.tB_basis[1]
+        want = np.stack([np.hstack([np.eye(3), np.zeros((3, 1))]),
+                         np.hstack([cams[1, :, :3] @ rodrigues(p[0:3]),
+                                    (tB / np.linalg.norm(tB))[:, None]]),
+                         np.hstack([cams[2, :, :3] @ rodrigues(p[3:6]),
+                                    (cams[2, :, 3] + p[8:11])[:, None]])])
+        got, KP = model.pixel_cams(p)
+        assert np.abs(got - want).max() <= 1e-15 * max(1.0, np.abs(want).max())
+        ref = pixel_cams(tracks.K, want)
+        assert np.abs(KP - ref).max() <= 1e-12 * np.abs(ref).max()
