@@ -205,13 +205,6 @@ def _number(x, where: str, loc: str, errs: list):
     return f + 0.0
 
 
-def _scale_max(v: np.ndarray) -> np.ndarray:
-    """v divided by the magnitude of its largest entry (that entry becomes +-1 exactly;
-    no overflow since every quotient is <= 1; a positive divisor keeps orientation)."""
-    m = float(np.max(np.abs(v)))
-    return v / m + 0.0
-
-
 def _vector(x, letter: str | None, loc: str, errs: list):
     """A view's entry as a normalised float64 3-vector, or None. letter is "P", "L" or
     None (unknown type: only the checks common to both are made)."""
@@ -241,11 +234,47 @@ def _vector(x, letter: str | None, loc: str, errs: list):
     if m == 0.0:
         errs.append({"loc": loc, "msg": "zero vector (a homogeneous vector must be nonzero)"})
         return None
-    # _scale_max in plain floats (the same IEEE divisions; numpy costs ~5 µs a vector)
+    # divided by the largest magnitude: that entry becomes +-1 exactly, no overflow
+    # (every quotient is <= 1), a positive divisor keeps orientation; -0.0 becomes 0.0.
+    # Plain floats: numpy cost ~5 µs a vector for the same IEEE divisions.
     return np.array([v / m + 0.0 for v in vals])
 
 
+# Valid intrinsics already seen, by their entries (a batch's items and views mostly
+# share one K: its validation, an SVD for the condition number, cost ~0.1 ms a K).
+_VALID_INTRINSICS: dict = {}
+_VALID_INTRINSICS_MAX = 1024
+
+
+def _matrix_key(x):
+    """x's entries as a hashable key when x is 3 lists of 3 ints or floats, else None."""
+    if type(x) is not list or len(x) != 3:
+        return None
+    key = []
+    for row in x:
+        if type(row) is not list or len(row) != 3 or \
+                not all(type(e) is float or type(e) is int for e in row):
+            return None
+        key.append(tuple(row))
+    return tuple(key)
+
+
 def _intrinsic(x, loc: str, errs: list):
+    """_intrinsic_checked, remembered for valid matrices (errors are never cached: an
+    invalid K is checked again and named at its own loc). The cached arrays are
+    read-only and shared."""
+    key = _matrix_key(x)
+    got = None if key is None else _VALID_INTRINSICS.get(key)
+    if got is not None:
+        return got
+    got = _intrinsic_checked(x, loc, errs)
+    if got is not None and key is not None and len(_VALID_INTRINSICS) < _VALID_INTRINSICS_MAX:
+        got[1].setflags(write=False)
+        _VALID_INTRINSICS[key] = got
+    return got
+
+
+def _intrinsic_checked(x, loc: str, errs: list):
     """(K as float64, K scaled to max |entry| 1) or None; rejects (numerically) singular K."""
     if not isinstance(x, (list, tuple)) or len(x) != 3:
         got = f"{len(x)} rows" if isinstance(x, (list, tuple)) else json_type(x)
@@ -284,17 +313,19 @@ def _intrinsic(x, loc: str, errs: list):
 
 
 def _calibrate(v: np.ndarray, letter: str, Ks: np.ndarray, loc: str, errs: list):
-    """K^-1 v for a point, K^T v for a line, re-normalised; None if it cannot be formed."""
+    """K^-1 v for a point, K^T v for a line, re-normalised; None if it cannot be formed.
+    Called inside _parse's np.errstate (overflow and NaN raise). Scaled as _vector
+    scales, in plain floats."""
     try:
-        # Underflow is harmless (tiny entries round to 0); overflow and NaN are not.
-        with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
-            w = np.linalg.solve(Ks, v) if letter == "P" else Ks.T @ v
+        w = np.linalg.solve(Ks, v) if letter == "P" else Ks.T @ v
     except (np.linalg.LinAlgError, FloatingPointError):
         w = None
-    if w is None or not np.all(np.isfinite(w)) or not np.any(w):
+    vals = None if w is None else w.tolist()
+    if vals is None or not all(math.isfinite(e) for e in vals) or not any(vals):
         errs.append({"loc": loc, "msg": "the intrinsics cannot be applied to this vector"})
         return None
-    return _scale_max(w)
+    m = max(abs(e) for e in vals)
+    return np.array([e / m + 0.0 for e in vals])
 
 
 # ----------------------------------------------------------------------------------
@@ -597,13 +628,14 @@ def _parse(obj, settings: Settings) -> Instance:
         elif not isinstance(intr, str):  # "bad": errors already recorded
             Ks = intr[1]
             views = []
-            for i, (kind, triple) in enumerate(zip(kinds, raw, strict=True)):
-                views.append(
-                    tuple(
-                        _calibrate(v, kind[j], Ks[j], f"correspondences[{i}].views[{j}]", errs)
-                        for j, v in enumerate(triple)
-                    )
-                )
+            # one errstate for all vectors (entering one per vector cost ~2 µs each).
+            # Underflow is harmless (tiny entries round to 0); overflow and NaN are not.
+            with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
+                for i, (kind, triple) in enumerate(zip(kinds, raw, strict=True)):
+                    views.append(tuple(
+                        _calibrate(v, kind[j], Ks[j], f"correspondences[{i}].views[{j}]",
+                                   errs)
+                        for j, v in enumerate(triple)))
     if errs:
         raise InputError(errs)
 

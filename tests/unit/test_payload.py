@@ -765,3 +765,26 @@ def test_max_correspondences_constant():
     ok = {"correspondences": [{"type": "PLL", "views": [[1, 2], [1, 1, 1], [1, 2, 3]]}] * 11}
     assert parse_payload(ok).problem.name == "11PLL"
     assert math.isfinite(DEFAULT_TIME_LIMIT_S) and DEFAULT_TIME_LIMIT_S > 0
+
+
+def test_remembered_intrinsics_give_what_validating_them_gives(rng, monkeypatch):
+    """Valid K are remembered by their entries (payload._VALID_INTRINSICS): a payload
+    parsed with the cache empty, then again from it, with K spelled in ints, gives the
+    same bytes and hash; an invalid K is never remembered and is named every time."""
+    import solver_core.payload as payload_module
+
+    monkeypatch.setattr(payload_module, "_VALID_INTRINSICS", {})
+    K = [[1200.0, 0.0, 640.0], [0.0, 1180.0, 360.0], [0.0, 0.0, 1.0]]
+    Ki = [[1200, 0, 640], [0, 1180, 360], [0, 0, 1]]
+    first = parse_payload(example5(intrinsics=[K, K, K]))
+    assert len(payload_module._VALID_INTRINSICS) == 1
+    again = parse_payload(example5(intrinsics=[Ki, K, Ki]))
+    assert again.data_hash() == first.data_hash()
+    for ta, tb in zip(first.views, again.views):
+        for x, y in zip(ta, tb):
+            assert x.tobytes() == y.tobytes() and not y.flags.writeable
+    assert all(not k.flags.writeable for k in again.intrinsics)
+    singular = [[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 1.0]]
+    for _ in range(2):
+        assert _locs(example5(intrinsics=[K, singular, K])) == ["intrinsics[1]"]
+    assert len(payload_module._VALID_INTRINSICS) == 1
