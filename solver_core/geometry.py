@@ -138,12 +138,14 @@ def random_rotation(rng, max_angle=None):
 
 
 def cross_matrix(v):
-    """[v]x, the matrix with [v]x @ w == v x w (bilinear in v)."""
+    """[v]x, the matrix with [v]x @ w == v x w (bilinear in v); of each row for v of
+    shape (..., 3): (..., 3, 3)."""
     v = np.asarray(v)
-    z = np.zeros((), dtype=v.dtype)
-    return np.array([[z, -v[2], v[1]],
-                     [v[2], z, -v[0]],
-                     [-v[1], v[0], z]])
+    X = np.zeros(v.shape + (3,), v.dtype)
+    X[..., 0, 1], X[..., 0, 2] = -v[..., 2], v[..., 1]
+    X[..., 1, 0], X[..., 1, 2] = v[..., 2], -v[..., 0]
+    X[..., 2, 0], X[..., 2, 1] = -v[..., 1], v[..., 0]
+    return X
 
 
 # ----------------------------------------------------------------------------------
@@ -209,20 +211,26 @@ def constraint_rows(kind, views):
     PPP (x,x',x''):  [x']x T(x,-,-) [x'']x, T(x,-,-)_jk = sum_i x_i T_ijk,
                      row 3a+b is entry (a, b)                      9 rows
     """
-    u, v, w = (np.asarray(a) for a in views)
+    u, v, w = (np.asarray(a)[None] for a in views)
+    return constraint_rows_many(kind, u, v, w)[0]
+
+
+def constraint_rows_many(kind, u, v, w):
+    """constraint_rows of N instances of one kind at once, views u, v, w as (N, 3):
+    (N, k, 27), each instance's rows bit for bit those it gets alone."""
     if kind == "PLL":
-        r = np.einsum("i,j,k->ijk", u, v, w)[None]
+        r = np.einsum("ni,nj,nk->nijk", u, v, w)[:, None]
     elif kind == "LLL":
-        r = np.einsum("ai,j,k->aijk", cross_matrix(u), v, w)
+        r = np.einsum("nai,nj,nk->naijk", cross_matrix(u), v, w)
     elif kind == "PLP":
-        r = np.einsum("i,j,ak->aijk", u, v, cross_matrix(w))
+        r = np.einsum("ni,nj,nak->naijk", u, v, cross_matrix(w))
     elif kind == "PPL":
-        r = np.einsum("i,aj,k->aijk", u, cross_matrix(v), w)
+        r = np.einsum("ni,naj,nk->naijk", u, cross_matrix(v), w)
     elif kind == "PPP":
-        r = np.einsum("i,aj,kb->abijk", u, cross_matrix(v), cross_matrix(w))
+        r = np.einsum("ni,naj,nkb->nabijk", u, cross_matrix(v), cross_matrix(w))
     else:
         raise ValueError(f"constraint_rows: kind {kind!r} gives no linear rows on T")
-    return r.reshape(-1, 27)
+    return r.reshape(len(u), -1, 27)
 
 
 # ----------------------------------------------------------------------------------
@@ -472,33 +480,6 @@ def canonical_order(correspondences):
 def stacked_rows(correspondences):
     """All Prop. 13 rows (k × 27) of (kind, views) correspondences, in their order."""
     return np.vstack([constraint_rows(k, v) for k, v in correspondences])
-
-
-def _cross_many(v):
-    """[v]x of each row of v (N, 3): (N, 3, 3)."""
-    X = np.zeros(v.shape[:1] + (3, 3), v.dtype)
-    X[:, 0, 1], X[:, 0, 2] = -v[:, 2], v[:, 1]
-    X[:, 1, 0], X[:, 1, 2] = v[:, 2], -v[:, 0]
-    X[:, 2, 0], X[:, 2, 1] = -v[:, 1], v[:, 0]
-    return X
-
-
-def constraint_rows_many(kind, u, v, w):
-    """constraint_rows of N instances of one kind at once: views u, v, w as (N, 3);
-    (N, k, 27). The same rows up to the rounding of the products' order."""
-    if kind == "PLL":
-        r = np.einsum("ni,nj,nk->nijk", u, v, w)[:, None]
-    elif kind == "LLL":
-        r = np.einsum("nai,nj,nk->naijk", _cross_many(u), v, w)
-    elif kind == "PLP":
-        r = np.einsum("ni,nj,nak->naijk", u, v, _cross_many(w))
-    elif kind == "PPL":
-        r = np.einsum("ni,naj,nk->naijk", u, _cross_many(v), w)
-    elif kind == "PPP":
-        r = np.einsum("ni,naj,nkb->nabijk", u, _cross_many(v), _cross_many(w))
-    else:
-        raise ValueError(f"constraint_rows: kind {kind!r} gives no linear rows on T")
-    return r.reshape(len(u), -1, 27)
 
 
 def stacked_rows_many(corrs):

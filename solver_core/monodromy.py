@@ -94,28 +94,38 @@ class PointSet:
             keep &= np.array([not h for h in hits])
         # duplicates inside the batch: keep the first of each cluster
         idx = np.flatnonzero(keep)
-        if len(idx) > 1:
-            sub = cKDTree(Y[idx])
-            for a, hits in enumerate(sub.query_ball_point(Y[idx], r[idx], p=np.inf)):
-                if keep[idx[a]] and any(b < a and keep[idx[b]] for b in hits):
-                    keep[idx[a]] = False
+        if len(idx) > DIRECT_MAX:
+            _drop_later_duplicates_tree(Y, r, idx, keep)
+        elif len(idx) > 1:
+            _drop_later_duplicates_direct(Y, r, idx, keep)
         if keep.any():
             self.points = np.vstack([self.points, X[keep]])
             self._tree = None
         return keep
 
 
-def first_distinct_mask(X, tol=DISTINCT_CHART_TOL):
-    """PointSet(n, tol).add_mask(X) on a new set, by direct comparison: for the few
-    rows of one anchor solve (a k-d tree per instance cost ~0.1 ms of ~1 ms)."""
-    X = np.atleast_2d(X)
-    Y = np.hstack([X.real, X.imag])
-    r = tol * np.maximum(1.0, np.max(np.abs(X), axis=1))
-    keep = np.ones(len(X), bool)
-    for a in range(1, len(X)):
-        d = np.max(np.abs(Y[:a][keep[:a]] - Y[a]), axis=1)
-        keep[a] = not np.any(d <= r[a])
-    return keep
+# Batches up to this size are compared row by row, not through a k-d tree: the anchor
+# method dedups its <= 3 solutions per instance, and a tree per instance cost ~0.1 ms of
+# ~1.7 ms an instance (cProfile, solve_many).
+DIRECT_MAX = 8
+
+
+def _drop_later_duplicates_tree(Y, r, idx, keep):
+    """keep[idx[a]] = False where an earlier kept row idx[b] is within r[idx[a]]
+    (∞-norm of Y), by a k-d tree."""
+    sub = cKDTree(Y[idx])
+    for a, hits in enumerate(sub.query_ball_point(Y[idx], r[idx], p=np.inf)):
+        if keep[idx[a]] and any(b < a and keep[idx[b]] for b in hits):
+            keep[idx[a]] = False
+
+
+def _drop_later_duplicates_direct(Y, r, idx, keep):
+    """_drop_later_duplicates_tree's rule by direct comparison, in index order."""
+    for a in range(1, len(idx)):
+        earlier = idx[:a][keep[idx[:a]]]
+        if len(earlier) and np.any(np.max(np.abs(Y[earlier] - Y[idx[a]]), axis=1)
+                                   <= r[idx[a]]):
+            keep[idx[a]] = False
 
 
 def distinct(X, tol=DISTINCT_CHART_TOL):

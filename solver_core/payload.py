@@ -421,7 +421,7 @@ def _well_formed_views(obj):
     a known type and three finite float vectors of the right lengths. Their vectors
     are normalised in one numpy call, the same IEEE divisions as _vector's (equal
     bytes, equal hashes); None when anything is unusual, and the element-wise path
-    names it (a batch of 2500 items spent ~40 % of its validation in _vector)."""
+    names it (cProfile, 2500 batch items: _vector was half of their validation)."""
     kinds, rows = [], []
     for item in obj:
         if type(item) is not dict or item.keys() != _ITEM_KEY_SET:

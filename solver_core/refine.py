@@ -61,8 +61,8 @@ def rodrigues(w):
 @njit(cache=True)
 def _rotate_by(R0, w, out):
     """out (3, 3) = R0 @ rodrigues(w) for one rotation vector w (3,): rodrigues' formula
-    in scalars (the numpy version costs ~45 µs a call on 3-vectors, and the outer
-    problem's finite differences call it 44 times per Jacobian)."""
+    in scalars (the numpy version took ~44 µs a call on 3-vectors under cProfile, and
+    the outer problem's finite differences need 44 per Jacobian)."""
     th = np.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
     if th < 1e-8:
         a, b = 1.0, 0.5

@@ -41,7 +41,7 @@ from .filters import (
     merge_solutions,
 )
 from .geometry import canonical_order, stacked_rows, stacked_rows_many
-from .monodromy import first_distinct_mask
+from .monodromy import PointSet
 from .payload import DEFAULT_ANCHOR_TRIES, InputError, certify_anchor_error  # TRIES = anchors'
 from .problems import auto_method
 from .result import Solution, SolveResult, solution_keys
@@ -253,7 +253,8 @@ def rank_deficiency(problem, rows):
 
 def rank_deficiencies(problem, rows):
     """rank_deficiency of each of N instances' stacked rows (N, k, 27), in one batched
-    SVD (one per instance cost ~0.25 ms of the anchor method's ~1 ms in batches)."""
+    SVD (in solve_many's anchor groups, cProfile: an SVD per instance took 0.13 ms and
+    its rows 0.18 ms of ~1.7 ms an instance)."""
     sv = np.linalg.svd(rows, compute_uv=False)
     k = rows.shape[1]
     expected = min(11 + problem.weights[0], k)
@@ -343,8 +344,8 @@ def _solve_anchor_many(problem, items, tries, t0):
         kept = []
         for n, pairs in enumerate(sols_of):
             if len(pairs) > 1:  # two anchors reaching the same configuration: one solution
-                keep = first_distinct_mask(solution_keys([s for _, s in pairs]),
-                                           DISTINCT_TOL)
+                keep = PointSet(24, DISTINCT_TOL).add_mask(solution_keys([s for _, s in
+                                                                          pairs]))
                 pairs = [p for p, k in zip(pairs, keep) if k]
                 sols_of[n] = pairs
             kept += [i for i, _ in pairs]
@@ -390,11 +391,11 @@ def _prepare(problem, correspondences, *, t0, seed, seed_derived, view_order,
              input_problem, real_only, method, ws, certify, check_rank=True):
     """What every method starts from: (canonically ordered corr, stacked rows, the
     result's base fields, seed stats), or the finished SolveResult of degenerate data.
-    InputError where the anchor method does not apply. The anchor method needs no
-    rows (None): its rank check is batched (stacked_rows_many), and solve_many makes
-    it for a whole group (check_rank=False here)."""
+    InputError where the anchor method does not apply. check_rank=False: the caller
+    builds the rows and makes the rank check (solve_many: one batched SVD per group,
+    rank_deficiencies); rows is then None."""
     corr = canonical_order(list(correspondences))
-    rows = None if method == ANCHOR else stacked_rows(corr)
+    rows = stacked_rows(corr) if check_rank else None
     versions = {"trifocal": __version__, "witness_set": None if ws is None else ws.version,
                 "start_system": None}
     if method == ANCHOR:
@@ -407,8 +408,7 @@ def _prepare(problem, correspondences, *, t0, seed, seed_derived, view_order,
                 versions=versions, real_only=real_only)
     seed_stats = {"seed": int(seed), "seed_derived": bool(seed_derived)}
     if check_rank:
-        degenerate = (rank_deficiencies(problem, stacked_rows_many([corr]))[0]
-                      if rows is None else rank_deficiency(problem, rows))
+        degenerate = rank_deficiency(problem, rows)
         if degenerate:
             return degenerate_result(degenerate, method, t0, base, seed_stats)
     return corr, rows, base, seed_stats

@@ -286,7 +286,8 @@ def test_stacked_rank_is_11_plus_w1(rng, w):
 
 def test_batched_rows_are_the_rows_of_each_instance(rng):
     """stacked_rows_many (the anchor method's batched rank check) gives each instance's
-    stacked_rows, real and complex, up to the rounding of the products' order."""
+    stacked_rows bit for bit, real and complex (the rank check of an instance must not
+    depend on its batch)."""
     from solver_core.geometry import stacked_rows, stacked_rows_many
 
     for w in WEIGHTS:
@@ -298,7 +299,12 @@ def test_batched_rows_are_the_rows_of_each_instance(rng):
         assert many.shape == (3, sum(ROWS_PER_KIND[k] for k in kinds), 27)
         for corr, rows in zip(corrs, many):
             one = stacked_rows(corr)
-            assert np.abs(rows - one).max() <= 1e-15 * np.abs(one).max()
+            # a real instance in a batch with complex ones is upcast (exactly)
+            assert rows.tobytes() == one.astype(rows.dtype).tobytes()
+        real = [[sc.correspondence(k, rng) for k in kinds] for _ in range(3)]
+        for corr, rows in zip(real, stacked_rows_many(real)):
+            one = stacked_rows(corr)
+            assert rows.dtype == one.dtype == np.float64 and rows.tobytes() == one.tobytes()
 
 
 # ---------------------------------------------------------------- tight residual

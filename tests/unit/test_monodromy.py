@@ -6,7 +6,6 @@ import pytest
 from solver_core.monodromy import (
     PointSet,
     distinct,
-    first_distinct_mask,
     monodromy_solve,
     trace_test,
 )
@@ -56,15 +55,32 @@ def test_point_set_dedupes_relative_to_size():
     assert len(s) == 3
 
 
-def test_first_distinct_mask_is_a_new_point_sets_mask(rng):
-    """The anchor method's direct comparison keeps what PointSet.add_mask keeps."""
+def test_small_batches_dedup_as_the_tree_does(rng):
+    """PointSet compares batches of <= DIRECT_MAX rows directly (the anchor method's few
+    solutions per instance) and larger ones through a k-d tree: both keep the same rows,
+    and a new set's mask is that rule's."""
+    from solver_core.monodromy import (
+        DIRECT_MAX,
+        _drop_later_duplicates_direct,
+        _drop_later_duplicates_tree,
+    )
+
+    dropped = 0
     for _ in range(500):
-        n = int(rng.integers(1, 6))
+        n = int(rng.integers(1, 2 * DIRECT_MAX))
         X = rng.standard_normal((n, 24)) + 1j * rng.standard_normal((n, 24))
         X *= 10.0 ** rng.integers(-3, 4)
         for a in range(1, n):
             if rng.random() < 0.6:  # near copies of an earlier row, either side of tol
                 X[a] = X[rng.integers(0, a)] + rng.choice([1e-12, 1e-9, 1e-7]) * \
                     rng.standard_normal(24)
-        keep = first_distinct_mask(X, 1e-8)
-        assert (keep == PointSet(24, 1e-8).add_mask(X)).all()
+        Y = np.hstack([X.real, X.imag])
+        r = 1e-8 * np.maximum(1.0, np.abs(X).max(axis=1))
+        idx = np.arange(n)
+        direct, tree = np.ones(n, bool), np.ones(n, bool)
+        _drop_later_duplicates_direct(Y, r, idx, direct)
+        _drop_later_duplicates_tree(Y, r, idx, tree)
+        assert (direct == tree).all()
+        assert (PointSet(24, 1e-8).add_mask(X) == tree).all()
+        dropped += int(n - tree.sum())
+    assert dropped > 100  # the near copies within tolerance were there to drop
