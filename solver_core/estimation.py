@@ -70,6 +70,7 @@ import numpy as np
 from . import __version__
 from .blas import one_blas_thread
 from .estimation_input import (
+    CLOSED_FORM,
     ESTIMATION_PROBLEMS,
     EstimationInput,
     applicable_problems,
@@ -197,6 +198,31 @@ def _anchor_models(aset, data, ip, il, tries):
         mirror[:, :, :, 3] *= -1
         cams, ok = np.concatenate([cams, mirror]), np.concatenate([ok, ok])
     return cams, ok
+
+
+def _elimination_models(data, ip):
+    """1PPP+4PPL in closed form (solver_core.elimination) on samples of five point
+    tracks: the first is the PPP track; the others give their third-view point as a
+    line through it, horizontal and vertical in turn, so that C is constrained in both
+    image directions. Of the real solutions with the five points in front of all three
+    cameras, per sample the one whose reprojections of those four points come
+    nearest to them (the sample's own data decide among its ~5 solutions, so that one
+    model per sample is scored, not all): hypotheses (H, 3, 3, 4), sample index (H,)."""
+    from .elimination import physical_solutions
+
+    x = data.x[ip]  # (S, 5, 3, 3)
+    pc = x[:, 1:, 2]  # (S, 4, 3) third-view points of the PPL tracks
+    lc = np.zeros_like(pc)
+    # horizontal through (u, v, 1): (0, 1, −v); vertical: (1, 0, −u)
+    lc[:, 0::2, 1], lc[:, 0::2, 2] = 1.0, -pc[:, 0::2, 1] / pc[:, 0::2, 2]
+    lc[:, 1::2, 0], lc[:, 1::2, 2] = 1.0, -pc[:, 1::2, 0] / pc[:, 1::2, 2]
+    cams, own, gap = physical_solutions(x[:, :, 0], x[:, :, 1], x[:, 0, 2], lc,
+                                        pc / pc[..., 2:3])
+    if not len(own):
+        return cams, own
+    order = np.lexsort((gap, own))  # by sample, then gap: the first of each sample
+    first = order[np.r_[True, own[order][1:] != own[order][:-1]]]
+    return cams[first], own[first]
 
 
 def _canonical_sample(problem, x, l):
@@ -331,7 +357,8 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
     samples = {p: 0 for p in problems}
     success = {p: [0, 0] for p in problems}
     counts = {"anchor_samples": 0, "anchor_models": 0, "optimal_samples": 0,
-              "optimal_models": 0, "fallbacks": 0, "lo_runs": 0, "new_best": 0}
+              "optimal_models": 0, "elimination_samples": 0, "elimination_models": 0,
+              "fallbacks": 0, "lo_runs": 0, "new_best": 0}
     versions = {"trifocal": __version__, "anchor_sets": {}}
     window = []  # per anchor sample: returned a configuration
     best = _Best(N + M)
@@ -351,7 +378,13 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
         mp, ml = ESTIMATION_PROBLEMS[p]
         ip, il = _draw(rng, N, mp, B), _draw(rng, M, ml, B)
         hyps, owners = [], []
-        if solver in ("anchor", "auto"):
+        if p in CLOSED_FORM and solver in ("elimination", "auto"):
+            cams, own = _elimination_models(data, ip)
+            counts["elimination_samples"] += B
+            counts["elimination_models"] += len(own)
+            hyps.append(cams)
+            owners.append(own)
+        elif solver in ("anchor", "auto"):
             from .anchors import load_anchor_set
 
             aset = load_anchor_set(p)

@@ -32,6 +32,7 @@ from .settings import Settings, get_settings
 
 __all__ = [
     "DEFAULT_OPTIONS",
+    "CLOSED_FORM",
     "ESTIMATION_PROBLEMS",
     "MAX_FEATURES",
     "SOLVERS",
@@ -52,7 +53,10 @@ ESTIMATION_PROBLEMS = {
 # the default choice, best first: measured anchor success per path (results/anchor.md)
 # falls from 16-25 % (3PPP+1PPL) to 3-6 % (3PPP+1LLL) and < 1 % (line-only problems)
 PREFERENCE = ("3PPP+1PPL", "3PPP+1LLL", "1PPP+4LLL", "5LLL+1PLL", "1PPP+4PPL")
-SOLVERS = ("anchor", "optimal", "auto")
+SOLVERS = ("anchor", "optimal", "elimination", "auto")
+# the problems with a closed-form solver (solver_core.elimination): "elimination" names
+# it, "auto" prefers it to the problem's anchors
+CLOSED_FORM = ("1PPP+4PPL",)
 LOSSES = ("cauchy", "huber", "soft_l1", "linear")
 MAX_FEATURES = 100_000
 MAX_ERRORS = 20
@@ -399,6 +403,18 @@ def _options(obj, errs, settings: Settings, n_points, n_lines):
                 if p not in names:
                     names.append(p)
             out["problems"] = names
+    if out["solver"] == "elimination":
+        if out["problems"]:
+            other = [p for p in out["problems"] if p not in CLOSED_FORM]
+            if other:
+                errs.add("options.solver", f"the elimination solver solves only "
+                         f"{', '.join(CLOSED_FORM)}; options.problems has {', '.join(other)}")
+        elif n_points < ESTIMATION_PROBLEMS[CLOSED_FORM[0]][0]:
+            errs.add("options.solver", f"the elimination solver solves "
+                     f"{CLOSED_FORM[0]}, which needs {ESTIMATION_PROBLEMS[CLOSED_FORM[0]][0]} "
+                     f"point tracks per sample; the request has {n_points}")
+        else:
+            out["problems"] = [CLOSED_FORM[0]]
     return out
 
 

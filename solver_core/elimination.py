@@ -1,0 +1,577 @@
+"""1PPP+4PPL in closed form: five-point relative pose of views A and B, then view C
+from three quadrics in its quaternion. All 160 complex solutions, or only the real
+physical ones, in microseconds instead of 160 tracked paths.
+
+Why it splits. 1PPP+4PPL is five points seen in A and B, one of them also seen in C
+and the other four on lines of C. A and B alone are the five-point relative pose
+problem (Nistér; Stewénius et al.'s Gröbner form): 10 essential matrices E, each two
+rotations (the twisted pair; t only up to the scale of the reconstruction). With
+A = [I|0] and B = [R|t] the five points are triangulated, and C = [R₃|t₃] must satisfy
+six equations linear in t₃: aᵢᵀ(R₃Xᵢ + t₃) = 0 with aᵢ two lines through C's point of
+X₀ and the four lines of X₁..X₄. t₃ exists iff the residual vector b(R₃) = (aᵢᵀR₃Xᵢ)
+lies in the column space of the 6×3 matrix M = (aᵢᵀ): three linear equations Nᵀb = 0
+in R₃'s entries (N the left null space of M). In the quaternion q = (1, x, y, z),
+R₃ = R(q)/|q|² with R(q) quadratic, so they are three quadrics: 8 solutions (Bézout),
+and 10 × 2 × 8 = 160, the degree of Theorem 6.
+
+Both polynomial systems are solved the same way (Stewénius' action-matrix method in
+its null-space form): the Macaulay matrix of the system multiplied by monomials (10 × 20
+for the five-point cubics, 30 × 35 for the quadrics) has a null space that holds the
+monomial vectors of the solutions; multiplication by a fixed generic linear form maps
+its low-degree rows to the shifted ones, and the eigenvectors of that small matrix
+(10 × 10, 8 × 8) are the solutions. Kernels take arrays and return counts; inputs are
+calibrated (z = 1 points, lines as 3-vectors).
+
+Dehomogenisations (the 4th null vector's coefficient of E, the quaternion's w) fail on
+a set of measure zero: a 180° rotation of C relative to A, say. Solutions whose
+coordinates come out huge are such near-degenerate ones and are not returned as
+physical (the checks that follow every method still apply to all).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numba as nb
+import numpy as np
+from numba.np.linalg import _LAPACK
+
+# LAPACK's real dgeev through numba's own binding (what np.linalg.eig uses, and
+# cacheable): numba's eig of a real matrix refuses complex eigenvalues, and the complex
+# one took 32 µs for 8 × 8 against 11 µs for dgeev, the largest cost of a sample.
+_RGEEV = _LAPACK().numba_ez_rgeev(nb.types.float64)
+
+__all__ = ["MAX_SOLUTIONS", "physical_solutions", "solve_1ppp_4ppl"]
+
+MAX_SOLUTIONS = 160
+N_E = 10  # essential matrices
+N_C = 8  # cameras C per (E, rotation)
+
+
+def _monomials(max_degree):
+    out = []
+    for d in range(max_degree + 1):
+        # within a degree: x-heavy first (any fixed order works for the null-space method)
+        for e in itertools.product(range(d, -1, -1), repeat=3):
+            if sum(e) == d:
+                out.append(e)
+    return out
+
+
+MONOMIALS = _monomials(4)  # (x, y, z) exponents, by degree: 1, 3, 6, 10, 15 = 35
+_INDEX = {e: i for i, e in enumerate(MONOMIALS)}
+N_MON = [1, 4, 10, 20, 35]  # monomials of degree ≤ d
+# MUL[i, j]: index of monomial i × monomial j, -1 above degree 4
+MUL = np.full((35, 35), -1, np.int64)
+for _i, _a in enumerate(MONOMIALS):
+    for _j, _b in enumerate(MONOMIALS):
+        _e = tuple(p + q for p, q in zip(_a, _b))
+        if sum(_e) <= 4:
+            MUL[_i, _j] = _INDEX[_e]
+I_ONE, I_X, I_Y, I_Z = _INDEX[(0, 0, 0)], _INDEX[(1, 0, 0)], _INDEX[(0, 1, 0)], _INDEX[(0, 0, 1)]
+# the shift: multiplication by the fixed linear form SHIFT · (x, y, z); generic
+# coefficients so that distinct solutions get distinct eigenvalues
+SHIFT = np.array([0.8143, -0.5327, 0.2311])
+
+
+@nb.njit(cache=True)
+def _pmul(a, b, out):
+    """out += a·b for coefficient vectors over MONOMIALS (products above degree 4
+    must not occur)."""
+    for i in range(a.shape[0]):
+        if a[i] == 0:
+            continue
+        for j in range(b.shape[0]):
+            if b[j] != 0:
+                out[MUL[i, j]] += a[i] * b[j]
+
+
+# Action-matrix templates: the Macaulay rows kept, the monomials eliminated (E) and the
+# normal set (B) they reduce onto. Five-point: the 10 cubics, E the 10 cubic monomials,
+# B every monomial of degree ≤ 2. Quadrics: each of the 3 times each monomial of degree
+# ≤ 2 (30 rows), less 3 rows the Koszul syzygies fᵢfⱼ = fⱼfᵢ make dependent (x²f₂, x²f₃,
+# y²f₃: their 3 × 3 block of the syzygies has det a₁(a₁b₂ − a₂b₁), a, b the x², y²
+# coefficients, nonzero for generic quadrics); B = {1, x, y, z, xz, yz, z², z³}, the
+# grevlex standard monomials of three generic quadrics, E the other 27.
+def _template(basis, n_mon):
+    pos_b = np.full(35, -1, np.int64)
+    pos_e = np.full(35, -1, np.int64)
+    e = 0
+    for i in range(n_mon):
+        if i in basis:
+            pos_b[i] = basis.index(i)
+        else:
+            pos_e[i] = e
+            e += 1
+    return np.array(basis, np.int64), pos_b, pos_e
+
+
+_M = _INDEX
+B5, POS_B5, POS_E5 = _template(list(range(10)), 20)
+BQ, POS_BQ, POS_EQ = _template(
+    [_M[(0, 0, 0)], _M[(1, 0, 0)], _M[(0, 1, 0)], _M[(0, 0, 1)], _M[(1, 0, 1)],
+     _M[(0, 1, 1)], _M[(0, 0, 2)], _M[(0, 0, 3)]], 35)
+QUADRIC_ROWS = np.array([10 * f + k for f in range(3) for k in range(10)
+                         if (f, k) not in ((1, _M[(2, 0, 0)]), (2, _M[(2, 0, 0)]),
+                                           (2, _M[(0, 2, 0)]))], np.int64)
+
+
+@nb.njit(cache=True)
+def _action_solve(T, basis, pos_b, pos_e):
+    """Solutions (n, 4) complex, homogeneous (w, x, y, z) of unit norm, and a (n,)
+    bool of defined ones, of the system whose template rows T (n_E, n_mon) eliminate
+    the E monomials onto the normal set basis: the eigenvectors of the multiplication
+    by SHIFT · (x, y, z) are the basis monomials' values, and their entries at 1, x,
+    y, z are the solution up to scale (no division by the entry at 1, which is tiny
+    for solutions far out in the chart: their homogeneous form stays accurate). ok
+    False for all when the elimination block is singular."""
+    n_b = basis.shape[0]
+    n_e = T.shape[0]
+    n_mon = pos_b.shape[0]
+    TE = np.zeros((n_e, n_e), T.dtype)
+    TB = np.zeros((n_e, n_b), T.dtype)
+    for c in range(n_mon):
+        if pos_e[c] >= 0:
+            TE[:, pos_e[c]] = T[:, c]
+        elif pos_b[c] >= 0:
+            TB[:, pos_b[c]] = T[:, c]
+    sols = np.zeros((n_b, 4), np.complex128)
+    ok = np.zeros(n_b, np.bool_)
+    try:
+        red = np.linalg.solve(TE, TB)  # e ≡ −red[e] · basis (mod the ideal)
+    except Exception:  # singular elimination block: a degenerate instance
+        return sols, ok
+    M = np.zeros((n_b, n_b), np.complex128)
+    for j in range(n_b):
+        for k in range(3):
+            m = MUL[basis[j], 1 + k]
+            if pos_b[m] >= 0:
+                M[j, pos_b[m]] += SHIFT[k]
+            else:
+                for i in range(n_b):
+                    M[j, i] -= SHIFT[k] * red[pos_e[m], i]
+    # M v(p) = ℓ(p) v(p) for v(p) the basis monomials at a solution p
+    if not np.all(np.isfinite(M)):
+        return sols, ok
+    w, V = np.linalg.eig(M)
+    for s in range(n_b):
+        v = V[:, s]
+        h = np.array([v[pos_b[I_ONE]], v[pos_b[I_X]], v[pos_b[I_Y]], v[pos_b[I_Z]]])
+        nh = np.sqrt(np.sum(np.abs(h) ** 2))
+        if nh > 1e-12 * np.sqrt(np.sum(np.abs(v) ** 2)):
+            ok[s] = True
+            sols[s] = h / nh
+    return sols, ok
+
+
+@nb.njit(cache=True)
+def _real_eig(M):
+    """(wr, wi, V, info) of the real square M: eigenvalues wr + i wi; row j of V is
+    the eigenvector of eigenvalue j where wi[j] == 0 (LAPACK's exact zero for real ones)."""
+    n = M.shape[0]
+    a = M.T.copy()  # Fortran order
+    wr = np.empty(n)
+    wi = np.empty(n)
+    vl = np.empty((n, 1))
+    vr = np.empty((n, n))
+    info = _RGEEV(ord("d"), ord("N"), ord("V"), n, a.ctypes, n, wr.ctypes, wi.ctypes,
+                  vl.ctypes, 1, vr.ctypes, n)
+    return wr, wi, vr, info
+
+
+@nb.njit(cache=True)
+def _action_solve_real(T, basis, pos_b, pos_e):
+    """_action_solve for real T, real solutions only: (n, 4) and ok (n,)."""
+    n_b = basis.shape[0]
+    n_e = T.shape[0]
+    TE = np.zeros((n_e, n_e))
+    TB = np.zeros((n_e, n_b))
+    for c in range(pos_b.shape[0]):
+        if pos_e[c] >= 0:
+            TE[:, pos_e[c]] = T[:, c]
+        elif pos_b[c] >= 0:
+            TB[:, pos_b[c]] = T[:, c]
+    sols = np.zeros((n_b, 4))
+    ok = np.zeros(n_b, np.bool_)
+    try:
+        red = np.linalg.solve(TE, TB)
+    except Exception:
+        return sols, ok
+    M = np.zeros((n_b, n_b))
+    for j in range(n_b):
+        for k in range(3):
+            m = MUL[basis[j], 1 + k]
+            if pos_b[m] >= 0:
+                M[j, pos_b[m]] += SHIFT[k]
+            else:
+                for i in range(n_b):
+                    M[j, i] -= SHIFT[k] * red[pos_e[m], i]
+    if not np.all(np.isfinite(M)):
+        return sols, ok
+    wr, wi, V, info = _real_eig(M)
+    if info != 0:
+        return sols, ok
+    for s in range(n_b):
+        if wi[s] != 0.0:
+            continue
+        v = V[s]
+        h = np.array([v[pos_b[I_ONE]], v[pos_b[I_X]], v[pos_b[I_Y]], v[pos_b[I_Z]]])
+        nh = np.sqrt(np.sum(h * h))
+        if nh > 1e-12 * np.sqrt(np.sum(v * v)):
+            ok[s] = True
+            sols[s] = h / nh
+    return sols, ok
+
+
+@nb.njit(cache=True)
+def essential_matrices(x1, x2, real_only=False):
+    """The five-point problem: x1, x2 (5, 3) calibrated points of views A and B.
+    Returns (E (10, 3, 3) complex, ok (10,)): every E with x2ᵀ E x1 = 0 and the
+    essential constraints, scaled to tr(E Eᵀ) = 2 (bilinear: t·t = 1 for E = [t]× R);
+    real_only: only the real ones (real eigenvalues of the action matrix)."""
+    Q = np.zeros((5, 9))
+    for i in range(5):
+        for a in range(3):
+            for b in range(3):
+                Q[i, 3 * a + b] = x2[i, a] * x1[i, b]
+    _, _, Vh = np.linalg.svd(Q)  # the null space: the last 4 rows of Vh
+    # E = x E1 + y E2 + z E3 + E4: entries as polynomials of degree 1
+    Ep = np.zeros((3, 3, 4))
+    for a in range(3):
+        for b in range(3):
+            Ep[a, b, I_X] = Vh[5, 3 * a + b]
+            Ep[a, b, I_Y] = Vh[6, 3 * a + b]
+            Ep[a, b, I_Z] = Vh[7, 3 * a + b]
+            Ep[a, b, I_ONE] = Vh[8, 3 * a + b]
+    EEt = np.zeros((3, 3, 35))
+    for a in range(3):
+        for b in range(3):
+            for k in range(3):
+                _pmul(Ep[a, k], Ep[b, k], EEt[a, b])
+    tr = EEt[0, 0, :10] + EEt[1, 1, :10] + EEt[2, 2, :10]
+    C = np.zeros((10, 35))
+    for a in range(3):  # 2 E Eᵀ E − tr(E Eᵀ) E = 0
+        for b in range(3):
+            row = C[3 * a + b]
+            for k in range(3):
+                _pmul(2.0 * EEt[a, k, :10], Ep[k, b], row)
+            _pmul(-tr, Ep[a, b], row)
+    m = np.zeros(35)
+    for (i, j, k, sg) in ((0, 1, 2, 1.0), (1, 2, 0, 1.0), (2, 0, 1, 1.0),
+                          (0, 2, 1, -1.0), (1, 0, 2, -1.0), (2, 1, 0, -1.0)):
+        m[:] = 0  # det E = 0
+        _pmul(Ep[0, i], Ep[1, j], m)
+        _pmul(sg * m[:10], Ep[2, k], C[9])
+    if real_only:
+        xr, ok = _action_solve_real(C[:, :20], B5, POS_B5, POS_E5)
+        xyz = xr.astype(np.complex128)
+    else:
+        xyz, ok = _action_solve(C[:, :20], B5, POS_B5, POS_E5)
+    Es = np.zeros((N_E, 3, 3), np.complex128)
+    for s in range(N_E):
+        if not ok[s]:
+            continue
+        for a in range(3):
+            for b in range(3):
+                Es[s, a, b] = (xyz[s, 1] * Vh[5, 3 * a + b] + xyz[s, 2] * Vh[6, 3 * a + b]
+                               + xyz[s, 3] * Vh[7, 3 * a + b] + xyz[s, 0] * Vh[8, 3 * a + b])
+        n2 = np.sum(Es[s] * Es[s]) / 2.0
+        if abs(n2) < 1e-300:
+            ok[s] = False
+            continue
+        Es[s] /= np.sqrt(n2)
+    return Es, ok
+
+
+@nb.njit(cache=True)
+def _cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
+
+
+@nb.njit(cache=True)
+def _skew(t):
+    S = np.zeros((3, 3), t.dtype)
+    S[0, 1], S[0, 2], S[1, 2] = -t[2], t[1], -t[0]
+    S[1, 0], S[2, 0], S[2, 1] = t[2], -t[1], t[0]
+    return S
+
+
+@nb.njit(cache=True)
+def poses_of_essential(E):
+    """(R (2, 3, 3), t (3,)) with E = [t]× R for both rotations of the twisted pair
+    (t up to sign), for E scaled to tr(E Eᵀ) = 2. With t·t = 1, cof(E) = t tᵀ R and
+    [t]× E = (t tᵀ − I) R, so R = cof(E) − [t]× E, and −t gives the other rotation:
+    algebraic, valid for complex E; real E in, real R and t out."""
+    best = _cross(E[:, 0], E[:, 1])  # t ⟂ E's columns: the largest cross of two
+    bn = np.sum(np.abs(best) ** 2)
+    for (i, j) in ((1, 2), (2, 0)):
+        c = _cross(E[:, i], E[:, j])
+        n = np.sum(np.abs(c) ** 2)
+        if n > bn:
+            bn, best = n, c
+    t = best / np.sqrt(np.sum(best * best))
+    cof = np.zeros((3, 3), E.dtype)
+    cof[0] = _cross(E[1], E[2])
+    cof[1] = _cross(E[2], E[0])
+    cof[2] = _cross(E[0], E[1])
+    tE = _skew(t) @ E
+    R = np.zeros((2, 3, 3), E.dtype)
+    R[0] = cof - tE
+    R[1] = cof + tE
+    return R, t
+
+
+@nb.njit(cache=True)
+def _quat_rotation_polys():
+    """R(q) for q = (1, x, y, z), unnormalised (|q|² R), as (3, 3, 10) coefficients."""
+    P = np.zeros((3, 3, 10))
+    xx, yy, zz = MUL[I_X, I_X], MUL[I_Y, I_Y], MUL[I_Z, I_Z]
+    xy, xz, yz = MUL[I_X, I_Y], MUL[I_X, I_Z], MUL[I_Y, I_Z]
+    P[0, 0, I_ONE], P[0, 0, xx], P[0, 0, yy], P[0, 0, zz] = 1, 1, -1, -1
+    P[1, 1, I_ONE], P[1, 1, xx], P[1, 1, yy], P[1, 1, zz] = 1, -1, 1, -1
+    P[2, 2, I_ONE], P[2, 2, xx], P[2, 2, yy], P[2, 2, zz] = 1, -1, -1, 1
+    P[0, 1, xy], P[0, 1, I_Z] = 2, -2
+    P[1, 0, xy], P[1, 0, I_Z] = 2, 2
+    P[0, 2, xz], P[0, 2, I_Y] = 2, 2
+    P[2, 0, xz], P[2, 0, I_Y] = 2, -2
+    P[1, 2, yz], P[1, 2, I_X] = 2, -2
+    P[2, 1, yz], P[2, 1, I_X] = 2, 2
+    return P
+
+
+@nb.njit(cache=True)
+def _two_lines_through(p):
+    """Two independent unit lines (3-vectors) through the homogeneous point p."""
+    k = np.argmin(np.abs(p))
+    e = np.zeros(3)
+    e[k] = 1.0
+    u = _cross(p, e)
+    u = u / np.sqrt(np.sum(u * u))
+    v = _cross(p, u)
+    v = v / np.sqrt(np.sum(v * v))
+    return u, v
+
+
+@nb.njit(cache=True)
+def cameras_c(X, A, pinvA, Nl, real_only=False):
+    """Every C = [R₃|t₃] with Aᵢᵀ(R₃Xᵢ + t₃) = 0 for the six (Aᵢ, Xᵢ): X (6, 3)
+    points (real or complex), A (6, 3) real lines, pinvA (3, 6) its pseudo-inverse, Nl
+    (3, 6) a basis of its left null space. Returns (q (8, 3) quaternions (1, x, y, z),
+    R₃ (8, 3, 3), t₃ (8, 3), ok (8,)), complex, q homogeneous (w, x, y, z) of unit
+    norm; real_only (X real): only real q."""
+    RP = _quat_rotation_polys()
+    F = np.zeros((3, 10), X.dtype)
+    for m in range(3):
+        for i in range(6):
+            for j in range(3):
+                for k in range(3):
+                    w = Nl[m, i] * A[i, j] * X[i, k]
+                    for c in range(10):
+                        F[m, c] += w * RP[j, k, c]
+    T = np.zeros((QUADRIC_ROWS.shape[0], 35), X.dtype)
+    for r in range(QUADRIC_ROWS.shape[0]):
+        m, k = QUADRIC_ROWS[r] // 10, QUADRIC_ROWS[r] % 10
+        for i in range(10):
+            T[r, MUL[i, k]] += F[m, i]
+    if real_only:
+        qr, ok = _action_solve_real(np.ascontiguousarray(T.real), BQ, POS_BQ, POS_EQ)
+        q = qr.astype(np.complex128)
+    else:
+        q, ok = _action_solve(T, BQ, POS_BQ, POS_EQ)
+    R3 = np.zeros((N_C, 3, 3), np.complex128)
+    t3 = np.zeros((N_C, 3), np.complex128)
+    for s in range(N_C):
+        if not ok[s]:
+            continue
+        a, b, c, d = q[s, 0], q[s, 1], q[s, 2], q[s, 3]
+        nq = a * a + b * b + c * c + d * d  # bilinear: R(q) = (q·q) R
+        if abs(nq) < 1e-12:  # an isotropic quaternion: no rotation
+            ok[s] = False
+            continue
+        R = R3[s]
+        R[0, 0], R[0, 1], R[0, 2] = a * a + b * b - c * c - d * d, 2 * (b * c - a * d), \
+            2 * (b * d + a * c)
+        R[1, 0], R[1, 1], R[1, 2] = 2 * (b * c + a * d), a * a - b * b + c * c - d * d, \
+            2 * (c * d - a * b)
+        R[2, 0], R[2, 1], R[2, 2] = 2 * (b * d - a * c), 2 * (c * d + a * b), \
+            a * a - b * b - c * c + d * d
+        R /= nq
+        for i in range(6):
+            bi = 0j
+            for j in range(3):
+                for k in range(3):
+                    bi += A[i, j] * R[j, k] * X[i, k]
+            for j in range(3):
+                t3[s, j] -= pinvA[j, i] * bi
+    return q, R3, t3, ok
+
+
+
+
+@nb.njit(cache=True)
+def _depth(R, t, x1, x2):
+    """λ with B = [R|t] mapping λ x1 onto x2 (bilinear least squares of the depth,
+    exact for consistent data)."""
+    a = _cross(x2, R @ x1)
+    c = _cross(x2, t)
+    return -np.sum(a * c) / np.sum(a * a)
+
+
+@nb.njit(cache=True)
+def _lines_of_c(xc, lc):
+    """A (6, 3): two lines through track 0's point in C, then the 4 lines; with its
+    pseudo-inverse and left null space."""
+    u, v = _two_lines_through(xc)
+    A = np.zeros((6, 3))
+    A[0], A[1] = u, v
+    for i in range(4):
+        A[2 + i] = lc[i] / np.sqrt(np.sum(lc[i] * lc[i]))
+    pinvA = np.linalg.inv(A.T @ A) @ A.T
+    _, _, Vh = np.linalg.svd(A.T.copy())  # Aᵀ (3, 6): its null space is A's left one
+    return A, pinvA, np.ascontiguousarray(Vh[3:])
+
+
+@nb.njit(cache=True)
+def solve_kernel(x1, x2, xc, lc, out_R2, out_t2, out_R3, out_t3):
+    """Every complex solution of one 1PPP+4PPL instance: x1, x2 (5, 3) points of A and
+    B (track 0 the PPP one), xc (3,) C's point of track 0, lc (4, 3) C's lines of
+    tracks 1..4. Writes up to 160 (R2, t2, R3, t3) into the out arrays; returns the
+    count (160 unless an elimination step was singular)."""
+    Es, okE = essential_matrices(x1, x2)
+    A, pinvA, Nl = _lines_of_c(xc, lc)
+    xs1 = x1.astype(np.complex128)
+    xs2 = x2.astype(np.complex128)
+    n = 0
+    for e in range(N_E):
+        if not okE[e]:
+            continue
+        Rs, t = poses_of_essential(Es[e])
+        for r in range(2):
+            X = np.zeros((6, 3), np.complex128)
+            X[0] = _depth(Rs[r], t, xs1[0], xs2[0]) * xs1[0]
+            X[1] = X[0]
+            for i in range(1, 5):
+                X[i + 1] = _depth(Rs[r], t, xs1[i], xs2[i]) * xs1[i]
+            _, R3, t3, okC = cameras_c(X, A, pinvA, Nl)
+            for s in range(N_C):
+                if okC[s]:
+                    out_R2[n], out_t2[n] = Rs[r], t
+                    out_R3[n], out_t3[n] = R3[s], t3[s]
+                    n += 1
+    return n
+
+
+@nb.njit(cache=True)
+def _is_real(v, tol):
+    return np.abs(v.imag).max() <= tol * max(1.0, np.abs(v.real).max())
+
+
+@nb.njit(cache=True)
+def physical_kernel(x1, x2, xc, lc, pc, out_cams, out_gap):
+    """The real solutions of one instance with all five points in front of A and B
+    and of C (their depths > 0), as cameras B, C (n, 2, 3, 4) with |t_B| = 1: the
+    twisted pair and the sign of t are decided by the points before C is solved, and
+    only real E and real quaternions are followed. pc (4, 3): where known, C's points
+    of tracks 1..4 (z = 1; NaN where not): out_gap gets each solution's largest
+    distance between them and the reprojections (calibrated units; 0 without pc).
+    Returns the count (≤ 10 × 8)."""
+    Es, okE = essential_matrices(x1, x2, True)
+    A, pinvA, Nl = _lines_of_c(xc, lc)
+    n = 0
+    lam1 = np.zeros(5)
+    lam2 = np.zeros(5)
+    for e in range(N_E):
+        if not okE[e] or not _is_real(Es[e], 1e-9):
+            continue
+        Rs, t = poses_of_essential(Es[e].real.copy())
+        for r in range(2):
+            R = Rs[r]
+            for i in range(5):
+                lam1[i] = _depth(R, t, x1[i], x2[i])
+                lam2[i] = (R @ (lam1[i] * x1[i]) + t)[2]
+            if np.all(lam1 > 0) and np.all(lam2 > 0):
+                sg = 1.0
+            elif np.all(lam1 < 0) and np.all(lam2 < 0):
+                sg = -1.0
+            else:
+                continue
+            X = np.zeros((6, 3))
+            X[0] = sg * lam1[0] * x1[0]
+            X[1] = X[0]
+            for i in range(1, 5):
+                X[i + 1] = sg * lam1[i] * x1[i]
+            _, R3, t3, okC = cameras_c(X, A, pinvA, Nl, True)
+            for s in range(N_C):
+                if not okC[s] or not _is_real(R3[s], 1e-9) or not _is_real(t3[s], 1e-9):
+                    continue
+                Rc, tc = R3[s].real, t3[s].real
+                front = True
+                for i in range(1, 6):
+                    if (Rc @ X[i] + tc)[2] <= 0:
+                        front = False
+                if not front:
+                    continue
+                out_cams[n, 0, :, :3] = R
+                out_cams[n, 0, :, 3] = sg * t
+                out_cams[n, 1, :, :3] = Rc
+                out_cams[n, 1, :, 3] = tc
+                gap = 0.0
+                for i in range(4):
+                    if np.isfinite(pc[i, 0]):
+                        y = Rc @ X[i + 2] + tc
+                        gap = max(gap, np.hypot(y[0] / y[2] - pc[i, 0], y[1] / y[2] - pc[i, 1]))
+                out_gap[n] = gap
+                n += 1
+    return n
+
+
+@nb.njit(cache=True)
+def physical_many(x1, x2, xc, lc, pc, out_cams, out_owner, out_gap):
+    """physical_kernel of S samples (x1, x2 (S, 5, 3), xc (S, 3), lc, pc (S, 4, 3)):
+    the cameras of all of them in out_cams (≥ 80 S, 2, 3, 4), each one's sample in
+    out_owner, its gap in out_gap. Returns the total count."""
+    n = 0
+    buf = np.zeros((N_E * N_C, 2, 3, 4))
+    gap = np.zeros(N_E * N_C)
+    for s in range(x1.shape[0]):
+        k = physical_kernel(np.ascontiguousarray(x1[s]), np.ascontiguousarray(x2[s]),
+                            xc[s], np.ascontiguousarray(lc[s]), pc[s], buf, gap)
+        for j in range(k):
+            out_cams[n] = buf[j]
+            out_owner[n] = s
+            out_gap[n] = gap[j]
+            n += 1
+    return n
+
+
+def solve_1ppp_4ppl(x1, x2, xc, lc):
+    """(R2, t2, R3, t3) complex of every solution (160 for a generic instance): x1, x2
+    (5, 3) calibrated points of A and B (track 0 the PPP one), xc (3,) C's point of
+    track 0, lc (4, 3) C's lines of tracks 1..4. The scale is the algebraic t·t = 1."""
+    R2 = np.zeros((MAX_SOLUTIONS, 3, 3), np.complex128)
+    t2 = np.zeros((MAX_SOLUTIONS, 3), np.complex128)
+    R3 = np.zeros((MAX_SOLUTIONS, 3, 3), np.complex128)
+    t3 = np.zeros((MAX_SOLUTIONS, 3), np.complex128)
+    n = solve_kernel(*(np.ascontiguousarray(a, float) for a in (x1, x2, xc, lc)),
+                     R2, t2, R3, t3)
+    return R2[:n], t2[:n], R3[:n], t3[:n]
+
+
+def physical_solutions(x1, x2, xc, lc, pc=None):
+    """Cameras (H, 3, 3, 4) (A = [I|0], |t_B| = 1), owners (H,) and gaps (H,) of the
+    real, physical solutions of S samples: x1, x2 (S, 5, 3), xc (S, 3), lc (S, 4, 3);
+    pc (S, 4, 3) the third view's points of tracks 1..4 where the data have them
+    (physical_kernel's gap)."""
+    S = len(x1)
+    if pc is None:
+        pc = np.full((S, 4, 3), np.nan)
+    cams = np.zeros((N_E * N_C * S, 2, 3, 4))
+    owner = np.zeros(N_E * N_C * S, np.int64)
+    gap = np.zeros(N_E * N_C * S)
+    n = physical_many(*(np.ascontiguousarray(a, float) for a in (x1, x2, xc, lc, pc)),
+                      cams, owner, gap)
+    out = np.zeros((n, 3, 3, 4))
+    out[:, 0, :, :3] = np.eye(3)
+    out[:, 1:] = cams[:n]
+    return out, owner[:n], gap[:n]
