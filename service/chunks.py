@@ -36,7 +36,7 @@ CHUNK_TASK = "worker.chunk_tasks.solve_chunk"
 CHUNK_SCOPE = "-chunk-"
 MAX_CHUNK_ITEMS = 1000
 # expected seconds of one solve before any was measured (service/store item_seconds)
-PRIOR_SECONDS = {"anchor": 0.005, "optimal": 0.5, "witness": 5.0}
+PRIOR_SECONDS = {"anchor": 0.005, "elimination": 0.03, "optimal": 0.5, "witness": 5.0}
 # a chunk holds at most this share of a batch's chunked items, so that every worker
 # gets some of a batch (2 workers: 4 chunks at least)
 MIN_CHUNKS = 4

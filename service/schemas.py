@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from solver_core.payload import (
     ANCHOR_PROBLEMS,
     DEFAULT_ANCHOR_TRIES,
+    ELIMINATION_PROBLEMS,
     MAX_ANCHOR_TRIES,
     MAX_CORRESPONDENCES,
     METHODS,
@@ -51,9 +52,14 @@ class SolveOptions(BaseModel):
     model_config = _STRICT
     method: Literal[METHODS] | None = Field(  # type: ignore[valid-type]
         default=None,
-        description=f"auto (default): optimal when the problem's start system is stored and "
+        description=f"auto (default): elimination for {', '.join(ELIMINATION_PROBLEMS)} "
+                    "(then the optimal ladder if solutions are missing), else optimal when "
+                    "the problem's start system is stored and "
                     f"its degree is ≤ {AUTO_OPTIMAL_MAX_DEGREE} (faster there), else witness; "
-                    "GET /v1/problems lists the choice per problem. anchor: a few real paths "
+                    "GET /v1/problems lists the choice per problem. elimination: the closed "
+                    "form (five-point relative pose, then the third camera from three "
+                    f"quadrics), only for {', '.join(ELIMINATION_PROBLEMS)}: every complex "
+                    "solution in ~25 ms. anchor: a few real paths "
                     "from learned anchors (RANSAC speed), only for "
                     f"{', '.join(ANCHOR_PROBLEMS)}; a partial answer by design (result "
                     "status `partial`, or `no_solution` when no path reached one)")
@@ -196,7 +202,7 @@ class ProblemPublic(BaseModel):
     counts: dict[str, int] = Field(description="correspondences per kind")
     degree: int = Field(description="number of complex solutions (Theorem 6)")
     optimal: bool = Field(description="a start system is stored: tracks `degree` paths")
-    auto_method: Literal["optimal", "witness"] = Field(
+    auto_method: Literal["elimination", "optimal", "witness"] = Field(
         description="what method `auto` uses for this problem (the faster one)")
 
 

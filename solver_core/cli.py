@@ -463,6 +463,7 @@ def _wait_args(p):
 
 
 def build_parser():
+    from .estimation_input import SOLVERS
     from .payload import ANCHOR_PROBLEMS, METHODS
 
     p = argparse.ArgumentParser(prog="trifocal", description=__doc__, epilog=EXIT_CODES,
@@ -525,7 +526,7 @@ def build_parser():
                         epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
     es.add_argument("file")
     es.add_argument("--seed", type=int, default=None, help="overrides options.seed")
-    es.add_argument("--solver", choices=("anchor", "optimal", "auto"), default=None,
+    es.add_argument("--solver", choices=SOLVERS, default=None,
                     help="overrides options.solver")
     es.add_argument("--threshold-px", type=float, default=None, dest="threshold_px",
                     help="overrides options.threshold_px")

@@ -31,19 +31,29 @@ physical (the checks that follow every method still apply to all).
 from __future__ import annotations
 
 import itertools
+import time
 
 import numba as nb
 import numpy as np
 from numba.np.linalg import _LAPACK
+
+from .real_tracker import KIND_CODES, polish_configuration
+from .system import fold_jacobian, residual_and_jacobian, trifocal_system
+from .tracker import Code, TrackResult, solution_condition
 
 # LAPACK's real dgeev through numba's own binding (what np.linalg.eig uses, and
 # cacheable): numba's eig of a real matrix refuses complex eigenvalues, and the complex
 # one took 32 µs for 8 × 8 against 11 µs for dgeev, the largest cost of a sample.
 _RGEEV = _LAPACK().numba_ez_rgeev(nb.types.float64)
 
-__all__ = ["MAX_SOLUTIONS", "physical_solutions", "solve_1ppp_4ppl"]
+__all__ = ["CLOSED_FORM_PROBLEMS", "MAX_SOLUTIONS", "closed_form_endpoints", "physical_solutions",
+           "solve_1ppp_4ppl"]
 
 MAX_SOLUTIONS = 160
+# a physical solution's relative residual on the stacked rows after its polish
+# (anchors.ROW_TOL's value: what the anchor kernels accept)
+POLISH_TOL = 1e-10
+_KINDS = np.array([KIND_CODES["PPP"]] + [KIND_CODES["PPL"]] * 4, np.int64)
 N_E = 10  # essential matrices
 N_C = 8  # cameras C per (E, rotation)
 
@@ -225,48 +235,49 @@ def _action_solve_real(T, basis, pos_b, pos_e):
 
 @nb.njit(cache=True)
 def essential_matrices(x1, x2, real_only=False):
-    """The five-point problem: x1, x2 (5, 3) calibrated points of views A and B.
-    Returns (E (10, 3, 3) complex, ok (10,)): every E with x2ᵀ E x1 = 0 and the
-    essential constraints, scaled to tr(E Eᵀ) = 2 (bilinear: t·t = 1 for E = [t]× R);
+    """The five-point problem: x1, x2 (5, 3) calibrated points of views A and B, real
+    or complex. Returns (E (10, 3, 3) complex, ok (10,)): every E with x2ᵀ E x1 = 0 and
+    the essential constraints, scaled to tr(E Eᵀ) = 2 (bilinear: t·t = 1 for E = [t]× R);
     real_only: only the real ones (real eigenvalues of the action matrix)."""
-    Q = np.zeros((5, 9))
+    Q = np.zeros((5, 9), x1.dtype)
     for i in range(5):
         for a in range(3):
             for b in range(3):
                 Q[i, 3 * a + b] = x2[i, a] * x1[i, b]
-    _, _, Vh = np.linalg.svd(Q)  # the null space: the last 4 rows of Vh
+    _, _, Vh = np.linalg.svd(Q)
+    Vh = Vh.conj()  # its last 4 rows, conjugated, span the null space (complex data)
     # E = x E1 + y E2 + z E3 + E4: entries as polynomials of degree 1
-    Ep = np.zeros((3, 3, 4))
+    Ep = np.zeros((3, 3, 4), x1.dtype)
     for a in range(3):
         for b in range(3):
             Ep[a, b, I_X] = Vh[5, 3 * a + b]
             Ep[a, b, I_Y] = Vh[6, 3 * a + b]
             Ep[a, b, I_Z] = Vh[7, 3 * a + b]
             Ep[a, b, I_ONE] = Vh[8, 3 * a + b]
-    EEt = np.zeros((3, 3, 35))
+    EEt = np.zeros((3, 3, 35), x1.dtype)
     for a in range(3):
         for b in range(3):
             for k in range(3):
                 _pmul(Ep[a, k], Ep[b, k], EEt[a, b])
     tr = EEt[0, 0, :10] + EEt[1, 1, :10] + EEt[2, 2, :10]
-    C = np.zeros((10, 35))
+    C = np.zeros((10, 35), x1.dtype)
     for a in range(3):  # 2 E Eᵀ E − tr(E Eᵀ) E = 0
         for b in range(3):
             row = C[3 * a + b]
             for k in range(3):
                 _pmul(2.0 * EEt[a, k, :10], Ep[k, b], row)
             _pmul(-tr, Ep[a, b], row)
-    m = np.zeros(35)
+    m = np.zeros(35, x1.dtype)
     for (i, j, k, sg) in ((0, 1, 2, 1.0), (1, 2, 0, 1.0), (2, 0, 1, 1.0),
                           (0, 2, 1, -1.0), (1, 0, 2, -1.0), (2, 1, 0, -1.0)):
         m[:] = 0  # det E = 0
         _pmul(Ep[0, i], Ep[1, j], m)
         _pmul(sg * m[:10], Ep[2, k], C[9])
     if real_only:
-        xr, ok = _action_solve_real(C[:, :20], B5, POS_B5, POS_E5)
+        xr, ok = _action_solve_real(np.ascontiguousarray(C[:, :20].real), B5, POS_B5, POS_E5)
         xyz = xr.astype(np.complex128)
     else:
-        xyz, ok = _action_solve(C[:, :20], B5, POS_B5, POS_E5)
+        xyz, ok = _action_solve(C[:, :20].astype(np.complex128), B5, POS_B5, POS_E5)
     Es = np.zeros((N_E, 3, 3), np.complex128)
     for s in range(N_E):
         if not ok[s]:
@@ -344,12 +355,12 @@ def _quat_rotation_polys():
 def _two_lines_through(p):
     """Two independent unit lines (3-vectors) through the homogeneous point p."""
     k = np.argmin(np.abs(p))
-    e = np.zeros(3)
+    e = np.zeros(3, p.dtype)
     e[k] = 1.0
     u = _cross(p, e)
-    u = u / np.sqrt(np.sum(u * u))
-    v = _cross(p, u)
-    v = v / np.sqrt(np.sum(v * v))
+    u = u / np.sqrt(np.sum(np.abs(u) ** 2))
+    v = _cross(p, u.conj())
+    v = v / np.sqrt(np.sum(np.abs(v) ** 2))
     return u, v
 
 
@@ -361,7 +372,7 @@ def cameras_c(X, A, pinvA, Nl, real_only=False):
     R₃ (8, 3, 3), t₃ (8, 3), ok (8,)), complex, q homogeneous (w, x, y, z) of unit
     norm; real_only (X real): only real q."""
     RP = _quat_rotation_polys()
-    F = np.zeros((3, 10), X.dtype)
+    F = np.zeros((3, 10), X.dtype)  # complex whenever A is (complete mode)
     for m in range(3):
         for i in range(6):
             for j in range(3):
@@ -423,13 +434,14 @@ def _lines_of_c(xc, lc):
     """A (6, 3): two lines through track 0's point in C, then the 4 lines; with its
     pseudo-inverse and left null space."""
     u, v = _two_lines_through(xc)
-    A = np.zeros((6, 3))
+    A = np.zeros((6, 3), xc.dtype)
     A[0], A[1] = u, v
     for i in range(4):
-        A[2 + i] = lc[i] / np.sqrt(np.sum(lc[i] * lc[i]))
+        A[2 + i] = lc[i] / np.sqrt(np.sum(np.abs(lc[i]) ** 2))
+    # a left inverse (exact data: any one gives the t₃ that solves all six)
     pinvA = np.linalg.inv(A.T @ A) @ A.T
     _, _, Vh = np.linalg.svd(A.T.copy())  # Aᵀ (3, 6): its null space is A's left one
-    return A, pinvA, np.ascontiguousarray(Vh[3:])
+    return A, pinvA, np.ascontiguousarray(Vh[3:].conj())
 
 
 @nb.njit(cache=True)
@@ -440,8 +452,7 @@ def solve_kernel(x1, x2, xc, lc, out_R2, out_t2, out_R3, out_t3):
     count (160 unless an elimination step was singular)."""
     Es, okE = essential_matrices(x1, x2)
     A, pinvA, Nl = _lines_of_c(xc, lc)
-    xs1 = x1.astype(np.complex128)
-    xs2 = x2.astype(np.complex128)
+    xs1, xs2 = x1, x2
     n = 0
     for e in range(N_E):
         if not okE[e]:
@@ -468,7 +479,7 @@ def _is_real(v, tol):
 
 
 @nb.njit(cache=True)
-def physical_kernel(x1, x2, xc, lc, pc, out_cams, out_gap):
+def physical_kernel(x1, x2, xc, lc, pc, out_cams, out_gap, kinds, polish_tol):
     """The real solutions of one instance with all five points in front of A and B
     and of C (their depths > 0), as cameras B, C (n, 2, 3, 4) with |t_B| = 1: the
     twisted pair and the sign of t are decided by the points before C is solved, and
@@ -481,12 +492,17 @@ def physical_kernel(x1, x2, xc, lc, pc, out_cams, out_gap):
     n = 0
     lam1 = np.zeros(5)
     lam2 = np.zeros(5)
+    data = np.zeros((5, 3, 3))  # the canonical rows: (x1, x2, xc) then (x1, x2, l)
+    for i in range(5):
+        data[i, 0], data[i, 1] = x1[i], x2[i]
+        data[i, 2] = xc if i == 0 else lc[i - 1]
+    cams24 = np.zeros(24)
     for e in range(N_E):
         if not okE[e] or not _is_real(Es[e], 1e-9):
             continue
         Rs, t = poses_of_essential(Es[e].real.copy())
         for r in range(2):
-            R = Rs[r]
+            R = np.ascontiguousarray(Rs[r])
             for i in range(5):
                 lam1[i] = _depth(R, t, x1[i], x2[i])
                 lam2[i] = (R @ (lam1[i] * x1[i]) + t)[2]
@@ -505,15 +521,26 @@ def physical_kernel(x1, x2, xc, lc, pc, out_cams, out_gap):
             for s in range(N_C):
                 if not okC[s] or not _is_real(R3[s], 1e-9) or not _is_real(t3[s], 1e-9):
                     continue
-                Rc, tc = R3[s].real, t3[s].real
+                cams24[0:9] = R.ravel()
+                cams24[9:12] = sg * t
+                cams24[12:21] = R3[s].real.ravel()
+                cams24[21:24] = t3[s].real
+                if polish_configuration(kinds, data, cams24, 4) > polish_tol:
+                    continue
+                Rb = cams24[0:9].reshape((3, 3)).copy()
+                tb = cams24[9:12].copy()
+                nb_ = np.sqrt(np.sum(tb * tb))
+                Rc = cams24[12:21].reshape((3, 3)).copy()
+                tc = cams24[21:24] / nb_
+                tb = tb / nb_
                 front = True
                 for i in range(1, 6):
                     if (Rc @ X[i] + tc)[2] <= 0:
                         front = False
                 if not front:
                     continue
-                out_cams[n, 0, :, :3] = R
-                out_cams[n, 0, :, 3] = sg * t
+                out_cams[n, 0, :, :3] = Rb
+                out_cams[n, 0, :, 3] = tb
                 out_cams[n, 1, :, :3] = Rc
                 out_cams[n, 1, :, 3] = tc
                 gap = 0.0
@@ -527,7 +554,7 @@ def physical_kernel(x1, x2, xc, lc, pc, out_cams, out_gap):
 
 
 @nb.njit(cache=True)
-def physical_many(x1, x2, xc, lc, pc, out_cams, out_owner, out_gap):
+def physical_many(x1, x2, xc, lc, pc, out_cams, out_owner, out_gap, kinds, polish_tol):
     """physical_kernel of S samples (x1, x2 (S, 5, 3), xc (S, 3), lc, pc (S, 4, 3)):
     the cameras of all of them in out_cams (≥ 80 S, 2, 3, 4), each one's sample in
     out_owner, its gap in out_gap. Returns the total count."""
@@ -536,7 +563,8 @@ def physical_many(x1, x2, xc, lc, pc, out_cams, out_owner, out_gap):
     gap = np.zeros(N_E * N_C)
     for s in range(x1.shape[0]):
         k = physical_kernel(np.ascontiguousarray(x1[s]), np.ascontiguousarray(x2[s]),
-                            xc[s], np.ascontiguousarray(lc[s]), pc[s], buf, gap)
+                            xc[s], np.ascontiguousarray(lc[s]), pc[s], buf, gap, kinds,
+                            polish_tol)
         for j in range(k):
             out_cams[n] = buf[j]
             out_owner[n] = s
@@ -547,13 +575,14 @@ def physical_many(x1, x2, xc, lc, pc, out_cams, out_owner, out_gap):
 
 def solve_1ppp_4ppl(x1, x2, xc, lc):
     """(R2, t2, R3, t3) complex of every solution (160 for a generic instance): x1, x2
-    (5, 3) calibrated points of A and B (track 0 the PPP one), xc (3,) C's point of
-    track 0, lc (4, 3) C's lines of tracks 1..4. The scale is the algebraic t·t = 1."""
+    (5, 3) calibrated points (real or complex data) of A and B (track 0 the PPP one),
+    xc (3,) C's point of track 0, lc (4, 3) C's lines of tracks 1..4. The scale is the
+    algebraic t·t = 1."""
     R2 = np.zeros((MAX_SOLUTIONS, 3, 3), np.complex128)
     t2 = np.zeros((MAX_SOLUTIONS, 3), np.complex128)
     R3 = np.zeros((MAX_SOLUTIONS, 3, 3), np.complex128)
     t3 = np.zeros((MAX_SOLUTIONS, 3), np.complex128)
-    n = solve_kernel(*(np.ascontiguousarray(a, float) for a in (x1, x2, xc, lc)),
+    n = solve_kernel(*(np.ascontiguousarray(a, np.complex128) for a in (x1, x2, xc, lc)),
                      R2, t2, R3, t3)
     return R2[:n], t2[:n], R3[:n], t3[:n]
 
@@ -570,8 +599,97 @@ def physical_solutions(x1, x2, xc, lc, pc=None):
     owner = np.zeros(N_E * N_C * S, np.int64)
     gap = np.zeros(N_E * N_C * S)
     n = physical_many(*(np.ascontiguousarray(a, float) for a in (x1, x2, xc, lc, pc)),
-                      cams, owner, gap)
+                      cams, owner, gap, _KINDS, POLISH_TOL)
     out = np.zeros((n, 3, 3, 4))
     out[:, 0, :, :3] = np.eye(3)
     out[:, 1:] = cams[:n]
     return out, owner[:n], gap[:n]
+
+
+# ----------------------------------------------------------------------------------
+# the "elimination" method: the closed form's solutions as endpoints for the filters
+
+CLOSED_FORM_PROBLEMS = ("1PPP+4PPL",)  # = problems.CLOSED_FORM, payload.ELIMINATION_PROBLEMS
+# fixed generic patches and square system for the filters and the condition estimate
+# (no random draw: the ladder's generator and its later draws stay as they were)
+_PATCH_RNG_SEED = 20261224
+
+
+def _quaternions_of(R):
+    """q (N, 4) with R(q)/(q·q) = R for (complex) rotations R (N, 3, 3): q qᵀ is
+    linear in R (q·q = 1); its column of largest diagonal entry is q up to scale."""
+    N = len(R)
+    S = np.empty((N, 4, 4), np.complex128)
+    r00, r11, r22 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
+    S[:, 0, 0] = 1 + r00 + r11 + r22
+    S[:, 1, 1] = 1 + r00 - r11 - r22
+    S[:, 2, 2] = 1 - r00 + r11 - r22
+    S[:, 3, 3] = 1 - r00 - r11 + r22
+    for (i, j, v) in ((0, 1, R[:, 2, 1] - R[:, 1, 2]), (0, 2, R[:, 0, 2] - R[:, 2, 0]),
+                      (0, 3, R[:, 1, 0] - R[:, 0, 1]), (1, 2, R[:, 0, 1] + R[:, 1, 0]),
+                      (1, 3, R[:, 0, 2] + R[:, 2, 0]), (2, 3, R[:, 1, 2] + R[:, 2, 1])):
+        S[:, i, j] = S[:, j, i] = v
+    k = np.argmax(np.abs(np.diagonal(S, axis1=1, axis2=2)), axis=1)
+    return S[np.arange(N), :, k]
+
+
+@nb.njit(cache=True)
+def _conditions(kind, E, red, pivot_of, fold_coef, L, X, out):
+    """tracker.solution_condition at each row of X for the square system L."""
+    d = red.shape[0]
+    n = X.shape[1]
+    nf = L.shape[1]
+    phi = np.zeros(nf, np.complex128)
+    F = np.zeros(d, np.complex128)
+    Jx = np.zeros((d, n), np.complex128)
+    Ju = np.zeros((d, d), np.complex128)
+    LU = np.zeros((d, d), np.complex128)
+    piv = np.zeros(d, np.int64)
+    col = np.zeros(d, np.complex128)
+    tmp = np.zeros(d, np.complex128)
+    work = np.zeros(27 * 14 + 200 + nf * n, np.complex128)
+    for p in range(X.shape[0]):
+        residual_and_jacobian(kind, E, L, X[p], phi, F, Jx, work)
+        fold_jacobian(Jx, red, pivot_of, fold_coef, Ju)
+        xnorm = np.abs(X[p]).max()
+        out[p] = solution_condition(Ju, L, phi, xnorm, LU, piv, col, tmp)
+
+
+def closed_form_endpoints(problem_name, corr, rows):
+    """The closed form's solutions of canonical 1PPP+4PPL data corr (real or complex)
+    as endpoints of a trifocal system on fixed generic patches: (system, TrackResult),
+    the form filter_endpoints takes tracked endpoints in (every endpoint SUCCESS, with
+    its condition for the square system of generic combinations of the stacked rows),
+    so that the same filters (stacked rows, Gauss–Newton polish, physical, tight,
+    distinct) decide what is a solution."""
+    if problem_name not in CLOSED_FORM_PROBLEMS:
+        raise ValueError(f"no closed form for {problem_name}")
+    t0 = time.perf_counter()
+    x1 = np.array([vs[0] for _, vs in corr])
+    x2 = np.array([vs[1] for _, vs in corr])
+    xc = np.asarray(corr[0][1][2])
+    lc = np.array([vs[2] for _, vs in corr[1:]])
+    R2, t2, R3, t3 = solve_1ppp_4ppl(x1, x2, xc, lc)
+    rng = np.random.default_rng(_PATCH_RNG_SEED)
+    cplx = lambda *s: rng.normal(size=s) + 1j * rng.normal(size=s)  # noqa: E731
+    alpha, beta, gamma = cplx(4), cplx(4), cplx(6)
+    system = trifocal_system(alpha, beta, gamma)
+    q2, q3 = _quaternions_of(R2), _quaternions_of(R3)
+    q2, q3 = q2 / (q2 @ alpha)[:, None], q3 / (q3 @ beta)[:, None]
+    # the system's t is (q·q) times the camera's (normal_forms divides it out)
+    t = np.concatenate([np.sum(q2 * q2, axis=1)[:, None] * t2,
+                        np.sum(q3 * q3, axis=1)[:, None] * t3], axis=1)
+    X = np.ascontiguousarray(np.concatenate([q2, q3, t / (t @ gamma)[:, None]], axis=1))
+    G = cplx(system.d, len(rows))
+    L = np.ascontiguousarray(G @ np.asarray(rows, np.complex128))
+    cond = np.zeros(len(X))
+    ch = system.chart
+    if len(X):
+        _conditions(system.kind, system.exponents, ch.red_index, ch.pivot_of, ch.fold_coef,
+                    L, X, cond)
+    n = len(X)
+    r = TrackResult(x=X, codes=np.full(n, int(Code.SUCCESS)), steps=np.zeros(n, np.int64),
+                    rejected=np.zeros(n, np.int64), s_reached=np.ones(n),
+                    residual=np.zeros(n), condition=cond,
+                    seconds=time.perf_counter() - t0)
+    return system, r

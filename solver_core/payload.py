@@ -29,18 +29,22 @@ __all__ = [
     "ANCHOR_PROBLEMS",
     "DEFAULT_ANCHOR_TRIES",
     "MAX_ANCHOR_TRIES",
+    "ELIMINATION_PROBLEMS",
     "METHODS",
     "MAX_CORRESPONDENCES",
     "InputError",
     "json_type",
     "Instance",
     "anchor_method_errors",
+    "elimination_method_errors",
     "option_override_errors",
     "parse_payload",
     "parse_payload_json",
 ]
 
-METHODS = ("auto", "optimal", "witness", "anchor")
+METHODS = ("auto", "optimal", "witness", "anchor", "elimination")
+# the problems with a closed-form solver (solver_core.elimination's CLOSED_FORM_PROBLEMS)
+ELIMINATION_PROBLEMS = ("1PPP+4PPL",)
 
 # The anchor method (solver_core.anchors): the problems with an anchor layout and the
 # anchors tried per instance. The same values as solver_core.anchors' ANCHOR_PROBLEMS and
@@ -572,6 +576,17 @@ def anchor_method_errors(problem_name: str) -> list:
                     "or 'witness'"}]
 
 
+def elimination_method_errors(problem_name: str) -> list:
+    """[{"loc", "msg"}] refusing the elimination method for a problem without a closed
+    form (empty when it has one)."""
+    if problem_name in ELIMINATION_PROBLEMS:
+        return []
+    return [{"loc": "options.method",
+             "msg": f"the elimination method has no closed form for {problem_name}: it "
+                    f"solves {', '.join(ELIMINATION_PROBLEMS)} only; use 'auto', "
+                    "'optimal' or 'witness'"}]
+
+
 # ----------------------------------------------------------------------------------
 # Entry points
 # ----------------------------------------------------------------------------------
@@ -623,6 +638,8 @@ def _parse(obj, settings: Settings) -> Instance:
             errs.extend(anchor_method_errors(relab.problem.name))
             if opts["certify"]:
                 errs.append(certify_anchor_error())
+        if relab is not None and opts["method"] == "elimination":
+            errs.extend(elimination_method_errors(relab.problem.name))
         if intr is None:
             views = raw
         elif not isinstance(intr, str):  # "bad": errors already recorded

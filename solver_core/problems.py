@@ -352,8 +352,17 @@ def has_start_system(name: str, directory=START_SYSTEM_DIR) -> bool:
 AUTO_OPTIMAL_MAX_DEGREE = 3300
 
 
+# the problems solved in closed form (solver_core.elimination): `auto` tries that first
+# (~25 ms for 1PPP+4PPL with the filters, against ~0.4 s for its 160 paths) and goes on
+# to the tracked ladder only when solutions are missing
+CLOSED_FORM = ("1PPP+4PPL",)
+
+
 def auto_method(problem: Problem, directory=START_SYSTEM_DIR) -> str:
-    """The method `auto` picks for a problem: "optimal" or "witness"."""
+    """The method `auto` picks first for a problem: "elimination", "optimal" or
+    "witness" (the ladder's fallbacks are solve.py's)."""
+    if problem.name in CLOSED_FORM:
+        return "elimination"
     if problem.degree <= AUTO_OPTIMAL_MAX_DEGREE and has_start_system(problem.name, directory):
         return "optimal"
     return "witness"

@@ -54,7 +54,7 @@ OPTIMAL_EXTRA_GAMMAS = 1
 # witness runs with a new γ when the first one misses solutions
 WITNESS_EXTRA_GAMMAS = 1
 
-OPTIMAL, WITNESS, ANCHOR = "optimal", "witness", "anchor"
+OPTIMAL, WITNESS, ANCHOR, ELIMINATION = "optimal", "witness", "anchor", "elimination"
 
 
 @dataclass
@@ -70,6 +70,7 @@ class Step:
     path_status: dict = field(default_factory=dict)
     seconds: float = 0.0
     run: object = None  # the TrackResult
+    system: object = None  # the system of run's endpoints where not the method's usual one
 
 
 @dataclass
@@ -176,6 +177,22 @@ def witness_new_gamma(ctx, steps):
     if not steps or steps[-1].method != WITNESS:
         return None
     return _witness_run(ctx, random_gamma(ctx.rng), "witness_new_gamma")
+
+
+def elimination(ctx, steps):
+    """The closed form (solver_core.elimination), for the problems that have one: all
+    deg(w) solutions from two eigenproblems in ~2 ms instead of deg(w) paths, as
+    endpoints for the same filters as tracked ones. When some are missing (an
+    ill-conditioned instance), "auto" goes on down the ladder."""
+    from .elimination import CLOSED_FORM_PROBLEMS, closed_form_endpoints
+
+    if steps or ctx.problem.name not in CLOSED_FORM_PROBLEMS:
+        return None
+    t0 = time.perf_counter()
+    system, r = closed_form_endpoints(ctx.problem.name, ctx.corr, ctx.rows)
+    f = filter_endpoints(system, ctx.rows, ctx.corr, r)
+    return Step("elimination", ELIMINATION, f, 0, 0, int(ctx.problem.degree) - len(f.solutions),
+                {"eigen_solutions": len(r.codes)}, time.perf_counter() - t0, r, system)
 
 
 def ladder():
@@ -451,7 +468,7 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
     t0 = time.perf_counter()
     deadline = time.monotonic() + time_limit_s
     threads = threads or solver_threads()
-    ws = None if method == ANCHOR else (witness_set or load_witness_set())
+    ws = None if method in (ANCHOR, ELIMINATION) else (witness_set or load_witness_set())
     ready = _prepare(problem, correspondences, t0=t0, seed=seed, seed_derived=seed_derived,
                      view_order=view_order, input_problem=input_problem,
                      real_only=real_only, method=method, ws=ws, certify=certify)
@@ -465,13 +482,18 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
 
     rng = np.random.default_rng(seed)
     gamma = random_gamma(rng)
-    use_start = method == "optimal" or (method == "auto" and auto_method(problem) == "optimal")
+    closed = method == "auto" and auto_method(problem) == ELIMINATION
+    # auto's fallback after the closed form is the optimal ladder where a start exists
+    use_start = method == "optimal" or (method == "auto" and (
+        closed or auto_method(problem) == OPTIMAL))
     start = start_systems.load_start_system(problem.name) if use_start else None
     if start is not None:
         versions["start_system"] = start.version
     ctx = SolveContext(problem, corr, rows, ws, start, rng, gamma, deadline, threads, options,
                        progress)
-    steps, found = run_ladder(ctx, ladder())
+    strategies = ([elimination] if method == ELIMINATION else
+                  [elimination] + ladder() if closed else ladder())
+    steps, found = run_ladder(ctx, strategies)
     stats, stages = _stats_of(steps, found, seed_stats)
     sols = found[steps[-1].method]
 
@@ -480,7 +502,8 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
     warnings = []
     certified = None
     if certify:
-        system = start.system if steps[-1].method == OPTIMAL else ws.system
+        system = steps[-1].system or (start.system if steps[-1].method == OPTIMAL
+                                      else ws.system)
         sols, certified, cwarn = _certify(problem, corr, system, sols, stats, stages,
                                           deadline)
         warnings += cwarn
@@ -559,6 +582,7 @@ def instance_of(payload, *, method=None, seed=None, certify=None):
         InputError,
         Instance,
         anchor_method_errors,
+        elimination_method_errors,
         option_override_errors,
         parse_payload,
         parse_payload_json,
@@ -579,6 +603,10 @@ def instance_of(payload, *, method=None, seed=None, certify=None):
         inst = replace(inst, method=method)
     if certify is not None:
         inst = replace(inst, certify=bool(certify))
+    if inst.method == ELIMINATION:  # as for "anchor" below
+        errs = elimination_method_errors(inst.problem.name)
+        if errs:
+            raise InputError(errs)
     if inst.method == ANCHOR:  # method= may name it for a payload validated without it
         errs = anchor_method_errors(inst.problem.name)
         if errs:

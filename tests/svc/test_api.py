@@ -28,7 +28,7 @@ def test_problems_lists_the_registry(client):
     assert len(ps) == 66
     by = {p["name"]: p for p in ps}
     assert by["1PPP+4PPL"] == {"name": "1PPP+4PPL", "counts": {"PPP": 1, "PPL": 4},
-                               "degree": 160, "optimal": True, "auto_method": "optimal"}
+                               "degree": 160, "optimal": True, "auto_method": "elimination"}
     assert [p["name"] for p in ps if p["auto_method"] == "witness"] == [
         "1PPL+9PLL", "1LLL+9PLL", "11PLL"]  # the three above the crossover degree
     assert max(p["degree"] for p in ps) == 4912 and by["11PLL"]["degree"] == 4912

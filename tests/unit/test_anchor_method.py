@@ -76,7 +76,7 @@ def test_constants_agree_with_the_anchor_module():
     assert pl.DEFAULT_ANCHOR_TRIES == DEFAULT_ANCHOR_TRIES == anchors.DEFAULT_TRIES
     assert "anchor" in pl.METHODS
     # auto means complete solution sets: it never picks the anchor method
-    assert {auto_method(p) for p in PROBLEMS} <= {"optimal", "witness"}
+    assert {auto_method(p) for p in PROBLEMS} <= {"elimination", "optimal", "witness"}
 
 
 def test_payload_accepts_anchor_and_tries(rng):

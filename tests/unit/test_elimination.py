@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from solver_core.anchors import scene_samples
+from solver_core.degrees import random_complex_instance
 from solver_core.elimination import (
     essential_matrices,
     physical_solutions,
@@ -15,9 +16,14 @@ from solver_core.elimination import (
 )
 from solver_core.estimation import estimate_request, tracks_of
 from solver_core.estimation_input import parse_estimation
+from solver_core.geometry import synthetic_scene
 from solver_core.payload import InputError
+from solver_core.problems import REGISTRY
 from solver_core.refine import refine
+from solver_core.result import solution_keys
 from solver_core.scenes import pose_errors_deg, robust_instance
+from solver_core.solve import solve, solve_canonical
+from solver_core.tolerances import TIGHT_TOL
 
 FAMILIES = ["object", "forward", "sideways", "wide"]
 
@@ -47,10 +53,11 @@ def test_the_five_point_step_gives_essential_matrices_of_the_data(samples):
         E, ok = essential_matrices(np.ascontiguousarray(x1[n]), np.ascontiguousarray(x2[n]))
         assert ok.sum() == 10
         for e in np.flatnonzero(ok):
+            cube = max(1.0, np.abs(E[e]).max()) ** 3  # complex E can be large
             # epipolar constraints, the trace constraint and a rank-2 E
-            assert np.abs(np.einsum("ia,ab,ib->i", x2[n], E[e], x1[n])).max() < 1e-9
+            assert np.abs(np.einsum("ia,ab,ib->i", x2[n], E[e], x1[n])).max() < 1e-10 * cube
             EEt = E[e] @ E[e].T
-            assert np.abs(2 * EEt @ E[e] - np.trace(EEt) * E[e]).max() < 1e-8
+            assert np.abs(2 * EEt @ E[e] - np.trace(EEt) * E[e]).max() < 1e-10 * cube
             R, t = poses_of_essential(E[e])
             for r in range(2):  # E = [t]× R, R a (complex) rotation, both rotations
                 tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
@@ -165,3 +172,89 @@ def test_elimination_solver_errors_name_the_option(request_options, words):
     with pytest.raises(InputError) as e:
         estimate_request(inst.request)
     assert any(er["loc"] == "options.solver" and words in er["msg"] for er in e.value.errors)
+
+
+# ----------------------------------------------------------------------------------
+# the "elimination" method of solve()
+
+
+def _payload(scene, rng, perm=(0, 1, 2), **options):
+    p = REGISTRY["1PPP+4PPL"]
+    canon = [scene.correspondence(k, rng) for k in p.kinds]
+    corr = [{"type": "".join(k[perm[u]] for u in range(3)),
+             "views": [list(map(float, np.real(v[perm[u]]))) for u in range(3)]}
+            for k, v in canon]
+    return {"correspondences": corr, "options": {"seed": 5, **options}}
+
+
+def _truth_gap(res, scene):
+    t = np.concatenate([scene.B[:, 3], scene.C[:, 3]])
+    t /= np.linalg.norm(t)
+    return min(max(np.abs(s.R2 - scene.B[:, :3]).max(), np.abs(s.R3 - scene.C[:, :3]).max(),
+                   min(np.abs(np.concatenate([s.t2, s.t3]) - t).max(),
+                       np.abs(np.concatenate([s.t2, s.t3]) + t).max()))
+               for s in res.solutions if s.real)
+
+
+def test_the_method_is_complete_certified_and_equals_the_optimal_solvers_set():
+    rng = np.random.default_rng(31)
+    scene = synthetic_scene(rng)
+    payload = _payload(scene, rng, method="elimination", certify=True)
+    res = solve(payload)
+    assert res.status == "complete" and res.n_solutions == 160 and res.certified
+    assert res.stats["method"] == "elimination" and res.stats["paths"] == 0
+    assert res.stats["certificates"]["unique_zero"] == 160
+    assert res.versions["witness_set"] is None and res.versions["start_system"] is None
+    assert max(s.residual for s in res.solutions) <= TIGHT_TOL
+    assert _truth_gap(res, scene) < 1e-10
+    opt = solve({**payload, "options": {"seed": 5, "method": "optimal"}})
+    assert opt.status == "complete"
+    k1, k2 = solution_keys(res.solutions), solution_keys(opt.solutions)
+    nearest = np.abs(k1[:, None] - k2[None]).max(axis=2).min(axis=1)
+    assert nearest.max() < 1e-8  # the same 160 solutions, one to one
+    assert sum(s.real for s in res.solutions) == sum(s.real for s in opt.solutions)
+
+
+def test_auto_solves_1ppp_4ppl_in_closed_form_also_relabelled():
+    rng = np.random.default_rng(32)
+    scene = synthetic_scene(rng)
+    out = solve(_payload(scene, rng, perm=(0, 2, 1))).to_json()  # 1PPP+4PLP
+    assert out["input_problem"] == "1PPP+4PLP" and out["problem"] == "1PPP+4PPL"
+    assert out["stats"]["method"] == "elimination" and out["status"] == "complete"
+    assert out["n_solutions"] == 160
+
+
+def test_complex_data():
+    """Random complex data (the test instances of the ladder's methods) also give
+    160 distinct solutions that pass the filters."""
+    p = REGISTRY["1PPP+4PPL"]
+    for seed in (1, 2):
+        corr = random_complex_instance(p, np.random.default_rng(seed))
+        res = solve_canonical(p, corr, seed=seed, method="elimination")
+        assert res.status == "complete" and res.n_solutions == 160
+        assert res.stages["endpoints"] == res.stages["distinct"] == 160
+
+
+def test_the_method_is_refused_for_problems_without_a_closed_form():
+    rng = np.random.default_rng(33)
+    scene = synthetic_scene(rng)
+    p = REGISTRY["3PPP+1PPL"]
+    corr = [{"type": k, "views": [list(map(float, np.real(v))) for v in vs]}
+            for k, vs in (scene.correspondence(k, rng) for k in p.kinds)]
+    with pytest.raises(InputError) as e:
+        solve({"correspondences": corr, "options": {"method": "elimination"}})
+    [err] = e.value.errors
+    assert err["loc"] == "options.method" and "1PPP+4PPL only" in err["msg"]
+    with pytest.raises(InputError):  # the same as an override
+        solve({"correspondences": corr}, method="elimination")
+
+
+def test_the_closed_form_problem_lists_agree():
+    """payload keeps a copy (the API imports no numba): the same problems everywhere."""
+    from solver_core import payload, problems
+    from solver_core.elimination import CLOSED_FORM_PROBLEMS
+    from solver_core.estimation_input import CLOSED_FORM
+
+    assert (payload.ELIMINATION_PROBLEMS == CLOSED_FORM_PROBLEMS == problems.CLOSED_FORM
+            == CLOSED_FORM)
+    assert "elimination" in payload.METHODS

@@ -55,7 +55,8 @@ def test_optimal_matches_witness_and_finds_the_truth(rng, name):
     p = REGISTRY[name]
     scene = synthetic_scene(rng)
     corr = [scene.correspondence(k, rng) for k in p.kinds]
-    opt = solve_canonical(p, corr, seed=3, method="auto")
+    # "optimal", not "auto": auto solves 1PPP+4PPL in closed form (test_elimination.py)
+    opt = solve_canonical(p, corr, seed=3, method="optimal")
     wit = solve_canonical(p, corr, seed=3, method="witness")
     assert opt.stats["method"] == "optimal" and opt.stats["paths"] == p.degree
     assert opt.status == "complete" and opt.n_solutions == p.degree
@@ -77,7 +78,7 @@ def test_relabelled_input_uses_the_canonical_start_system(rng):
     perm = (0, 2, 1)  # user views B and C swapped: 1PPP+4PLP
     user = [{"type": "".join(k[perm[u]] for u in range(3)),
              "views": [list(map(float, v[perm[u]])) for u in range(3)]} for k, v in canon]
-    out = solve({"correspondences": user}).to_json()
+    out = solve({"correspondences": user, "options": {"method": "optimal"}}).to_json()
     assert out["input_problem"] == "1PPP+4PLP" and out["problem"] == "1PPP+4PPL"
     assert out["stats"]["method"] == "optimal" and out["status"] == "complete"
 

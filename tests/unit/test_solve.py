@@ -281,7 +281,8 @@ def test_time_limit_is_reported(rng):
     p = REGISTRY["1PPP+4PPL"]
     scene = synthetic_scene(rng)
     corr = [scene.correspondence(k, rng) for k in p.kinds]
-    out = solve(_payload(corr, time_limit_s=0.01)).to_json()
+    # "optimal": auto solves 1PPP+4PPL in closed form, which runs to its end (~25 ms)
+    out = solve(_payload(corr, time_limit_s=0.01, method="optimal")).to_json()
     assert out["status"] == "time_limit"
     assert "time limit" in out["warnings"][0]
 
