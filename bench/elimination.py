@@ -10,7 +10,9 @@ truth_defined), within_1deg = a returned one within 1° of the exact truth in ev
 rotation and translation direction, configurations returned per sample, "not tight"
 (returned ones whose Theorem 8 residual on the sample fails TIGHT_TOL: must be 0), µs
 per sample (one thread, the median of --repeats runs over the family's samples) and µs
-per correct solution.
+per correct solution; the same unpolished (polish=False, what the estimator calls: the
+Gauss–Newton polish on the stacked rows, which makes every answer pass the tight check,
+costs about as much as the rest).
 
 Complete mode (the API's method "elimination" and auto's first step): on the first
 --complete scenes of each family, the closed form's own count (160 unless an
@@ -52,13 +54,18 @@ def _split(d):
 
 def physical_row(S, repeats):
     x1, x2, xc, lc = (np.ascontiguousarray(a) for a in _split(S.data))
-    physical_solutions(x1[:2], x2[:2], xc[:2], lc[:2])  # compiled / loaded
-    secs = []
-    for _ in range(repeats):
+    for polish in (True, False):
+        physical_solutions(x1[:2], x2[:2], xc[:2], lc[:2], polish=polish)  # compiled
+    secs, raw = [], []
+    for _ in range(repeats):  # alternating: the machine's speed drifts
         t0 = time.perf_counter()
         cams, own, _ = physical_solutions(x1, x2, xc, lc)
-        secs.append(time.perf_counter() - t0)
+        t1 = time.perf_counter()
+        raw_cams, raw_own, _ = physical_solutions(x1, x2, xc, lc, polish=False)
+        raw.append(time.perf_counter() - t1)
+        secs.append(t1 - t0)
     us = float(np.median(secs)) / len(S) * 1e6
+    us_raw = float(np.median(raw)) / len(S) * 1e6
     # compare in the normalised frames, t scaled to |(t2, t3)| = 1 as the truth
     t = np.concatenate([cams[:, 1, :, 3], cams[:, 2, :, 3]], axis=1)
     t /= np.linalg.norm(t, axis=1, keepdims=True)
@@ -84,7 +91,18 @@ def physical_row(S, repeats):
                             cams[h, 2, :, :3][None].astype(complex), t[h][None].astype(complex))
         bad += int(r[0] > TIGHT_TOL)
     success = float(hit.mean())
+    # unpolished (the estimator's call): the same success test
+    tr = np.concatenate([raw_cams[:, 1, :, 3], raw_cams[:, 2, :, 3]], axis=1)
+    tr /= np.linalg.norm(tr, axis=1, keepdims=True)
+    same_raw = an.same_configuration(raw_cams[:, 1, :, :3], tr[:, :3], raw_cams[:, 2, :, :3],
+                                     tr[:, 3:], tuple(a[raw_own] for a in S.truth_frame),
+                                     1e-6)
+    hit_raw = np.zeros(len(S), bool)
+    hit_raw[raw_own[same_raw]] = True
+    hit_raw &= S.truth_defined
     return {"samples": len(S), "success": round(success, 4),
+            "success_unpolished": round(float(hit_raw.mean()), 4),
+            "us_per_sample_unpolished": round(us_raw, 1),
             "within_1deg": round(float(close.mean()), 4),
             "truth_defined": round(float(np.mean(S.truth_defined)), 4),
             "returned_per_sample": round(len(cams) / len(S), 2), "not_tight": bad,
@@ -137,12 +155,14 @@ def markdown(result):
            "configuration among those returned (entries within 1e-6; noisy: of the "
            "instance's own continuation of the truth).", "",
            "| family | noise px | success | within 1° | returned / sample | not tight "
-           "| µs / sample | µs / correct |", "|---|---|---|---|---|---|---|---|"]
+           "| µs / sample | µs / correct | unpolished: success, µs / sample |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for r in result["physical"]:
         out.append(f"| {r['family']} | {r['noise_px']:g} | {r['success']:.3f} | "
                    f"{r['within_1deg']:.3f} | "
                    f"{r['returned_per_sample']} | {r['not_tight']} | {r['us_per_sample']} | "
-                   f"{r['us_per_correct']} |")
+                   f"{r['us_per_correct']} | {r['success_unpolished']:.3f}, "
+                   f"{r['us_per_sample_unpolished']} |")
     out += ["", "Complete mode (the API's method \"elimination\", auto's first step) against "
             "the optimal method (160 tracked paths), same scenes, medians:", "",
             "| family | scenes | closed-form counts | kernel µs | elimination s | optimal s "

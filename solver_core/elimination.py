@@ -40,6 +40,7 @@ from numba.np.linalg import _LAPACK
 from .real_tracker import KIND_CODES, polish_configuration
 from .system import fold_jacobian, residual_and_jacobian, trifocal_system
 from .tracker import Code, TrackResult, solution_condition
+from .tracker import refine as refine_on_rows
 
 # LAPACK's real dgeev through numba's own binding (what np.linalg.eig uses, and
 # cacheable): numba's eig of a real matrix refuses complex eigenvalues, and the complex
@@ -50,6 +51,7 @@ __all__ = ["CLOSED_FORM_PROBLEMS", "MAX_SOLUTIONS", "closed_form_endpoints", "ph
            "solve_1ppp_4ppl"]
 
 MAX_SOLUTIONS = 160
+POLISH_STEPS = 3  # Gauss–Newton steps on each small system's solutions (complete mode)
 # a physical solution's relative residual on the stacked rows after its polish
 # (anchors.ROW_TOL's value: what the anchor kernels accept)
 POLISH_TOL = 1e-10
@@ -69,6 +71,7 @@ def _monomials(max_degree):
 
 
 MONOMIALS = _monomials(4)  # (x, y, z) exponents, by degree: 1, 3, 6, 10, 15 = 35
+MONOMIALS_ARR = np.array(MONOMIALS, np.int64)
 _INDEX = {e: i for i, e in enumerate(MONOMIALS)}
 N_MON = [1, 4, 10, 20, 35]  # monomials of degree ≤ d
 # MUL[i, j]: index of monomial i × monomial j, -1 above degree 4
@@ -78,6 +81,15 @@ for _i, _a in enumerate(MONOMIALS):
         _e = tuple(p + q for p, q in zip(_a, _b))
         if sum(_e) <= 4:
             MUL[_i, _j] = _INDEX[_e]
+# DERIV_IDX[k, v], DERIV_COEF[k, v]: ∂/∂(x, y, z)_v of monomial k = coef × monomial idx
+DERIV_IDX = np.zeros((35, 3), np.int64)
+DERIV_COEF = np.zeros((35, 3))
+for _k, _e in enumerate(MONOMIALS):
+    for _v in range(3):
+        if _e[_v] > 0:
+            _d = list(_e)
+            _d[_v] -= 1
+            DERIV_IDX[_k, _v], DERIV_COEF[_k, _v] = _INDEX[tuple(_d)], _e[_v]
 I_ONE, I_X, I_Y, I_Z = _INDEX[(0, 0, 0)], _INDEX[(1, 0, 0)], _INDEX[(0, 1, 0)], _INDEX[(0, 0, 1)]
 # the shift: multiplication by the fixed linear form SHIFT · (x, y, z); generic
 # coefficients so that distinct solutions get distinct eigenvalues
@@ -172,6 +184,54 @@ def _action_solve(T, basis, pos_b, pos_e):
             ok[s] = True
             sols[s] = h / nh
     return sols, ok
+
+
+@nb.njit(cache=True)
+def _newton_polish(P, h, iters):
+    """Gauss–Newton on the polynomials P (m, n_mon) over MONOMIALS from the homogeneous
+    solution h = (w, x, y, z) (complex), in the chart w = 1; returns h (unit norm) and
+    the final max |P(x)| relative to the coefficients. Solutions with |w| tiny (far out
+    in the chart) are returned as they are."""
+    nh = np.sqrt(np.sum(np.abs(h) ** 2))
+    if abs(h[0]) < 1e-6 * nh:
+        return h, np.inf
+    x = np.empty(3, np.complex128)
+    x[0], x[1], x[2] = h[1] / h[0], h[2] / h[0], h[3] / h[0]
+    m, n_mon = P.shape
+    scale = np.abs(P).max()
+    mon = np.zeros(35, np.complex128)
+    F = np.zeros(m, np.complex128)
+    J = np.zeros((m, 3), np.complex128)
+    res = np.inf
+    for it in range(iters + 1):
+        for k in range(n_mon):
+            e = MONOMIALS_ARR[k]
+            mon[k] = x[0] ** e[0] * x[1] ** e[1] * x[2] ** e[2]
+        big = 0.0
+        for k in range(n_mon):
+            big = max(big, abs(mon[k]))
+        for i in range(m):
+            F[i] = 0
+            for k in range(n_mon):
+                F[i] += P[i, k] * mon[k]
+        res = np.abs(F).max() / (scale * big)
+        if it == iters or res < 1e-15:
+            break
+        J[:] = 0
+        for i in range(m):
+            for k in range(n_mon):
+                for v in range(3):
+                    if DERIV_COEF[k, v] != 0:
+                        J[i, v] += P[i, k] * DERIV_COEF[k, v] * mon[DERIV_IDX[k, v]]
+        JH = J.conj().T
+        try:
+            dx = np.linalg.solve(JH @ J, -(JH @ F))
+        except Exception:
+            break
+        x += dx
+    out = np.empty(4, np.complex128)
+    out[0], out[1], out[2], out[3] = 1.0, x[0], x[1], x[2]
+    return out / np.sqrt(np.sum(np.abs(out) ** 2)), res
 
 
 @nb.njit(cache=True)
@@ -277,7 +337,11 @@ def essential_matrices(x1, x2, real_only=False):
         xr, ok = _action_solve_real(np.ascontiguousarray(C[:, :20].real), B5, POS_B5, POS_E5)
         xyz = xr.astype(np.complex128)
     else:
-        xyz, ok = _action_solve(C[:, :20].astype(np.complex128), B5, POS_B5, POS_E5)
+        Cc = np.ascontiguousarray(C[:, :20].astype(np.complex128))
+        xyz, ok = _action_solve(Cc, B5, POS_B5, POS_E5)
+        for s in range(N_E):  # eigenvectors of nearby eigenvalues mix: sharpen each
+            if ok[s]:
+                xyz[s], _ = _newton_polish(Cc, xyz[s], POLISH_STEPS)
     Es = np.zeros((N_E, 3, 3), np.complex128)
     for s in range(N_E):
         if not ok[s]:
@@ -368,9 +432,9 @@ def _two_lines_through(p):
 def cameras_c(X, A, pinvA, Nl, real_only=False):
     """Every C = [R₃|t₃] with Aᵢᵀ(R₃Xᵢ + t₃) = 0 for the six (Aᵢ, Xᵢ): X (6, 3)
     points (real or complex), A (6, 3) real lines, pinvA (3, 6) its pseudo-inverse, Nl
-    (3, 6) a basis of its left null space. Returns (q (8, 3) quaternions (1, x, y, z),
-    R₃ (8, 3, 3), t₃ (8, 3), ok (8,)), complex, q homogeneous (w, x, y, z) of unit
-    norm; real_only (X real): only real q."""
+    (3, 6) a basis of its left null space. Returns (q (8, 4), R₃ (8, 3, 3), t₃ (8, 3),
+    (q·q) t₃ (8, 3), ok (8,)), complex, q homogeneous (w, x, y, z) of unit norm;
+    real_only (X real): only real q."""
     RP = _quat_rotation_polys()
     F = np.zeros((3, 10), X.dtype)  # complex whenever A is (complete mode)
     for m in range(3):
@@ -390,14 +454,19 @@ def cameras_c(X, A, pinvA, Nl, real_only=False):
         q = qr.astype(np.complex128)
     else:
         q, ok = _action_solve(T, BQ, POS_BQ, POS_EQ)
+        Fc = np.ascontiguousarray(F.astype(np.complex128))
+        for s in range(N_C):
+            if ok[s]:
+                q[s], _ = _newton_polish(Fc, q[s], POLISH_STEPS)
     R3 = np.zeros((N_C, 3, 3), np.complex128)
     t3 = np.zeros((N_C, 3), np.complex128)
+    tq = np.zeros((N_C, 3), np.complex128)
     for s in range(N_C):
         if not ok[s]:
             continue
         a, b, c, d = q[s, 0], q[s, 1], q[s, 2], q[s, 3]
         nq = a * a + b * b + c * c + d * d  # bilinear: R(q) = (q·q) R
-        if abs(nq) < 1e-12:  # an isotropic quaternion: no rotation
+        if nq == 0:  # an isotropic quaternion: no rotation
             ok[s] = False
             continue
         R = R3[s]
@@ -407,15 +476,18 @@ def cameras_c(X, A, pinvA, Nl, real_only=False):
             2 * (c * d - a * b)
         R[2, 0], R[2, 1], R[2, 2] = 2 * (b * d - a * c), 2 * (c * d + a * b), \
             a * a - b * b - c * c + d * d
-        R /= nq
+        # t for the unnormalised R(q) first: near an isotropic q (complex solutions
+        # with q·q ≈ 0) R(q)/(q·q) is huge and (q, (q·q) t) is the accurate form
         for i in range(6):
             bi = 0j
             for j in range(3):
                 for k in range(3):
                     bi += A[i, j] * R[j, k] * X[i, k]
             for j in range(3):
-                t3[s, j] -= pinvA[j, i] * bi
-    return q, R3, t3, ok
+                tq[s, j] -= pinvA[j, i] * bi
+        R /= nq
+        t3[s] = tq[s] / nq
+    return q, R3, t3, tq, ok
 
 
 
@@ -445,11 +517,12 @@ def _lines_of_c(xc, lc):
 
 
 @nb.njit(cache=True)
-def solve_kernel(x1, x2, xc, lc, out_R2, out_t2, out_R3, out_t3):
+def solve_kernel(x1, x2, xc, lc, out_R2, out_t2, out_R3, out_t3, out_q3, out_tq3):
     """Every complex solution of one 1PPP+4PPL instance: x1, x2 (5, 3) points of A and
     B (track 0 the PPP one), xc (3,) C's point of track 0, lc (4, 3) C's lines of
-    tracks 1..4. Writes up to 160 (R2, t2, R3, t3) into the out arrays; returns the
-    count (160 unless an elimination step was singular)."""
+    tracks 1..4. Writes up to 160 (R2, t2, R3, t3) into the out arrays, and C's
+    quaternion and (q·q) t3 (cameras_c); returns the count (160 unless an elimination
+    step was singular)."""
     Es, okE = essential_matrices(x1, x2)
     A, pinvA, Nl = _lines_of_c(xc, lc)
     xs1, xs2 = x1, x2
@@ -464,11 +537,12 @@ def solve_kernel(x1, x2, xc, lc, out_R2, out_t2, out_R3, out_t3):
             X[1] = X[0]
             for i in range(1, 5):
                 X[i + 1] = _depth(Rs[r], t, xs1[i], xs2[i]) * xs1[i]
-            _, R3, t3, okC = cameras_c(X, A, pinvA, Nl)
+            q, R3, t3, tq, okC = cameras_c(X, A, pinvA, Nl)
             for s in range(N_C):
                 if okC[s]:
                     out_R2[n], out_t2[n] = Rs[r], t
                     out_R3[n], out_t3[n] = R3[s], t3[s]
+                    out_q3[n], out_tq3[n] = q[s], tq[s]
                     n += 1
     return n
 
@@ -517,7 +591,7 @@ def physical_kernel(x1, x2, xc, lc, pc, out_cams, out_gap, kinds, polish_tol):
             X[1] = X[0]
             for i in range(1, 5):
                 X[i + 1] = sg * lam1[i] * x1[i]
-            _, R3, t3, okC = cameras_c(X, A, pinvA, Nl, True)
+            _, R3, t3, _, okC = cameras_c(X, A, pinvA, Nl, True)
             for s in range(N_C):
                 if not okC[s] or not _is_real(R3[s], 1e-9) or not _is_real(t3[s], 1e-9):
                     continue
@@ -525,7 +599,7 @@ def physical_kernel(x1, x2, xc, lc, pc, out_cams, out_gap, kinds, polish_tol):
                 cams24[9:12] = sg * t
                 cams24[12:21] = R3[s].real.ravel()
                 cams24[21:24] = t3[s].real
-                if polish_configuration(kinds, data, cams24, 4) > polish_tol:
+                if polish_tol > 0 and polish_configuration(kinds, data, cams24, 4) > polish_tol:
                     continue
                 Rb = cams24[0:9].reshape((3, 3)).copy()
                 tb = cams24[9:12].copy()
@@ -573,25 +647,32 @@ def physical_many(x1, x2, xc, lc, pc, out_cams, out_owner, out_gap, kinds, polis
     return n
 
 
+def _solve_all(x1, x2, xc, lc):
+    """solve_kernel's outputs, trimmed: (R2, t2, R3, t3, q3, (q3·q3) t3)."""
+    out = [np.zeros((MAX_SOLUTIONS, 3, 3), np.complex128), np.zeros((MAX_SOLUTIONS, 3),
+           np.complex128), np.zeros((MAX_SOLUTIONS, 3, 3), np.complex128),
+           np.zeros((MAX_SOLUTIONS, 3), np.complex128),
+           np.zeros((MAX_SOLUTIONS, 4), np.complex128),
+           np.zeros((MAX_SOLUTIONS, 3), np.complex128)]
+    n = solve_kernel(*(np.ascontiguousarray(a, np.complex128) for a in (x1, x2, xc, lc)),
+                     *out)
+    return tuple(a[:n] for a in out)
+
+
 def solve_1ppp_4ppl(x1, x2, xc, lc):
     """(R2, t2, R3, t3) complex of every solution (160 for a generic instance): x1, x2
     (5, 3) calibrated points (real or complex data) of A and B (track 0 the PPP one),
     xc (3,) C's point of track 0, lc (4, 3) C's lines of tracks 1..4. The scale is the
     algebraic t·t = 1."""
-    R2 = np.zeros((MAX_SOLUTIONS, 3, 3), np.complex128)
-    t2 = np.zeros((MAX_SOLUTIONS, 3), np.complex128)
-    R3 = np.zeros((MAX_SOLUTIONS, 3, 3), np.complex128)
-    t3 = np.zeros((MAX_SOLUTIONS, 3), np.complex128)
-    n = solve_kernel(*(np.ascontiguousarray(a, np.complex128) for a in (x1, x2, xc, lc)),
-                     R2, t2, R3, t3)
-    return R2[:n], t2[:n], R3[:n], t3[:n]
+    return _solve_all(x1, x2, xc, lc)[:4]
 
 
-def physical_solutions(x1, x2, xc, lc, pc=None):
+def physical_solutions(x1, x2, xc, lc, pc=None, polish=True):
     """Cameras (H, 3, 3, 4) (A = [I|0], |t_B| = 1), owners (H,) and gaps (H,) of the
     real, physical solutions of S samples: x1, x2 (S, 5, 3), xc (S, 3), lc (S, 4, 3);
     pc (S, 4, 3) the third view's points of tracks 1..4 where the data have them
-    (physical_kernel's gap)."""
+    (physical_kernel's gap). polish=False: the eigenvectors' solutions as they are
+    (RANSAC scores them anyway; an ill-conditioned one can be ~1e-7 off)."""
     S = len(x1)
     if pc is None:
         pc = np.full((S, 4, 3), np.nan)
@@ -599,7 +680,7 @@ def physical_solutions(x1, x2, xc, lc, pc=None):
     owner = np.zeros(N_E * N_C * S, np.int64)
     gap = np.zeros(N_E * N_C * S)
     n = physical_many(*(np.ascontiguousarray(a, float) for a in (x1, x2, xc, lc, pc)),
-                      cams, owner, gap, _KINDS, POLISH_TOL)
+                      cams, owner, gap, _KINDS, POLISH_TOL if polish else 0.0)
     out = np.zeros((n, 3, 3, 4))
     out[:, 0, :, :3] = np.eye(3)
     out[:, 1:] = cams[:n]
@@ -613,6 +694,10 @@ CLOSED_FORM_PROBLEMS = ("1PPP+4PPL",)  # = problems.CLOSED_FORM, payload.ELIMINA
 # fixed generic patches and square system for the filters and the condition estimate
 # (no random draw: the ladder's generator and its later draws stay as they were)
 _PATCH_RNG_SEED = 20261224
+# endpoints whose relative residual on the stacked rows exceeds this get up to
+# ROUGH_POLISH_ITERS Gauss–Newton steps before the filters
+ROUGH_RESIDUAL = 1e-9
+ROUGH_POLISH_ITERS = 30  # from far out GN converges slowly: 6 left 2 of 160 scenes short
 
 
 def _quaternions_of(R):
@@ -669,19 +754,30 @@ def closed_form_endpoints(problem_name, corr, rows):
     x2 = np.array([vs[1] for _, vs in corr])
     xc = np.asarray(corr[0][1][2])
     lc = np.array([vs[2] for _, vs in corr[1:]])
-    R2, t2, R3, t3 = solve_1ppp_4ppl(x1, x2, xc, lc)
+    R2, t2, _, _, q3, tq3 = _solve_all(x1, x2, xc, lc)
     rng = np.random.default_rng(_PATCH_RNG_SEED)
     cplx = lambda *s: rng.normal(size=s) + 1j * rng.normal(size=s)  # noqa: E731
     alpha, beta, gamma = cplx(4), cplx(4), cplx(6)
     system = trifocal_system(alpha, beta, gamma)
-    q2, q3 = _quaternions_of(R2), _quaternions_of(R3)
-    q2, q3 = q2 / (q2 @ alpha)[:, None], q3 / (q3 @ beta)[:, None]
-    # the system's t is (q·q) times the camera's (normal_forms divides it out)
-    t = np.concatenate([np.sum(q2 * q2, axis=1)[:, None] * t2,
-                        np.sum(q3 * q3, axis=1)[:, None] * t3], axis=1)
+    # the system's t is (q·q) times the camera's (normal_forms divides it out); C's
+    # quaternion and (q·q) t3 come from the kernel (accurate near isotropic q)
+    q2 = _quaternions_of(R2)
+    q2 = q2 / (q2 @ alpha)[:, None]
+    s3 = q3 @ beta
+    q3 = q3 / s3[:, None]
+    t = np.concatenate([np.sum(q2 * q2, axis=1)[:, None] * t2, tq3 / (s3 * s3)[:, None]],
+                       axis=1)
     X = np.ascontiguousarray(np.concatenate([q2, q3, t / (t @ gamma)[:, None]], axis=1))
+    # an eigenvector of an ill-conditioned solution can be 1e-5 off (2 of 160 on 3 of 40
+    # held-out scenes): polished on the stacked rows before the filters, whose first
+    # check (every row ≤ L_SPECIAL_TOL) would drop it before their own polish
+    rows_c = np.asarray(rows, np.complex128)
+    _, res = refine_on_rows(system, rows_c, X, iters=0)
+    rough = np.flatnonzero(~(res <= ROUGH_RESIDUAL))
+    if len(rough):
+        X[rough], _ = refine_on_rows(system, rows_c, X[rough], iters=ROUGH_POLISH_ITERS)
     G = cplx(system.d, len(rows))
-    L = np.ascontiguousarray(G @ np.asarray(rows, np.complex128))
+    L = np.ascontiguousarray(G @ rows_c)
     cond = np.zeros(len(X))
     ch = system.chart
     if len(X):

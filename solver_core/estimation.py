@@ -15,7 +15,13 @@ answer unless the time limit cuts it short):
    kept only when every stacked row vanishes, the tight check passes and the sample's
    points are in front of the cameras (the kernels check cheirality before anything
    is scored). solver "optimal": the problem's complete solver, every real solution
-   with its points in front. Fallback rule of "auto": when fewer than FALLBACK_RATE of
+   with its points in front. solver "elimination" (and "auto" for 1PPP+4PPL): the
+   closed form (solver_core.elimination), exact on every sample, of whose ~5 physical
+   solutions only the one nearest the sample's own third-view points is scored. It is
+   not auto's default for points: at the default min_iterations both draw the same
+   samples, and the closed form's ~130 µs a sample cost more than the anchor solver's
+   ~65 µs (measured with 200 points: 0.15-0.33 s against 0.15-0.17 s, the same final
+   accuracy). Fallback rule of "auto": when fewer than FALLBACK_RATE of
    the last FALLBACK_WINDOW anchor samples returned any configuration, the next batch
    also solves one sample with the optimal solver (and the window restarts).
 3. Scoring: MSAC, Σ min(e², τ_s²) over all tracks, e² the track's squared pixel error
@@ -216,8 +222,9 @@ def _elimination_models(data, ip):
     # horizontal through (u, v, 1): (0, 1, −v); vertical: (1, 0, −u)
     lc[:, 0::2, 1], lc[:, 0::2, 2] = 1.0, -pc[:, 0::2, 1] / pc[:, 0::2, 2]
     lc[:, 1::2, 0], lc[:, 1::2, 2] = 1.0, -pc[:, 1::2, 0] / pc[:, 1::2, 2]
+    # unpolished: scoring judges them, and the polish doubled the cost (bench/elimination.py)
     cams, own, gap = physical_solutions(x[:, :, 0], x[:, :, 1], x[:, 0, 2], lc,
-                                        pc / pc[..., 2:3])
+                                        pc / pc[..., 2:3], polish=False)
     if not len(own):
         return cams, own
     order = np.lexsort((gap, own))  # by sample, then gap: the first of each sample
