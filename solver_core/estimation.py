@@ -19,9 +19,11 @@ answer unless the time limit cuts it short):
    closed form (solver_core.elimination), exact on every sample, of whose ~5 physical
    solutions only the one nearest the sample's own third-view points is scored. It is
    not auto's default for points: at the default min_iterations both draw the same
-   samples, and the closed form's ~130 µs a sample cost more than the anchor solver's
-   ~65 µs (measured with 200 points: 0.15-0.33 s against 0.15-0.17 s, the same final
-   accuracy). Fallback rule of "auto": when fewer than FALLBACK_RATE of
+   samples, and the closed form's ~120 µs a sample cost more than the anchor solver's
+   ~65 µs; with half the tracks wrong, five tracks per sample also need more samples
+   than four (bench/estimate.py, 6 scenes a cell, 200 points (+50 lines), 0 and 50 %
+   outliers: medians 0.10-0.26 s against 0.11-0.21 s, the same AUC to 0.001 in 11 of 12
+   cells). Fallback rule of "auto": when fewer than FALLBACK_RATE of
    the last FALLBACK_WINDOW anchor samples returned any configuration, the next batch
    also solves one sample with the optimal solver (and the window restarts).
 3. Scoring: MSAC, Σ min(e², τ_s²) over all tracks, e² the track's squared pixel error

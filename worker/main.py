@@ -33,7 +33,7 @@ def warm(anchors: bool = True) -> dict:
     for name in names:
         load_start_system(name)
     t1 = time.perf_counter()
-    log.info("loaded in %.1f s; warming up (compiling the kernels: one solve%s)", t1 - t0,
+    log.info("loaded in %.1f s; warming up (compiling the kernels: two solves%s)", t1 - t0,
              ", one per anchor set" if anchors else "")
     # the job's own path once (validation, settings, optimal solve, output): every forked
     # horse starts from this process, so nothing it does first is paid again per job
@@ -46,8 +46,11 @@ def warm(anchors: bool = True) -> dict:
     get_settings()
     payload = {"correspondences": [{"type": k, "views": [list(map(float, v)) for v in vs]}
                                    for k, vs in (scene.correspondence(k, rng) for k in p.kinds)]}
-    res = solve(payload, threads=1)
+    # "optimal" and "elimination" by name: auto solves 1PPP+4PPL in closed form, and
+    # the tracker's kernels (every other problem's path) must be warm too
+    res = solve(payload, method="optimal", threads=1)
     res.to_json()
+    solve(payload, method="elimination", threads=1).to_json()
     anchor_sets = warm_anchors() if anchors else 0
     t2 = time.perf_counter()
     info = {"start_systems": len(names), "anchor_sets": anchor_sets,
