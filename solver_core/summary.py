@@ -79,8 +79,13 @@ def solve_summary(result: dict, max_rows: int = MAX_ROWS) -> str:
     st = result.get("stats") or {}
     if st:
         failed = st.get("failed_paths")
-        lines.append(f"method     {st.get('method')}: {st.get('paths')} paths"
-                     + (f", {failed} failed" if failed is not None else ""))
+        if st.get("method") == "elimination":  # no path tracked: say what it did
+            lines.append("method     elimination: closed form (five-point pose, then C "
+                         "from three quadrics), no paths tracked"
+                         + (f"; {failed} solutions short" if failed else ""))
+        else:
+            lines.append(f"method     {st.get('method')}: {st.get('paths')} paths"
+                         + (f", {failed} failed" if failed is not None else ""))
         steps = st.get("steps") or []
         per = ", ".join(f"{s.get('strategy')} {s.get('seconds', 0):.2f} s" for s in steps)
         secs = st.get("seconds")

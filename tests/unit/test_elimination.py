@@ -3,6 +3,8 @@ pose of A, B, then C from three quadrics. Its complete mode must give the 160
 solutions of Theorem 6, the true configuration among them; its physical mode the true
 configuration among few real ones, each with its points in front of all cameras."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -258,3 +260,17 @@ def test_the_closed_form_problem_lists_agree():
     assert (payload.ELIMINATION_PROBLEMS == CLOSED_FORM_PROBLEMS == problems.CLOSED_FORM
             == CLOSED_FORM)
     assert "elimination" in payload.METHODS
+
+
+def test_example5_in_closed_form(example5_text):
+    """The seed paper's Example 5 (1PPP+4PPL): 160 complex solutions, 18 real, by a
+    route that shares nothing with the homotopies; the CLI's summary says how."""
+    from solver_core.summary import solve_summary
+
+    payload = json.loads(example5_text)
+    payload["options"] = {**payload["options"], "method": "elimination"}
+    res = solve(payload)
+    assert res.status == "complete" and res.n_solutions == 160
+    assert sum(s.real for s in res.solutions) == 18
+    text = solve_summary(res.to_json())
+    assert "elimination: closed form" in text and "160 (18 real, 142 complex)" in text
