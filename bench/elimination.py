@@ -18,7 +18,8 @@ Complete mode (the API's method "elimination" and auto's first step): on the fir
 --complete scenes of each family, the closed form's own count (160 unless an
 elimination step was singular), the kernel's µs, and solve_canonical's status and
 seconds with method "elimination" (the kernel plus the same filters as tracked
-endpoints) against method "optimal" (160 tracked paths), the ratio of medians.
+endpoints) against method "optimal" (160 tracked paths), the ratio of medians; the
+same for 5PPL+1PLL on --complete-5ppl scenes of geometry.synthetic_scene.
 
   python bench/elimination.py --out results/elimination.json --markdown results/elimination.md
 """
@@ -144,6 +145,34 @@ def complete_row(S, n):
             "statuses": dict(zip(uniq.tolist(), cnt.tolist()))}
 
 
+def complete_5ppl_row(n, seed):
+    """Complete mode of 5PPL+1PLL on n scenes of geometry.synthetic_scene (no anchor
+    scenes exist for it): the same columns as complete_row."""
+    from solver_core.geometry import synthetic_scene
+
+    p = REGISTRY["5PPL+1PLL"]
+    elim, opt, status = [], [], []
+    for i in range(-1, n):  # scene -1: compiles and loads, not counted
+        rng = np.random.default_rng([seed, max(i, 0)])
+        scene = synthetic_scene(rng)
+        corr = [scene.correspondence(k, rng) for k in p.kinds]
+        t0 = time.perf_counter()
+        r = solve_canonical(p, corr, seed=max(i, 0), method="elimination", threads=1)
+        t1 = time.perf_counter()
+        o = solve_canonical(p, corr, seed=max(i, 0), method="optimal", threads=1)
+        t2 = time.perf_counter()
+        if i >= 0:
+            elim.append(t1 - t0)
+            opt.append(t2 - t1)
+            status.append(f"{r.status}:{r.n_solutions}/optimal {o.status}:{o.n_solutions}")
+    uniq, cnt = np.unique(status, return_counts=True)
+    return {"family": "synthetic_scene", "scenes": n,
+            "elimination_s_median": round(float(np.median(elim)), 4),
+            "optimal_s_median": round(float(np.median(opt)), 4),
+            "speedup": round(float(np.median(opt)) / float(np.median(elim)), 1),
+            "statuses": dict(zip(uniq.tolist(), cnt.tolist()))}
+
+
 def markdown(result):
     p = result["provenance"]
     out = ["# 1PPP+4PPL in closed form: held-out scenes", "",
@@ -171,12 +200,18 @@ def markdown(result):
         out.append(f"| {r['family']} | {r['scenes']} | {r['closed_form_counts']} | "
                    f"{r['kernel_us_median']} | {r['elimination_s_median']} | "
                    f"{r['optimal_s_median']} | {r['speedup']} | {r['statuses']} |")
+    r = result.get("complete_5ppl_1pll")
+    if r:
+        out += ["", f"5PPL+1PLL, complete mode on {r['scenes']} scenes of "
+                "geometry.synthetic_scene (no anchor scenes exist for it): elimination "
+                f"{r['elimination_s_median']} s, optimal {r['optimal_s_median']} s "
+                f"(×{r['speedup']}); {r['statuses']}."]
     return "\n".join(out) + "\n"
 
 
 def main():
     ap = parser(__doc__, count=300, seed=8128, noise=1.0, repeats=3, complete=10,
-                families="object,forward,sideways,wide", markdown="")
+                complete_5ppl=20, families="object,forward,sideways,wide", markdown="")
     a = ap.parse_args()
     result = {"seed": a.seed, "count": a.count, "repeats": a.repeats,
               "physical": [], "complete": []}
@@ -190,6 +225,9 @@ def main():
                 row = {"family": fam, **complete_row(S, a.complete)}
                 result["complete"].append(row)
                 print(json.dumps(row), file=sys.stderr, flush=True)
+    if a.complete_5ppl:
+        result["complete_5ppl_1pll"] = complete_5ppl_row(a.complete_5ppl, a.seed)
+        print(json.dumps(result["complete_5ppl_1pll"]), file=sys.stderr, flush=True)
     text = emit(result, a.out)
     if a.markdown:
         with open(a.markdown, "w") as f:

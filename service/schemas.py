@@ -59,7 +59,7 @@ class SolveOptions(BaseModel):
                     "GET /v1/problems lists the choice per problem. elimination: the closed "
                     "form (five-point relative pose, then the third camera from three "
                     f"quadrics), only for {', '.join(ELIMINATION_PROBLEMS)}: every complex "
-                    "solution in ~25 ms. anchor: a few real paths "
+                    "solution in ~20 ms. anchor: a few real paths "
                     "from learned anchors (RANSAC speed), only for "
                     f"{', '.join(ANCHOR_PROBLEMS)}; a partial answer by design (result "
                     "status `partial`, or `no_solution` when no path reached one)")

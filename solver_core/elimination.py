@@ -1,18 +1,20 @@
-"""1PPP+4PPL in closed form: five-point relative pose of views A and B, then view C
-from three quadrics in its quaternion. All 160 complex solutions, or only the real
-physical ones, in microseconds instead of 160 tracked paths.
+"""The problems that split, in closed form: five-point relative pose of views A and B,
+then view C from three quadrics in its quaternion. All 160 complex solutions, or only
+the real physical ones, in microseconds instead of 160 tracked paths.
 
-Why it splits. 1PPP+4PPL is five points seen in A and B, one of them also seen in C
-and the other four on lines of C. A and B alone are the five-point relative pose
-problem (Nistér; Stewénius et al.'s Gröbner form): 10 essential matrices E, each two
-rotations (the twisted pair; t only up to the scale of the reconstruction). With
-A = [I|0] and B = [R|t] the five points are triangulated, and C = [R₃|t₃] must satisfy
-six equations linear in t₃: aᵢᵀ(R₃Xᵢ + t₃) = 0 with aᵢ two lines through C's point of
-X₀ and the four lines of X₁..X₄. t₃ exists iff the residual vector b(R₃) = (aᵢᵀR₃Xᵢ)
-lies in the column space of the 6×3 matrix M = (aᵢᵀ): three linear equations Nᵀb = 0
-in R₃'s entries (N the left null space of M). In the quaternion q = (1, x, y, z),
-R₃ = R(q)/|q|² with R(q) quadratic, so they are three quadrics: 8 solutions (Bézout),
-and 10 × 2 × 8 = 160, the degree of Theorem 6.
+Which problems split. When exactly five correspondences carry a point in both A and B
+(PPP, PPL), A and B alone are the five-point relative pose problem (Nistér;
+Stewénius et al.'s Gröbner form): 10 essential matrices E, each with two rotations (the
+twisted pair; t only up to the scale of the reconstruction). With A = [I|0] and
+B = [R|t] the points are triangulated, and C = [R₃|t₃] must satisfy equations linear
+in t₃, aᵢᵀ(R₃Xᵢ + t₃) = 0: two lines through C's point of a PPP, the C line of a PPL, the
+C line of a PLL whose point is A's ray met with B's plane. The count is 6 exactly for
+1PPP+4PPL and for 5PPL+1PLL (codimensions: PPP 1 + 2, PPL 1 + 1, PLL 0 + 1; no other of
+the 66 problems splits so). t₃ exists iff b(R₃) = (aᵢᵀR₃Xᵢ) lies in the column space of
+the 6×3 matrix M = (aᵢᵀ): three linear equations Nᵀb = 0 in R₃'s entries (N the left
+null space of M). In the quaternion q = (1, x, y, z), R₃ = R(q)/|q|² with R(q)
+quadratic, so they are three quadrics: 8 solutions (Bézout), and 10 × 2 × 8 = 160, the
+degree of Theorem 6 for both.
 
 Both polynomial systems are solved the same way (Stewénius' action-matrix method in
 its null-space form): the Macaulay matrix of the system multiplied by monomials (10 × 20
@@ -48,7 +50,7 @@ from .tracker import refine as refine_on_rows
 _RGEEV = _LAPACK().numba_ez_rgeev(nb.types.float64)
 
 __all__ = ["CLOSED_FORM_PROBLEMS", "MAX_SOLUTIONS", "closed_form_endpoints", "physical_solutions",
-           "solve_1ppp_4ppl"]
+           "solve_1ppp_4ppl", "solve_5ppl_1pll"]
 
 MAX_SOLUTIONS = 160
 POLISH_STEPS = 3  # Gauss–Newton steps on each small system's solutions (complete mode)
@@ -503,40 +505,62 @@ def _depth(R, t, x1, x2):
 
 @nb.njit(cache=True)
 def _lines_of_c(xc, lc):
-    """A (6, 3): two lines through track 0's point in C, then the 4 lines; with its
-    pseudo-inverse and left null space."""
+    """A (6, 3) for 1PPP+4PPL: two lines through track 0's point in C, then the 4
+    lines; with its pseudo-inverse and left null space (_with_inverse)."""
     u, v = _two_lines_through(xc)
     A = np.zeros((6, 3), xc.dtype)
     A[0], A[1] = u, v
     for i in range(4):
-        A[2 + i] = lc[i] / np.sqrt(np.sum(np.abs(lc[i]) ** 2))
+        A[2 + i] = lc[i]
+    return _with_inverse(A)
+
+
+@nb.njit(cache=True)
+def _with_inverse(A):
+    """(A with unit rows, a left inverse, a basis (3, 6) of the left null space)."""
+    A = A.copy()
+    for i in range(A.shape[0]):
+        A[i] = A[i] / np.sqrt(np.sum(np.abs(A[i]) ** 2))
     # a left inverse (exact data: any one gives the t₃ that solves all six)
     pinvA = np.linalg.inv(A.T @ A) @ A.T
     _, _, Vh = np.linalg.svd(A.T.copy())  # Aᵀ (3, 6): its null space is A's left one
     return A, pinvA, np.ascontiguousarray(Vh[3:].conj())
 
 
+# which point each of the six C rows constrains (solve_kernel's layouts): 1PPP+4PPL's
+# two rows of the PPP point, then the four PPL points; 5PPL+1PLL's five PPL points, then
+# the PLL point (index 5: on A's ray and B's line)
+ROW_POINTS_1PPP_4PPL = np.array([0, 0, 1, 2, 3, 4], np.int64)
+ROW_POINTS_5PPL_1PLL = np.array([0, 1, 2, 3, 4, 5], np.int64)
+
+
 @nb.njit(cache=True)
-def solve_kernel(x1, x2, xc, lc, out_R2, out_t2, out_R3, out_t3, out_q3, out_tq3):
-    """Every complex solution of one 1PPP+4PPL instance: x1, x2 (5, 3) points of A and
-    B (track 0 the PPP one), xc (3,) C's point of track 0, lc (4, 3) C's lines of
-    tracks 1..4. Writes up to 160 (R2, t2, R3, t3) into the out arrays, and C's
-    quaternion and (q·q) t3 (cameras_c); returns the count (160 unless an elimination
-    step was singular)."""
+def solve_kernel(x1, x2, A, row_points, xp, lp, out_R2, out_t2, out_R3, out_t3, out_q3,
+                 out_tq3):
+    """Every complex solution of one instance of a decomposable problem: x1, x2 (5, 3)
+    the five points of A and B, A (6, 3) C's six constraint lines (rows aᵢ with
+    aᵢᵀ(R₃Xᵢ + t₃) = 0), row_points (6,) the point each row constrains (ROW_POINTS_*;
+    index 5: the point on A's ray through xp and on B's line lp, 5PPL+1PLL's PLL).
+    Writes up to 160 (R2, t2, R3, t3) into the out arrays, and C's quaternion and
+    (q·q) t3 (cameras_c); returns the count (160 unless an elimination step was
+    singular)."""
     Es, okE = essential_matrices(x1, x2)
-    A, pinvA, Nl = _lines_of_c(xc, lc)
-    xs1, xs2 = x1, x2
+    A, pinvA, Nl = _with_inverse(A)
     n = 0
+    P = np.zeros((6, 3), np.complex128)
+    X = np.zeros((6, 3), np.complex128)
     for e in range(N_E):
         if not okE[e]:
             continue
         Rs, t = poses_of_essential(Es[e])
         for r in range(2):
-            X = np.zeros((6, 3), np.complex128)
-            X[0] = _depth(Rs[r], t, xs1[0], xs2[0]) * xs1[0]
-            X[1] = X[0]
-            for i in range(1, 5):
-                X[i + 1] = _depth(Rs[r], t, xs1[i], xs2[i]) * xs1[i]
+            for i in range(5):
+                P[i] = _depth(Rs[r], t, x1[i], x2[i]) * x1[i]
+            # B's plane of lp through the ray λ xp: lpᵀ(R λ xp + t) = 0
+            den = np.sum(lp * (Rs[r] @ xp))
+            P[5] = (-np.sum(lp * t) / den) * xp if den != 0 else xp * np.inf
+            for i in range(6):
+                X[i] = P[row_points[i]]
             q, R3, t3, tq, okC = cameras_c(X, A, pinvA, Nl)
             for s in range(N_C):
                 if okC[s]:
@@ -647,16 +671,29 @@ def physical_many(x1, x2, xc, lc, pc, out_cams, out_owner, out_gap, kinds, polis
     return n
 
 
-def _solve_all(x1, x2, xc, lc):
+def _solve_all(x1, x2, A, row_points, xp=None, lp=None):
     """solve_kernel's outputs, trimmed: (R2, t2, R3, t3, q3, (q3·q3) t3)."""
     out = [np.zeros((MAX_SOLUTIONS, 3, 3), np.complex128), np.zeros((MAX_SOLUTIONS, 3),
            np.complex128), np.zeros((MAX_SOLUTIONS, 3, 3), np.complex128),
            np.zeros((MAX_SOLUTIONS, 3), np.complex128),
            np.zeros((MAX_SOLUTIONS, 4), np.complex128),
            np.zeros((MAX_SOLUTIONS, 3), np.complex128)]
-    n = solve_kernel(*(np.ascontiguousarray(a, np.complex128) for a in (x1, x2, xc, lc)),
-                     *out)
+    xp = np.ones(3) if xp is None else xp
+    lp = np.ones(3) if lp is None else lp
+    c = [np.ascontiguousarray(a, np.complex128) for a in (x1, x2, A, xp, lp)]
+    n = solve_kernel(c[0], c[1], c[2], row_points, c[3], c[4], *out)
     return tuple(a[:n] for a in out)
+
+
+def _c_lines_1ppp_4ppl(xc, lc):
+    """C's six constraint lines of 1PPP+4PPL: two through the PPP point, the 4 lines."""
+    xc = np.asarray(xc, np.complex128)
+    k = int(np.argmin(np.abs(xc)))
+    e = np.zeros(3)
+    e[k] = 1.0
+    u = np.cross(xc, e)
+    v = np.cross(xc, u.conj())
+    return np.vstack([u, v, np.asarray(lc, np.complex128)])
 
 
 def solve_1ppp_4ppl(x1, x2, xc, lc):
@@ -664,7 +701,15 @@ def solve_1ppp_4ppl(x1, x2, xc, lc):
     (5, 3) calibrated points (real or complex data) of A and B (track 0 the PPP one),
     xc (3,) C's point of track 0, lc (4, 3) C's lines of tracks 1..4. The scale is the
     algebraic t·t = 1."""
-    return _solve_all(x1, x2, xc, lc)[:4]
+    return _solve_all(x1, x2, _c_lines_1ppp_4ppl(xc, lc), ROW_POINTS_1PPP_4PPL)[:4]
+
+
+def solve_5ppl_1pll(x1, x2, lc, xp, lp, lq):
+    """(R2, t2, R3, t3) complex of every solution of 5PPL+1PLL (160 for a generic
+    instance): x1, x2 (5, 3) the PPL tracks' points in A and B, lc (5, 3) their lines
+    in C; the PLL track's point xp in A and lines lp in B, lq in C."""
+    A = np.vstack([np.asarray(lc, np.complex128), np.asarray(lq, np.complex128)[None]])
+    return _solve_all(x1, x2, A, ROW_POINTS_5PPL_1PLL, xp, lp)[:4]
 
 
 def physical_solutions(x1, x2, xc, lc, pc=None, polish=True):
@@ -690,7 +735,8 @@ def physical_solutions(x1, x2, xc, lc, pc=None, polish=True):
 # ----------------------------------------------------------------------------------
 # the "elimination" method: the closed form's solutions as endpoints for the filters
 
-CLOSED_FORM_PROBLEMS = ("1PPP+4PPL",)  # = problems.CLOSED_FORM, payload.ELIMINATION_PROBLEMS
+# = problems.CLOSED_FORM, payload.ELIMINATION_PROBLEMS, estimation_input's (1PPP+4PPL)
+CLOSED_FORM_PROBLEMS = ("1PPP+4PPL", "5PPL+1PLL")
 # fixed generic patches and square system for the filters and the condition estimate
 # (no random draw: the ladder's generator and its later draws stay as they were)
 _PATCH_RNG_SEED = 20261224
@@ -741,7 +787,8 @@ def _conditions(kind, E, red, pivot_of, fold_coef, L, X, out):
 
 
 def closed_form_endpoints(problem_name, corr, rows):
-    """The closed form's solutions of canonical 1PPP+4PPL data corr (real or complex)
+    """The closed form's solutions of canonical data corr (real or complex) of a
+    CLOSED_FORM_PROBLEMS problem
     as endpoints of a trifocal system on fixed generic patches: (system, TrackResult),
     the form filter_endpoints takes tracked endpoints in (every endpoint SUCCESS, with
     its condition for the square system of generic combinations of the stacked rows),
@@ -750,11 +797,17 @@ def closed_form_endpoints(problem_name, corr, rows):
     if problem_name not in CLOSED_FORM_PROBLEMS:
         raise ValueError(f"no closed form for {problem_name}")
     t0 = time.perf_counter()
-    x1 = np.array([vs[0] for _, vs in corr])
-    x2 = np.array([vs[1] for _, vs in corr])
-    xc = np.asarray(corr[0][1][2])
-    lc = np.array([vs[2] for _, vs in corr[1:]])
-    R2, t2, _, _, q3, tq3 = _solve_all(x1, x2, xc, lc)
+    if problem_name == "1PPP+4PPL":
+        x1 = np.array([vs[0] for _, vs in corr])
+        x2 = np.array([vs[1] for _, vs in corr])
+        A = _c_lines_1ppp_4ppl(corr[0][1][2], [vs[2] for _, vs in corr[1:]])
+        R2, t2, _, _, q3, tq3 = _solve_all(x1, x2, A, ROW_POINTS_1PPP_4PPL)
+    else:  # 5PPL+1PLL: the PLL correspondence last (canonical order)
+        ppl, (_, (xp, lp, lq)) = corr[:5], corr[5]
+        x1 = np.array([vs[0] for _, vs in ppl])
+        x2 = np.array([vs[1] for _, vs in ppl])
+        A = np.array([vs[2] for _, vs in ppl] + [lq])
+        R2, t2, _, _, q3, tq3 = _solve_all(x1, x2, A, ROW_POINTS_5PPL_1PLL, xp, lp)
     rng = np.random.default_rng(_PATCH_RNG_SEED)
     cplx = lambda *s: rng.normal(size=s) + 1j * rng.normal(size=s)  # noqa: E731
     alpha, beta, gamma = cplx(4), cplx(4), cplx(6)

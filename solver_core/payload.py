@@ -44,7 +44,7 @@ __all__ = [
 
 METHODS = ("auto", "optimal", "witness", "anchor", "elimination")
 # the problems with a closed-form solver (solver_core.elimination's CLOSED_FORM_PROBLEMS)
-ELIMINATION_PROBLEMS = ("1PPP+4PPL",)
+ELIMINATION_PROBLEMS = ("1PPP+4PPL", "5PPL+1PLL")
 
 # The anchor method (solver_core.anchors): the problems with an anchor layout and the
 # anchors tried per instance. The same values as solver_core.anchors' ANCHOR_PROBLEMS and

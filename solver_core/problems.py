@@ -355,7 +355,7 @@ AUTO_OPTIMAL_MAX_DEGREE = 3300
 # the problems solved in closed form (solver_core.elimination): `auto` tries that first
 # (~25 ms for 1PPP+4PPL with the filters, against ~0.4 s for its 160 paths) and goes on
 # to the tracked ladder only when solutions are missing
-CLOSED_FORM = ("1PPP+4PPL",)
+CLOSED_FORM = ("1PPP+4PPL", "5PPL+1PLL")
 
 
 def auto_method(problem: Problem, directory=START_SYSTEM_DIR) -> str:

@@ -246,7 +246,7 @@ def test_the_method_is_refused_for_problems_without_a_closed_form():
     with pytest.raises(InputError) as e:
         solve({"correspondences": corr, "options": {"method": "elimination"}})
     [err] = e.value.errors
-    assert err["loc"] == "options.method" and "1PPP+4PPL only" in err["msg"]
+    assert err["loc"] == "options.method" and "1PPP+4PPL, 5PPL+1PLL only" in err["msg"]
     with pytest.raises(InputError):  # the same as an override
         solve({"correspondences": corr}, method="elimination")
 
@@ -257,8 +257,8 @@ def test_the_closed_form_problem_lists_agree():
     from solver_core.elimination import CLOSED_FORM_PROBLEMS
     from solver_core.estimation_input import CLOSED_FORM
 
-    assert (payload.ELIMINATION_PROBLEMS == CLOSED_FORM_PROBLEMS == problems.CLOSED_FORM
-            == CLOSED_FORM)
+    assert payload.ELIMINATION_PROBLEMS == CLOSED_FORM_PROBLEMS == problems.CLOSED_FORM
+    assert set(CLOSED_FORM) <= set(CLOSED_FORM_PROBLEMS)  # the estimator's sample problems
     assert "elimination" in payload.METHODS
 
 
@@ -274,3 +274,25 @@ def test_example5_in_closed_form(example5_text):
     assert sum(s.real for s in res.solutions) == 18
     text = solve_summary(res.to_json())
     assert "elimination: closed form" in text and "160 (18 real, 142 complex)" in text
+
+
+def test_5ppl_1pll_splits_the_same_way():
+    """5PPL+1PLL: the five PPL points give A-B's five-point problem, their C lines and
+    the PLL point (A's ray met with B's line) C's six equations: 10 × 2 × 8 = 160,
+    the same set as the optimal solver's; auto uses it."""
+    p = REGISTRY["5PPL+1PLL"]
+    rng = np.random.default_rng(41)
+    scene = synthetic_scene(rng)
+    corr = [scene.correspondence(k, rng) for k in p.kinds]
+    res = solve_canonical(p, corr, seed=2, method="elimination")
+    assert res.status == "complete" and res.n_solutions == 160
+    assert _truth_gap(res, scene) < 1e-10
+    opt = solve_canonical(p, corr, seed=2, method="optimal")
+    k1, k2 = solution_keys(res.solutions), solution_keys(opt.solutions)
+    assert opt.n_solutions == 160
+    assert np.abs(k1[:, None] - k2[None]).max(axis=2).min(axis=1).max() < 1e-8
+    auto = solve_canonical(p, corr, seed=2, method="auto")
+    assert auto.stats["method"] == "elimination" and auto.status == "complete"
+    cx = solve_canonical(p, random_complex_instance(p, np.random.default_rng(3)), seed=3,
+                         method="elimination")
+    assert cx.status == "complete" and cx.n_solutions == 160
