@@ -141,31 +141,25 @@ QUADRIC_ROWS = np.array([10 * f + k for f in range(3) for k in range(10)
 
 
 @nb.njit(cache=True)
-def _action_solve(T, basis, pos_b, pos_e):
-    """Solutions (n, 4) complex, homogeneous (w, x, y, z) of unit norm, and a (n,)
-    bool of defined ones, of the system whose template rows T (n_E, n_mon) eliminate
-    the E monomials onto the normal set basis: the eigenvectors of the multiplication
-    by SHIFT · (x, y, z) are the basis monomials' values, and their entries at 1, x,
-    y, z are the solution up to scale (no division by the entry at 1, which is tiny
-    for solutions far out in the chart: their homogeneous form stays accurate). ok
-    False for all when the elimination block is singular."""
+def _action_matrix(T, basis, pos_b, pos_e):
+    """(M, ok): the multiplication by SHIFT · (x, y, z) on the normal set basis, for the
+    template rows T (n_E, n_mon) that eliminate the E monomials (dtype of T), so that
+    M v(p) = ℓ(p) v(p) for v(p) the basis monomials at a solution p; ok False when the
+    elimination block is singular (a degenerate instance) or M not finite."""
     n_b = basis.shape[0]
     n_e = T.shape[0]
-    n_mon = pos_b.shape[0]
     TE = np.zeros((n_e, n_e), T.dtype)
     TB = np.zeros((n_e, n_b), T.dtype)
-    for c in range(n_mon):
+    for c in range(pos_b.shape[0]):
         if pos_e[c] >= 0:
             TE[:, pos_e[c]] = T[:, c]
         elif pos_b[c] >= 0:
             TB[:, pos_b[c]] = T[:, c]
-    sols = np.zeros((n_b, 4), np.complex128)
-    ok = np.zeros(n_b, np.bool_)
+    M = np.zeros((n_b, n_b), T.dtype)
     try:
         red = np.linalg.solve(TE, TB)  # e ≡ −red[e] · basis (mod the ideal)
-    except Exception:  # singular elimination block: a degenerate instance
-        return sols, ok
-    M = np.zeros((n_b, n_b), np.complex128)
+    except Exception:
+        return M, False
     for j in range(n_b):
         for k in range(3):
             m = MUL[basis[j], 1 + k]
@@ -174,17 +168,37 @@ def _action_solve(T, basis, pos_b, pos_e):
             else:
                 for i in range(n_b):
                     M[j, i] -= SHIFT[k] * red[pos_e[m], i]
-    # M v(p) = ℓ(p) v(p) for v(p) the basis monomials at a solution p
-    if not np.all(np.isfinite(M)):
+    return M, bool(np.all(np.isfinite(M)))
+
+
+@nb.njit(cache=True)
+def _homogeneous(v, pos_b):
+    """The solution (w, x, y, z) of unit norm read off an eigenvector v of the basis
+    monomials (their entries at 1, x, y, z), and whether it is defined."""
+    h = np.array([v[pos_b[I_ONE]], v[pos_b[I_X]], v[pos_b[I_Y]], v[pos_b[I_Z]]])
+    nh = np.sqrt(np.sum(np.abs(h) ** 2))
+    if not nh > 1e-12 * np.sqrt(np.sum(np.abs(v) ** 2)):
+        return h, False
+    return h / nh, True
+
+
+@nb.njit(cache=True)
+def _action_solve(T, basis, pos_b, pos_e):
+    """Solutions (n, 4) complex, homogeneous (w, x, y, z) of unit norm, and a (n,)
+    bool of defined ones, of the system whose template rows T (n_E, n_mon, complex)
+    eliminate the E monomials onto the normal set basis: the eigenvectors of the
+    action matrix are the basis monomials' values, and their entries at 1, x, y, z are
+    the solution up to scale (no division by the entry at 1, which is tiny for
+    solutions far out in the chart: their homogeneous form stays accurate)."""
+    n_b = basis.shape[0]
+    sols = np.zeros((n_b, 4), np.complex128)
+    ok = np.zeros(n_b, np.bool_)
+    M, good = _action_matrix(T, basis, pos_b, pos_e)
+    if not good:
         return sols, ok
-    w, V = np.linalg.eig(M)
+    _, V = np.linalg.eig(M)
     for s in range(n_b):
-        v = V[:, s]
-        h = np.array([v[pos_b[I_ONE]], v[pos_b[I_X]], v[pos_b[I_Y]], v[pos_b[I_Z]]])
-        nh = np.sqrt(np.sum(np.abs(h) ** 2))
-        if nh > 1e-12 * np.sqrt(np.sum(np.abs(v) ** 2)):
-            ok[s] = True
-            sols[s] = h / nh
+        sols[s], ok[s] = _homogeneous(np.ascontiguousarray(V[:, s]), pos_b)
     return sols, ok
 
 
@@ -255,43 +269,17 @@ def _real_eig(M):
 def _action_solve_real(T, basis, pos_b, pos_e):
     """_action_solve for real T, real solutions only: (n, 4) and ok (n,)."""
     n_b = basis.shape[0]
-    n_e = T.shape[0]
-    TE = np.zeros((n_e, n_e))
-    TB = np.zeros((n_e, n_b))
-    for c in range(pos_b.shape[0]):
-        if pos_e[c] >= 0:
-            TE[:, pos_e[c]] = T[:, c]
-        elif pos_b[c] >= 0:
-            TB[:, pos_b[c]] = T[:, c]
     sols = np.zeros((n_b, 4))
     ok = np.zeros(n_b, np.bool_)
-    try:
-        red = np.linalg.solve(TE, TB)
-    except Exception:
+    M, good = _action_matrix(T, basis, pos_b, pos_e)
+    if not good:
         return sols, ok
-    M = np.zeros((n_b, n_b))
-    for j in range(n_b):
-        for k in range(3):
-            m = MUL[basis[j], 1 + k]
-            if pos_b[m] >= 0:
-                M[j, pos_b[m]] += SHIFT[k]
-            else:
-                for i in range(n_b):
-                    M[j, i] -= SHIFT[k] * red[pos_e[m], i]
-    if not np.all(np.isfinite(M)):
-        return sols, ok
-    wr, wi, V, info = _real_eig(M)
+    _, wi, V, info = _real_eig(M)
     if info != 0:
         return sols, ok
     for s in range(n_b):
-        if wi[s] != 0.0:
-            continue
-        v = V[s]
-        h = np.array([v[pos_b[I_ONE]], v[pos_b[I_X]], v[pos_b[I_Y]], v[pos_b[I_Z]]])
-        nh = np.sqrt(np.sum(h * h))
-        if nh > 1e-12 * np.sqrt(np.sum(v * v)):
-            ok[s] = True
-            sols[s] = h / nh
+        if wi[s] == 0.0:  # LAPACK's exact zero for a real eigenvalue
+            sols[s], ok[s] = _homogeneous(V[s], pos_b)
     return sols, ok
 
 
