@@ -33,7 +33,7 @@ def warm(anchors: bool = True) -> dict:
     for name in names:
         load_start_system(name)
     t1 = time.perf_counter()
-    log.info("loaded in %.1f s; warming up (compiling the kernels: two solves%s)", t1 - t0,
+    log.info("loaded in %.1f s; warming up (compiling the kernels: one solve%s)", t1 - t0,
              ", one per anchor set" if anchors else "")
     # the job's own path once (validation, settings, optimal solve, output): every forked
     # horse starts from this process, so nothing it does first is paid again per job
@@ -46,11 +46,10 @@ def warm(anchors: bool = True) -> dict:
     get_settings()
     payload = {"correspondences": [{"type": k, "views": [list(map(float, v)) for v in vs]}
                                    for k, vs in (scene.correspondence(k, rng) for k in p.kinds)]}
-    # "optimal" and "elimination" by name: auto solves 1PPP+4PPL in closed form, and
-    # the tracker's kernels (every other problem's path) must be warm too
+    # "optimal" by name: auto solves 1PPP+4PPL in closed form, and the tracker's kernels
+    # (every other problem's path) must be warm; the closed form's are warm_anchors'
     res = solve(payload, method="optimal", threads=1)
     res.to_json()
-    solve(payload, method="elimination", threads=1).to_json()
     anchor_sets = warm_anchors() if anchors else 0
     t2 = time.perf_counter()
     info = {"start_systems": len(names), "anchor_sets": anchor_sets,
@@ -64,7 +63,9 @@ def warm(anchors: bool = True) -> dict:
 def warm_anchors() -> int:
     """Load every stored anchor set and compile its kernels with one anchor solve each
     (random data compile the same code): a batch's chunks run them by the thousand, and
-    a forked horse must not load them per chunk. Returns the number of sets."""
+    a forked horse must not load them per chunk. Then the closed form's kernels
+    (method "elimination", auto's first step for 1PPP+4PPL and 5PPL+1PLL): ~33 s to
+    compile with an empty numba cache, 0.1 s from it. Returns the number of sets."""
     import numpy as np
 
     from solver_core.anchors import available_anchor_sets
@@ -77,13 +78,17 @@ def warm_anchors() -> int:
         corr = [{"type": k, "views": [rng.standard_normal(3).tolist() for _ in range(3)]}
                 for k in REGISTRY[name].kinds]
         solve({"correspondences": corr, "options": {"method": "anchor"}}).to_json()
+    corr = [{"type": k, "views": [rng.standard_normal(3).tolist() for _ in range(3)]}
+            for k in REGISTRY["1PPP+4PPL"].kinds]
+    solve({"correspondences": corr, "options": {"method": "elimination"}}).to_json()
     return len(names)
 
 
 def _warm_anchors_in_background():
     """A simple worker forks no horse: it listens once the complete solvers are warm and
-    compiles the anchor kernels meanwhile (~50 s on a fresh clone without numba's cache;
-    an anchor job arriving first waits for that compile, nothing else does)."""
+    compiles the anchor and closed-form kernels meanwhile (~50 + 33 s on a fresh clone
+    without numba's cache; an anchor or 1PPP+4PPL job arriving first waits for that
+    compile, nothing else does)."""
     def run():
         t0 = time.perf_counter()
         try:
@@ -91,7 +96,8 @@ def _warm_anchors_in_background():
         except Exception:  # a broken anchor set fails its jobs with the reason, not here
             log.exception("warming the anchor sets failed")
             return
-        log.info("anchor sets warm in %.1f s (%d sets)", time.perf_counter() - t0, n)
+        log.info("anchor sets and the closed form warm in %.1f s (%d sets)",
+                 time.perf_counter() - t0, n)
         _freeze_heap()
 
     threading.Thread(target=run, name="warm-anchors", daemon=True).start()
