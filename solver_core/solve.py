@@ -115,8 +115,9 @@ def _optimal_run(ctx, gamma, strategy):
 
 
 def optimal(ctx, steps):
-    """Track the start system's deg(w) solutions to the instance with γ1."""
-    if ctx.start is None or steps:
+    """Track the start system's deg(w) solutions to the instance with γ1 (first, or
+    after the closed form)."""
+    if ctx.start is None or any(s.method != ELIMINATION for s in steps):
         return None
     return _optimal_run(ctx, ctx.gamma, "optimal")
 
@@ -527,6 +528,11 @@ def solve_canonical(problem, correspondences, *, seed, seed_derived=False,
         warnings.append(f"found {n} solutions, more than the degree {problem.degree}: at "
                         f"least {n - problem.degree} are near-duplicates of ill-conditioned "
                         "solutions or spurious (near-degenerate data)")
+    elif steps[-1].method == ELIMINATION:
+        status = "incomplete"
+        warnings.append(f"found {n} of {problem.degree} solutions: the closed form's "
+                        f"other {problem.degree - n} did not pass the checks (ill-conditioned "
+                        "eigenvectors); 'auto' or 'optimal' tracks paths for them")
     else:
         status = "incomplete"
         warnings.append(f"found {n} of {problem.degree} solutions; "

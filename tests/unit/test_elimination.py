@@ -296,3 +296,28 @@ def test_5ppl_1pll_splits_the_same_way():
     cx = solve_canonical(p, random_complex_instance(p, np.random.default_rng(3)), seed=3,
                          method="elimination")
     assert cx.status == "complete" and cx.n_solutions == 160
+
+
+def test_missing_closed_form_solutions_are_said_and_auto_tracks_them(monkeypatch):
+    """When endpoints of the closed form fail the checks, method "elimination" says
+    so (incomplete, in its own words), and auto goes on to the optimal ladder."""
+    from solver_core import elimination
+
+    real = elimination.closed_form_endpoints
+
+    def lossy(name, corr, rows):  # two endpoints spoiled: they fail the first check
+        system, r = real(name, corr, rows)
+        r.x[:2] += 0.1
+        return system, r
+
+    monkeypatch.setattr(elimination, "closed_form_endpoints", lossy)
+    rng = np.random.default_rng(34)
+    scene = synthetic_scene(rng)
+    p = REGISTRY["1PPP+4PPL"]
+    corr = [scene.correspondence(k, rng) for k in p.kinds]
+    res = solve_canonical(p, corr, seed=4, method="elimination")
+    assert res.status == "incomplete" and res.n_solutions == 158
+    assert "closed form's other 2 did not pass" in res.warnings[-1]
+    auto = solve_canonical(p, corr, seed=4, method="auto")
+    assert auto.status == "complete" and auto.n_solutions == 160
+    assert auto.stats["method"] == "elimination+optimal"
