@@ -16,6 +16,11 @@ The solutions of the final method's steps are merged (a witness run recomputes t
 set, so the optimal steps' solutions are not carried into it); stages and stats are
 derived from the steps. Filters: solver_core.filters; tolerances: solver_core.tolerances.
 
+For 1PPP+4PPL and 5PPL+1PLL, "auto" first runs the closed form (elimination: the
+deg(w) solutions from two eigenproblems, solver_core.elimination) through the same
+filters, and climbs the ladder above only when solutions are missing; the method
+"elimination" runs the closed form alone.
+
 The anchor method (solve_anchor) runs no ladder: a few real paths from learned anchors
 (solver_core.anchors), whose endpoints pass the same tight check, distinctness and
 cheirality as the ladder's; its answer is partial by design (status "partial", or
