@@ -39,6 +39,7 @@ import numba as nb
 import numpy as np
 from numba.np.linalg import _LAPACK
 
+from .problems import CLOSED_FORM
 from .real_tracker import KIND_CODES, polish_configuration
 from .system import fold_jacobian, residual_and_jacobian, trifocal_system
 from .tracker import Code, TrackResult, solution_condition
@@ -723,8 +724,7 @@ def physical_solutions(x1, x2, xc, lc, pc=None, polish=True):
 # ----------------------------------------------------------------------------------
 # the "elimination" method: the closed form's solutions as endpoints for the filters
 
-# = problems.CLOSED_FORM, payload.ELIMINATION_PROBLEMS, estimation_input's (1PPP+4PPL)
-CLOSED_FORM_PROBLEMS = ("1PPP+4PPL", "5PPL+1PLL")
+CLOSED_FORM_PROBLEMS = CLOSED_FORM  # the registry's list
 # fixed generic patches and square system for the filters and the condition estimate
 # (no random draw: the ladder's generator and its later draws stay as they were)
 _PATCH_RNG_SEED = 20261224

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver_core.problems import ALL_KINDS, ProblemError, Relabelling, relabel
+from solver_core.problems import ALL_KINDS, CLOSED_FORM, ProblemError, Relabelling, relabel
 from solver_core.settings import Settings, get_settings
 
 __all__ = [
@@ -43,8 +43,8 @@ __all__ = [
 ]
 
 METHODS = ("auto", "optimal", "witness", "anchor", "elimination")
-# the problems with a closed-form solver (solver_core.elimination's CLOSED_FORM_PROBLEMS)
-ELIMINATION_PROBLEMS = ("1PPP+4PPL", "5PPL+1PLL")
+# the problems with a closed-form solver: the registry's (problems.CLOSED_FORM)
+ELIMINATION_PROBLEMS = CLOSED_FORM
 
 # The anchor method (solver_core.anchors): the problems with an anchor layout and the
 # anchors tried per instance. The same values as solver_core.anchors' ANCHOR_PROBLEMS and

@@ -352,9 +352,11 @@ def has_start_system(name: str, directory=START_SYSTEM_DIR) -> bool:
 AUTO_OPTIMAL_MAX_DEGREE = 3300
 
 
-# the problems solved in closed form (solver_core.elimination): `auto` tries that first
-# (~25 ms for 1PPP+4PPL with the filters, against ~0.4 s for its 160 paths) and goes on
-# to the tracked ladder only when solutions are missing
+# the problems solved in closed form (solver_core.elimination; the only two of the 66
+# whose A-B pair is a five-point problem and whose C then has six linear conditions):
+# `auto` tries that first (~20-30 ms with the filters, against 0.3-0.6 s for 160 paths,
+# results/elimination.md) and goes on to the tracked ladder only when solutions are
+# missing. The one list: payload, elimination and the estimator read it.
 CLOSED_FORM = ("1PPP+4PPL", "5PPL+1PLL")
 
 

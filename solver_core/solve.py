@@ -48,7 +48,7 @@ from .filters import (
 from .geometry import canonical_order, stacked_rows, stacked_rows_many
 from .monodromy import PointSet
 from .payload import DEFAULT_ANCHOR_TRIES, InputError, certify_anchor_error  # TRIES = anchors'
-from .problems import auto_method
+from .problems import CLOSED_FORM, auto_method
 from .result import Solution, SolveResult, solution_keys
 from .settings import solver_threads
 from .tolerances import DISTINCT_TOL, RANK_TOL, TIGHT_TOL
@@ -190,9 +190,9 @@ def elimination(ctx, steps):
     deg(w) solutions from two eigenproblems in ~2 ms instead of deg(w) paths, as
     endpoints for the same filters as tracked ones. When some are missing (an
     ill-conditioned instance), "auto" goes on down the ladder."""
-    from .elimination import CLOSED_FORM_PROBLEMS, closed_form_endpoints
+    from .elimination import closed_form_endpoints
 
-    if steps or ctx.problem.name not in CLOSED_FORM_PROBLEMS:
+    if steps or ctx.problem.name not in CLOSED_FORM:
         return None
     t0 = time.perf_counter()
     system, r = closed_form_endpoints(ctx.problem.name, ctx.corr, ctx.rows)

@@ -251,14 +251,23 @@ def test_the_method_is_refused_for_problems_without_a_closed_form():
         solve({"correspondences": corr}, method="elimination")
 
 
-def test_the_closed_form_problem_lists_agree():
-    """payload keeps a copy (the API imports no numba): the same problems everywhere."""
-    from solver_core import payload, problems
-    from solver_core.elimination import CLOSED_FORM_PROBLEMS
-    from solver_core.estimation_input import CLOSED_FORM
+def test_the_closed_form_problems_are_exactly_those_that_split():
+    """A problem splits when exactly five correspondences carry a point in A and B
+    (PPP, PPL: one condition each on A-B, a five-point problem) and what they and the
+    rest ask of C, given A and B, is six conditions (PPP 2, PPL 1, PLP 2, LLL 2,
+    PLL 1). Of the 66 that holds for the registry's CLOSED_FORM and no other; payload,
+    elimination and the estimator read that one list."""
+    from solver_core import elimination, estimation_input, payload, problems
 
-    assert payload.ELIMINATION_PROBLEMS == CLOSED_FORM_PROBLEMS == problems.CLOSED_FORM
-    assert set(CLOSED_FORM) <= set(CLOSED_FORM_PROBLEMS)  # the estimator's sample problems
+    on_c = {"PPP": 2, "PPL": 1, "PLP": 2, "LLL": 2, "PLL": 1}
+    split = [p.name for p in problems.PROBLEMS
+             if sum(k in ("PPP", "PPL") for k in p.kinds) == 5
+             and sum(on_c[k] for k in p.kinds) == 6]
+    assert split == list(problems.CLOSED_FORM)
+    assert all(problems.REGISTRY[n].degree == 10 * 2 * 8 for n in split)
+    assert payload.ELIMINATION_PROBLEMS is elimination.CLOSED_FORM_PROBLEMS \
+        is problems.CLOSED_FORM
+    assert estimation_input.CLOSED_FORM == ("1PPP+4PPL",)  # 5PPL+1PLL is no sample problem
     assert "elimination" in payload.METHODS
 
 
