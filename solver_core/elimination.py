@@ -41,7 +41,7 @@ from numba.np.linalg import _LAPACK
 
 from .problems import CLOSED_FORM
 from .real_tracker import KIND_CODES, polish_configuration
-from .system import fold_jacobian, residual_and_jacobian, trifocal_system
+from .system import fold_jacobian, residual_and_jacobian, rotation_into, trifocal_system
 from .tracker import Code, TrackResult, solution_condition
 from .tracker import refine as refine_on_rows
 
@@ -388,7 +388,6 @@ def poses_of_essential(E):
     return R, t
 
 
-@nb.njit(cache=True)
 def _quat_rotation_polys():
     """R(q) for q = (1, x, y, z), unnormalised (|q|² R), as (3, 3, 10) coefficients."""
     P = np.zeros((3, 3, 10))
@@ -404,6 +403,9 @@ def _quat_rotation_polys():
     P[1, 2, yz], P[1, 2, I_X] = 2, -2
     P[2, 1, yz], P[2, 1, I_X] = 2, 2
     return P
+
+
+ROTATION_POLYS = _quat_rotation_polys()  # a constant of the kernels (built once here)
 
 
 @nb.njit(cache=True)
@@ -426,7 +428,7 @@ def cameras_c(X, A, pinvA, Nl, real_only=False):
     (3, 6) a basis of its left null space. Returns (q (8, 4), R₃ (8, 3, 3), t₃ (8, 3),
     (q·q) t₃ (8, 3), ok (8,)), complex, q homogeneous (w, x, y, z) of unit norm;
     real_only (X real): only real q."""
-    RP = _quat_rotation_polys()
+    RP = ROTATION_POLYS
     F = np.zeros((3, 10), X.dtype)  # complex whenever A is (complete mode)
     for m in range(3):
         for i in range(6):
@@ -461,12 +463,7 @@ def cameras_c(X, A, pinvA, Nl, real_only=False):
             ok[s] = False
             continue
         R = R3[s]
-        R[0, 0], R[0, 1], R[0, 2] = a * a + b * b - c * c - d * d, 2 * (b * c - a * d), \
-            2 * (b * d + a * c)
-        R[1, 0], R[1, 1], R[1, 2] = 2 * (b * c + a * d), a * a - b * b + c * c - d * d, \
-            2 * (c * d - a * b)
-        R[2, 0], R[2, 1], R[2, 2] = 2 * (b * d - a * c), 2 * (c * d + a * b), \
-            a * a - b * b - c * c + d * d
+        rotation_into(a, b, c, d, R)
         # t for the unnormalised R(q) first: near an isotropic q (complex solutions
         # with q·q ≈ 0) R(q)/(q·q) is huge and (q, (q·q) t) is the accurate form
         for i in range(6):
@@ -676,12 +673,7 @@ def _solve_all(x1, x2, A, row_points, xp=None, lp=None):
 
 def _c_lines_1ppp_4ppl(xc, lc):
     """C's six constraint lines of 1PPP+4PPL: two through the PPP point, the 4 lines."""
-    xc = np.asarray(xc, np.complex128)
-    k = int(np.argmin(np.abs(xc)))
-    e = np.zeros(3)
-    e[k] = 1.0
-    u = np.cross(xc, e)
-    v = np.cross(xc, u.conj())
+    u, v = _two_lines_through(np.ascontiguousarray(xc, np.complex128))
     return np.vstack([u, v, np.asarray(lc, np.complex128)])
 
 
@@ -736,7 +728,9 @@ ROUGH_POLISH_ITERS = 30  # from far out GN converges slowly: 6 left 2 of 160 sce
 
 def _quaternions_of(R):
     """q (N, 4) with R(q)/(q·q) = R for (complex) rotations R (N, 3, 3): q qᵀ is
-    linear in R (q·q = 1); its column of largest diagonal entry is q up to scale."""
+    linear in R (q·q = 1); its column of largest diagonal entry is q up to scale.
+    geometry.rotation_to_quaternion's Shepperd rule, batched and without its square
+    root (the patch fixes the scale): one matrix at a time cost 4 ms per solve."""
     N = len(R)
     S = np.empty((N, 4, 4), np.complex128)
     r00, r11, r22 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]

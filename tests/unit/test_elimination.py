@@ -79,10 +79,16 @@ def test_complete_mode_gives_160_distinct_solutions_with_the_true_one(samples):
         # unpolished eigenvectors: measured 1e-14..5e-11 on 47 of 48 scenes, 3.6e-6 on
         # one forward one (the method's polish, Gauss-Newton, takes it to 1e-15)
         assert min(gaps) < 1e-5
-        # every solution satisfies the six C equations and the epipolar ones
+        # every solution satisfies the epipolar equations of A-B and, with the points
+        # triangulated from A and B, C's point and C's four lines
         for k in range(160):
             assert np.abs(np.einsum("ia,ab,ib->i", x2[n],
                                     _skew(t2[k]) @ R2[k], x1[n])).max() < 1e-7
+            X = _triangulated(R2[k], t2[k], x1[n], x2[n])
+            Y = X @ R3[k].T + t3[k]  # in C's frame
+            size = max(1.0, np.abs(Y).max())
+            assert np.abs(np.cross(xc[n], Y[0])).max() < 1e-6 * size
+            assert np.abs(np.einsum("ia,ia->i", lc[n], Y[1:])).max() < 1e-6 * size
         # distinct: no two within 1e-6 (normalised keys, t up to sign)
         t = np.concatenate([t2, t3], axis=1)
         t = t / np.sqrt(np.sum(t * t, axis=1))[:, None]
@@ -98,6 +104,14 @@ def _skew(t):
     return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
 
 
+def _triangulated(R, t, x1, x2):
+    """X_i = λ_i x1_i with B = [R|t] mapping it onto x2_i (bilinear: complex too)."""
+    a = np.cross(x2, x1 @ R.T)
+    c = np.cross(x2, t)
+    lam = -np.sum(a * c, axis=1) / np.sum(a * a, axis=1)
+    return lam[:, None] * x1
+
+
 def test_physical_mode_finds_the_true_configuration_on_held_out_scenes(samples):
     x1, x2, xc, lc = _split(samples.data)
     cams, own, gap = physical_solutions(x1, x2, xc, lc)
@@ -109,16 +123,19 @@ def test_physical_mode_finds_the_true_configuration_on_held_out_scenes(samples):
         assert np.linalg.norm(P[1, :, 3]) == pytest.approx(1.0)
         for v in (1, 2):  # real rotations
             assert np.abs(P[v, :, :3] @ P[v, :, :3].T - np.eye(3)).max() < 1e-9
-        # the five points in front of A and B, on the right epipolar lines
+        # the five points on the right epipolar lines and in front of all cameras
         E = _skew(P[1, :, 3]) @ P[1, :, :3]
         assert np.abs(np.einsum("ia,ab,ib->i", x2[s], E, x1[s])).max() < 1e-8
+        X = _triangulated(P[1, :, :3], P[1, :, 3], x1[s], x2[s])
+        for v in range(3):
+            assert np.all((X @ P[v, :, :3].T + P[v, :, 3])[:, 2] > 0)
         t = np.concatenate([P[1, :, 3], P[2, :, 3]])
         tt = np.concatenate([tt2[s], tt3[s]])
         if (np.abs(P[1, :, :3] - tR2[s]).max() < 1e-6 and
                 np.abs(P[2, :, :3] - tR3[s]).max() < 1e-6 and
                 np.abs(t * np.linalg.norm(tt2[s]) - tt).max() < 1e-6):
             found[s] = True
-    # measured: 199 of 200 (one forward scene is ill-conditioned to 4e-5)
+    # measured: 48 of 48 here (bench/elimination.py: 1200 of 1200 held-out samples)
     assert found.mean() >= 0.95, found
     assert len(cams) <= 12 * len(samples)
 
