@@ -32,6 +32,7 @@ physical (the checks that follow every method still apply to all).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import time
 
@@ -76,7 +77,6 @@ def _monomials(max_degree):
 MONOMIALS = _monomials(4)  # (x, y, z) exponents, by degree: 1, 3, 6, 10, 15 = 35
 MONOMIALS_ARR = np.array(MONOMIALS, np.int64)
 _INDEX = {e: i for i, e in enumerate(MONOMIALS)}
-N_MON = [1, 4, 10, 20, 35]  # monomials of degree ≤ d
 # MUL[i, j]: index of monomial i × monomial j, -1 above degree 4
 MUL = np.full((35, 35), -1, np.int64)
 for _i, _a in enumerate(MONOMIALS):
@@ -723,7 +723,7 @@ _PATCH_RNG_SEED = 20261224
 # endpoints whose relative residual on the stacked rows exceeds this get up to
 # ROUGH_POLISH_ITERS Gauss–Newton steps before the filters
 ROUGH_RESIDUAL = 1e-9
-ROUGH_POLISH_ITERS = 30  # from far out GN converges slowly: 6 left 2 of 160 scenes short
+ROUGH_POLISH_ITERS = 30  # from far out GN converges slowly: 6 left 1 of 160 scenes short
 
 
 def _quaternions_of(R):
@@ -768,6 +768,18 @@ def _conditions(kind, E, red, pivot_of, fold_coef, L, X, out):
         out[p] = solution_condition(Ju, L, phi, xnorm, LU, piv, col, tmp)
 
 
+@functools.lru_cache(maxsize=None)
+def _fixed_chart(n_rows):
+    """(system, α, β, γ, G): the trifocal system on the fixed generic patches and the
+    generic (d, n_rows) combination of stacked rows for the condition estimate; the same
+    for every instance, built once per process."""
+    rng = np.random.default_rng(_PATCH_RNG_SEED)
+    cplx = lambda *s: rng.normal(size=s) + 1j * rng.normal(size=s)  # noqa: E731
+    alpha, beta, gamma = cplx(4), cplx(4), cplx(6)
+    system = trifocal_system(alpha, beta, gamma)
+    return system, alpha, beta, gamma, cplx(system.d, n_rows)
+
+
 def closed_form_endpoints(problem_name, corr, rows):
     """The closed form's solutions of canonical data corr (real or complex) of a
     CLOSED_FORM_PROBLEMS problem
@@ -790,10 +802,7 @@ def closed_form_endpoints(problem_name, corr, rows):
         x2 = np.array([vs[1] for _, vs in ppl])
         A = np.array([vs[2] for _, vs in ppl] + [lq])
         R2, t2, _, _, q3, tq3 = _solve_all(x1, x2, A, ROW_POINTS_5PPL_1PLL, xp, lp)
-    rng = np.random.default_rng(_PATCH_RNG_SEED)
-    cplx = lambda *s: rng.normal(size=s) + 1j * rng.normal(size=s)  # noqa: E731
-    alpha, beta, gamma = cplx(4), cplx(4), cplx(6)
-    system = trifocal_system(alpha, beta, gamma)
+    system, alpha, beta, gamma, G = _fixed_chart(len(rows))
     # the system's t is (q·q) times the camera's (normal_forms divides it out); C's
     # quaternion and (q·q) t3 come from the kernel (accurate near isotropic q)
     q2 = _quaternions_of(R2)
@@ -803,15 +812,15 @@ def closed_form_endpoints(problem_name, corr, rows):
     t = np.concatenate([np.sum(q2 * q2, axis=1)[:, None] * t2, tq3 / (s3 * s3)[:, None]],
                        axis=1)
     X = np.ascontiguousarray(np.concatenate([q2, q3, t / (t @ gamma)[:, None]], axis=1))
-    # an eigenvector of an ill-conditioned solution can be 1e-5 off (2 of 160 on 3 of 40
-    # held-out scenes): polished on the stacked rows before the filters, whose first
-    # check (every row ≤ L_SPECIAL_TOL) would drop it before their own polish
+    # an eigenvector of an ill-conditioned solution can be 1e-5 off (without this, 2-5
+    # of 160 were lost on 3 of 40 held-out scenes): polished on the stacked rows before
+    # the filters, whose first check (every row ≤ L_SPECIAL_TOL) would drop it before
+    # their own polish
     rows_c = np.asarray(rows, np.complex128)
     _, res = refine_on_rows(system, rows_c, X, iters=0)
     rough = np.flatnonzero(~(res <= ROUGH_RESIDUAL))
     if len(rough):
         X[rough], _ = refine_on_rows(system, rows_c, X[rough], iters=ROUGH_POLISH_ITERS)
-    G = cplx(system.d, len(rows))
     L = np.ascontiguousarray(G @ rows_c)
     cond = np.zeros(len(X))
     ch = system.chart
