@@ -120,9 +120,9 @@ def _optimal_run(ctx, gamma, strategy):
 
 
 def optimal(ctx, steps):
-    """Track the start system's deg(w) solutions to the instance with γ1 (first, or
-    after the closed form)."""
-    if ctx.start is None or any(s.method != ELIMINATION for s in steps):
+    """Track the start system's deg(w) solutions to the instance with γ1: the first
+    optimal run (the ladder's first step, or auto's after the closed form)."""
+    if ctx.start is None or any(s.method == OPTIMAL for s in steps):
         return None
     return _optimal_run(ctx, ctx.gamma, "optimal")
 
