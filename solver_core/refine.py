@@ -41,6 +41,9 @@ from .scoring import line_by_planes, triangulate_point
 
 N_CAMERA_PARAMS = 11
 STRUCTURE_ITERATIONS = 6  # Gauss–Newton steps per feature (converges in 2-4 here)
+# ... fewer once a step moves the feature by at most this, relative (the next would
+# move it by rounding: the structure is its exact optimum for the cameras)
+STRUCTURE_STEP_DONE = 1e-12
 _FD_STEP = 1e-7
 
 
@@ -312,7 +315,8 @@ def _gn(J, r, step):
 @njit(cache=True)
 def solve_structure(KP, px, seg, X, P, D, iterations):
     """Gauss–Newton, in place, for every point X (N, 3) and line (P, D) (M, 3) from
-    their current values, for the fixed pixel cameras KP (3, 3, 4)."""
+    their current values, for the fixed pixel cameras KP (3, 3, 4): at most iterations
+    steps, none after a step below STRUCTURE_STEP_DONE."""
     r = np.empty(6)
     Jp = np.empty((6, 3))
     Jl = np.empty((6, 4))
@@ -327,8 +331,14 @@ def solve_structure(KP, px, seg, X, P, D, iterations):
             _point_jac(KP, X[n], Jp)
             if not _gn(Jp, r, step3):
                 break
+            big = 0.0
+            size = 1.0
             for i in range(3):
                 X[n, i] += step3[i]
+                big = max(big, abs(step3[i]))
+                size = max(size, abs(X[n, i]))
+            if big <= STRUCTURE_STEP_DONE * size:
+                break
     for m in range(P.shape[0]):
         for _ in range(iterations):
             _line_res(KP, P[m], D[m], seg[m], r)
@@ -339,6 +349,14 @@ def solve_structure(KP, px, seg, X, P, D, iterations):
             _line_at(P[m], D[m], B, step4, Pq, Dq)
             P[m, :] = Pq
             D[m, :] = Dq
+            big = 0.0
+            size = 1.0
+            for i in range(3):
+                size = max(size, abs(Pq[i]))
+            for i in range(4):  # the point's move relative to its size, the direction's
+                big = max(big, abs(step4[i]) / size if i < 2 else abs(step4[i]))
+            if big <= STRUCTURE_STEP_DONE:
+                break
 
 
 @njit(cache=True)

@@ -897,12 +897,23 @@ def random_gamma(rng):
 # overdetermined refinement (all stacked rows, not only the randomised 11)
 
 
+# _refine_kernel stops a point once a step has left its relative residual at most
+# REFINE_DONE, or (from the second step) above REFINE_STALL × the one before: Gauss–Newton
+# stalled at rounding. Measured on closed-form and tracked endpoints of 1PPP+4PPL and
+# 3PPP+1PPL: after one step 76-84 % were ≤ 1e-15 (median 5e-16), and steps 2-4 moved
+# the residual only within rounding. Stored start points (rounded) gain little from
+# their first step and reach ~1e-15 in the second.
+REFINE_DONE = 1e-15
+REFINE_STALL = 0.5
+
+
 @njit(cache=True, nogil=True)
 def _refine_kernel(kind, E, red, pivot_of, fold_coef, pivots, offset, Rows, X, iters, res):
     """Gauss–Newton on Rows·Φ(x) = 0 (k ≥ d rows) for each row of X, in place.
 
     Normal equations JᴴJ δ = −Jᴴ F on the chart; res[p] ← the final relative residual.
     Isolated exact solutions converge quadratically to ~1e-16; near-solutions do not.
+    At most iters steps; fewer once converged (REFINE_DONE, REFINE_STALL).
     """
     k = Rows.shape[0]
     n = X.shape[1]
@@ -920,11 +931,17 @@ def _refine_kernel(kind, E, red, pivot_of, fold_coef, pivots, offset, Rows, X, i
     work = np.zeros(27 * 14 + 200 + nf * n, np.complex128)
     for p in range(X.shape[0]):
         x = X[p]
+        prev = np.inf
         for it in range(iters + 1):
             residual_and_jacobian(kind, E, Rows, x, phi, F, Jx, work)
-            res[p] = _relative_residual(Rows, phi, F)
-            if it == iters:
+            r = _relative_residual(Rows, phi, F)
+            res[p] = r
+            # converged: at rounding after a step (REFINE_DONE), or no longer contracting
+            # after two (the first step from a point off its chart can gain little)
+            if it == iters or (it >= 1 and r <= REFINE_DONE) or (
+                    it >= 2 and r > REFINE_STALL * prev):
                 break
+            prev = r
             fold_jacobian(Jx, red, pivot_of, fold_coef, Ju)
             for a in range(d):
                 v = 0j
