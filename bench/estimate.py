@@ -361,7 +361,9 @@ def summarise(rows, key, with_floor):
         if fl:
             ratio = [(_inf(r["ours"]["pose"]) / f["pose"]) if f["pose"] else None
                      for r, f in zip(rows, fl)]
-            s["floor"] = {"pose_median": _q([f["pose"] for f in fl], 0.5),
+            s["floor"] = {"frac_below_2deg": _num(np.mean([_inf(f["pose"]) < GOOD_DEG
+                                                           for f in fl])),
+                          "pose_median": _q([f["pose"] for f in fl], 0.5),
                           "pose_p95": _q([f["pose"] for f in fl], 0.95),
                           "ratio_median": _q(ratio, 0.5), "ratio_p95": _q(ratio, 0.95),
                           "gap_median_deg": _q([f.get("gap_to_ours_deg") for f in fl], 0.5),
@@ -478,9 +480,12 @@ def targets(result):
          "pass": c["ours"]["seconds_median"] is not None
          and c["ours"]["seconds_median"] <= 1.0}
         for c in cs if c["kind"] == "points" and c["outliers"] == 0.5]
+    # the floor's own fraction says whether a cell's data allow the target at all: the
+    # true cameras refined over the true inliers (the best any estimator can return)
     t["below_2deg_at_25_mixed_and_line_heavy"] = [
         {"kind": c["kind"], "family": c["family"],
          "frac_below_2deg": c["ours"]["frac_below_2deg"],
+         "floor_frac_below_2deg": (c["ours"].get("floor") or {}).get("frac_below_2deg"),
          "pass": c["ours"]["frac_below_2deg"] >= 0.9}
         for c in cs if c["kind"] != "points" and c["outliers"] == 0.25]
     t["refine_violations"] = sum(c["ours"]["refine_violations"] for c in cs)
@@ -502,6 +507,9 @@ def markdown(result):
     commit = p.get("commit")
     if at_start and at_start != commit:
         commit = f"{at_start} (sources imported at the start; {commit} when it ended)"
+    again = result.get("resummarised")
+    if again:
+        commit = f"{commit} (summaries recomputed from its rows at {again['commit']})"
     L = ["# Robust estimation: synthetic scenes with noise and outliers", "",
          f"Commit {commit}, `{p.get('command')}`, {p.get('date')}, "
          f"{p.get('machine')}, one thread, {result['total_seconds']:.0f} s in all. "
@@ -579,9 +587,9 @@ def markdown(result):
           "optimum); restart reaches it: the same refinement run again from our "
           "cameras gets down to the floor's cost.", "",
           "| cell | family | outliers | ours pose med | floor pose med / p95 | "
-          "ratio med / p95 | gap med / max ° | missed | above floor cost | "
-          "restart reaches floor | floor refine violations |",
-          "|---|---|---|---|---|---|---|---|---|---|---|"]
+          "< 2° ours / floor | ratio med / p95 | gap med / max ° | missed | "
+          "above floor cost | restart reaches floor | floor refine violations |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in result["cells"]:
         f = c["ours"].get("floor")
         if not f:
@@ -590,6 +598,8 @@ def markdown(result):
         n = len(c["rows"])
         L.append(f"| {c['kind']} | {c['family']} | {c['outliers']:g} | {_f(pose_med)} | "
                  f"{_f(f['pose_median'])} / {_f(f['pose_p95'])} | "
+                 f"{_f(c['ours']['frac_below_2deg'], '{:.2f}')} / "
+                 f"{_f(f.get('frac_below_2deg'), '{:.2f}')} | "
                  f"{_f(f['ratio_median'], '{:.2f}')} / {_f(f['ratio_p95'], '{:.2f}')} | "
                  f"{_f(f['gap_median_deg'], '{:.4f}')} / "
                  f"{_f(f['gap_max_deg'], '{:.4f}')} | {f['missed']}/{n} | "
@@ -629,10 +639,17 @@ def markdown(result):
                  + " (" + "; ".join(f"{i['family']} {_f(i['seconds_median'])} s"
                                     for i in t["points_median_s_at_50"]) + ").")
     if t["below_2deg_at_25_mixed_and_line_heavy"]:
-        L.append("- Mixed and line-heavy, 25 % outliers, < 2° on ≥ 90 %: "
-                 + _pass(t["below_2deg_at_25_mixed_and_line_heavy"]) + " ("
+        items = t["below_2deg_at_25_mixed_and_line_heavy"]
+        L.append("- Mixed and line-heavy, 25 % outliers, < 2° on ≥ 90 %: " + _pass(items)
+                 + " (ours / the floor's: "
                  + "; ".join(f"{i['kind']} {i['family']} {_f(i['frac_below_2deg'], '{:.2f}')}"
-                             for i in t["below_2deg_at_25_mixed_and_line_heavy"]) + ").")
+                             f" / {_f(i.get('floor_frac_below_2deg'), '{:.2f}')}"
+                             for i in items) + ").")
+        short = [i for i in items if (i.get("floor_frac_below_2deg") or 0) < 0.9]
+        if short:
+            L.append(f"  In {len(short)} of these cells the floor itself (the true cameras "
+                     "refined over the true inliers) is under 2° on fewer than 90 % of "
+                     "scenes: there the data allow no estimator to pass.")
     L.append(f"- Refinement never raises the cost: {t['refine_violations']} violations.")
     L.append("- Same seed, same answer: " + ("yes" if t["reproducible"] else "**NO**") + " ("
              + "; ".join(f"{r['kind']}: {'identical' if r['identical'] else 'DIFFERENT'}"
@@ -647,7 +664,29 @@ def main():
                 heavy_families="object,forward,sideways", heavy_lines=40,
                 heavy_outliers=0.25, heavy_time_limit=20.0, poselib=1, options="{}",
                 markdown="")
+    ap.add_argument("--from-json", default="",
+                    help="re-summarise the per-scene rows of an earlier --out file (no "
+                         "estimation runs) and write --markdown from them")
     a = ap.parse_args()
+    if a.from_json:
+        with open(a.from_json) as f:
+            result = json.load(f)
+        for c in result["cells"]:
+            c["ours"] = summarise(c["rows"], "ours", True)
+            c["poselib"] = summarise(c["rows"], "poselib", False)
+        result["targets"] = targets(result)
+        # the rows and their provenance are the earlier run's; only the summaries are new
+        result["resummarised"] = {"commit": git_commit(),
+                                  "command": "python bench/estimate.py --from-json "
+                                             f"{a.from_json}"}
+        if a.out:
+            with open(a.out, "w") as f:
+                json.dump(result, f, indent=1)
+        if a.markdown:
+            with open(a.markdown, "w") as f:
+                f.write(markdown(result))
+        print(json.dumps(result["targets"], indent=1))
+        return
     t_start = time.perf_counter()
     # the commit when the sources were imported (emit records the one at the end: other
     # work may land meanwhile)
