@@ -62,7 +62,9 @@ class SolveOptions(BaseModel):
                     "solution in ~20 ms. anchor: a few real paths "
                     "from learned anchors (RANSAC speed), only for "
                     f"{', '.join(ANCHOR_PROBLEMS)}; a partial answer by design (result "
-                    "status `partial`, or `no_solution` when no path reached one)")
+                    "status `partial`, or `no_solution` when no path reached one); for "
+                    "1PPP+4PPL the closed form's physical mode instead of paths: every "
+                    "real solution with the points in front (stats.closed_form)")
     seed: Annotated[int, Field(ge=0, lt=2**63)] | None = Field(
         default=None, description="default: derived from the data (deterministic)")
     real_only: bool | None = Field(default=None, description="omit complex solutions")

@@ -51,7 +51,8 @@ from .tracker import refine as refine_on_rows
 # one took 32 µs for 8 × 8 against 11 µs for dgeev, the largest cost of a sample.
 _RGEEV = _LAPACK().numba_ez_rgeev(nb.types.float64)
 
-__all__ = ["CLOSED_FORM_PROBLEMS", "MAX_SOLUTIONS", "closed_form_endpoints", "physical_solutions",
+__all__ = ["CLOSED_FORM_PROBLEMS", "MAX_SOLUTIONS", "closed_form_endpoints",
+           "physical_correspondences_many", "physical_solutions",
            "solve_1ppp_4ppl", "solve_5ppl_1pll"]
 
 MAX_SOLUTIONS = 160
@@ -711,6 +712,25 @@ def physical_solutions(x1, x2, xc, lc, pc=None, polish=True):
     out[:, 0, :, :3] = np.eye(3)
     out[:, 1:] = cams[:n]
     return out, owner[:n], gap[:n]
+
+
+def physical_correspondences_many(corrs):
+    """physical_solutions of N instances of 1PPP+4PPL given as canonical, canonically
+    ordered, real correspondences (the PPP first, then the four PPL): per instance the
+    list of (R2, t2, R3, t3) of its physical solutions, polished (the anchor method's
+    answer for this problem: solve._solve_anchor_many)."""
+    if not corrs:
+        return []
+    x1 = np.array([[vs[0] for _, vs in c] for c in corrs], float)
+    x2 = np.array([[vs[1] for _, vs in c] for c in corrs], float)
+    xc = np.array([c[0][1][2] for c in corrs], float)
+    lc = np.array([[vs[2] for _, vs in c[1:]] for c in corrs], float)
+    cams, owner, _ = physical_solutions(x1, x2, xc, lc, polish=True)
+    out = [[] for _ in corrs]
+    for h, n in enumerate(owner):
+        out[n].append((cams[h, 1, :, :3], cams[h, 1, :, 3], cams[h, 2, :, :3],
+                       cams[h, 2, :, 3]))
+    return out
 
 
 # ----------------------------------------------------------------------------------

@@ -15,7 +15,8 @@ answer unless the time limit cuts it short):
    kept only when every stacked row vanishes, the tight check passes and the sample's
    points are in front of the cameras (the kernels check cheirality before anything
    is scored). solver "optimal": the problem's complete solver, every real solution
-   with its points in front. solver "elimination" (and "auto" for 1PPP+4PPL): the
+   with its points in front. solver "elimination" (and "auto" and "anchor" for
+   1PPP+4PPL, as solve()'s anchor method): the
    closed form (solver_core.elimination), exact on every sample, of whose ~5 physical
    solutions only the one nearest the sample's own third-view points is scored. It is
    not auto's default for points: at the default min_iterations both draw the same
@@ -387,7 +388,7 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
         mp, ml = ESTIMATION_PROBLEMS[p]
         ip, il = _draw(rng, N, mp, B), _draw(rng, M, ml, B)
         hyps, owners = [], []
-        if p in CLOSED_FORM and solver in ("elimination", "auto"):
+        if p in CLOSED_FORM and solver in ("elimination", "auto", "anchor"):
             cams, own = _elimination_models(data, ip)
             counts["elimination_samples"] += B
             counts["elimination_models"] += len(own)

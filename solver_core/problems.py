@@ -358,6 +358,11 @@ AUTO_OPTIMAL_MAX_DEGREE = 3300
 # results/elimination.md) and goes on to the tracked ladder only when solutions are
 # missing. The one list: payload, elimination and the estimator read it.
 CLOSED_FORM = ("1PPP+4PPL", "5PPL+1PLL")
+# ... of which these have the closed form's physical mode (elimination.physical_solutions:
+# real solutions with every point in front, ~0.2-0.5 ms): the anchor method and the
+# estimator use it instead of learned anchors (it returns every physical solution; the
+# 1PPP+4PPL anchor set reached the true one on 7-14 % of held-out samples)
+PHYSICAL_CLOSED_FORM = ("1PPP+4PPL",)
 
 
 def auto_method(problem: Problem, directory=START_SYSTEM_DIR) -> str:

@@ -24,7 +24,9 @@ filters, and climbs the ladder above only when solutions are missing; the method
 The anchor method (solve_anchor) runs no ladder: a few real paths from learned anchors
 (solver_core.anchors), whose endpoints pass the same tight check, distinctness and
 cheirality as the ladder's; its answer is partial by design (status "partial", or
-"no_solution" when no path reached a solution).
+"no_solution" when no path reached a solution). For 1PPP+4PPL
+(problems.PHYSICAL_CLOSED_FORM) it is the closed form's physical mode instead: every
+real solution with the points in front, through the same checks.
 """
 
 import time
@@ -48,7 +50,7 @@ from .filters import (
 from .geometry import canonical_order, stacked_rows, stacked_rows_many
 from .monodromy import PointSet
 from .payload import DEFAULT_ANCHOR_TRIES, InputError, certify_anchor_error  # TRIES = anchors'
-from .problems import CLOSED_FORM, auto_method
+from .problems import CLOSED_FORM, PHYSICAL_CLOSED_FORM, auto_method
 from .result import Solution, SolveResult, solution_keys
 from .settings import solver_threads
 from .tolerances import DISTINCT_TOL, RANK_TOL, TIGHT_TOL
@@ -334,9 +336,14 @@ def _solve_anchor_many(problem, items, tries, t0):
     from . import anchors
 
     real = [[(k, tuple(np.real(v) for v in vs)) for k, vs in corr] for corr, _, _ in items]
-    # the directory is read at call time (tests and tools point anchors.ANCHOR_DIR elsewhere)
-    out = anchors.solve_correspondences_many(problem.name, real, tries=tries,
-                                             directory=anchors.ANCHOR_DIR)
+    closed_form = problem.name in PHYSICAL_CLOSED_FORM
+    if closed_form:
+        out = _physical_closed_form_many(real)
+    else:
+        # the directory is read at call time (tests and tools point anchors.ANCHOR_DIR
+        # elsewhere)
+        out = anchors.solve_correspondences_many(problem.name, real, tries=tries,
+                                                 directory=anchors.ANCHOR_DIR)
     if out is None:
         raise _anchor_input_error(f"no anchor set stored for {problem.name} (build it with "
                                   f"`trifocal anchors build --problem {problem.name}`); use "
@@ -393,9 +400,16 @@ def _solve_anchor_many(problem, items, tries, t0):
         stats = {"method": ANCHOR, "paths": tried, "failed_paths": tried - reached,
                  "seconds": seconds, **seed_stats, "anchors_tried": tried,
                  "anchors_reached": reached, "anchors": astats["anchors"],
-                 "anchor_tries": int(tries), "tight_rejected": reached - int(nt)}
+                 "anchor_tries": int(tries), "tight_rejected": reached - int(nt),
+                 "closed_form": closed_form}
         base["versions"]["anchor_set"] = astats["anchor_set"]
-        if n:
+        if closed_form:
+            status = "partial" if n else "no_solution"
+            warnings = [f"the anchor method returns only the physical real solutions (every "
+                        f"point in front of the three cameras), for {problem.name} all of "
+                        f"them, in closed form: {n} of at most {problem.degree}; use 'auto' "
+                        "for the complete set"]
+        elif n:
             status = "partial"
             warnings = [f"the anchor method returns only the real solutions its paths "
                         f"reached ({n} of at most {problem.degree}); use 'auto' for the "
@@ -408,6 +422,18 @@ def _solve_anchor_many(problem, items, tries, t0):
         results.append(SolveResult(status=status, warnings=warnings, solutions=sols,
                                    stages=stages, stats=stats, **base))
     return results
+
+
+def _physical_closed_form_many(real):
+    """The anchor method's raw answer, as anchors.solve_correspondences_many gives it,
+    for a problem with a physical closed form (problems.PHYSICAL_CLOSED_FORM): every
+    physical solution of each instance (no paths: path is the solution's index)."""
+    from .elimination import physical_correspondences_many
+
+    stats = {"anchor_set": None, "anchors": 0, "anchors_tried": 0}
+    return [([(R2, t2, R3, t3, j) for j, (R2, t2, R3, t3) in enumerate(sols)],
+             {**stats, "anchors_reached": len(sols)})
+            for sols in physical_correspondences_many(real)]
 
 
 def _prepare(problem, correspondences, *, t0, seed, seed_derived, view_order,

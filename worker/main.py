@@ -63,9 +63,12 @@ def warm(anchors: bool = True) -> dict:
 def warm_anchors() -> int:
     """Load every stored anchor set and compile its kernels with one anchor solve each
     (random data compile the same code): a batch's chunks run them by the thousand, and
-    a forked horse must not load them per chunk. Then the closed form's kernels
-    (method "elimination", auto's first step for 1PPP+4PPL and 5PPL+1PLL): ~33 s to
-    compile with an empty numba cache, 0.1 s from it. Returns the number of sets."""
+    a forked horse must not load them per chunk (the anchor method's 1PPP+4PPL is the
+    closed form's physical mode: its kernel compiles here too). Then the closed form's
+    complete kernels (method "elimination", auto's first step for 1PPP+4PPL and
+    5PPL+1PLL): ~33 s to compile with an empty numba cache, 0.1 s from it. All of this:
+    78 s with an empty cache, against 69 s before the physical mode was warmed here
+    (one run each). Returns the number of sets."""
     import numpy as np
 
     from solver_core.anchors import available_anchor_sets

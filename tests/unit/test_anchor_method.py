@@ -261,3 +261,45 @@ def test_solve_many_refuses_what_solve_refuses(rng, monkeypatch, tmp_path):
     out = solve_many([_payload(S.data[i], method="anchor") for i in range(2)])
     assert all(isinstance(e, InputError) for e in out)
     assert all(e.errors[0]["loc"] == "options.method" for e in out)
+
+
+# ----------------------------------------------------------------------------------
+# 1PPP+4PPL: the closed form's physical mode instead of anchor paths
+
+
+def _payload_of(problem, data, **options):
+    kinds = anchors.LAYOUTS[problem].kinds
+    return {"correspondences": [{"type": k, "views": [[float(x) for x in v] for v in data[c]]}
+                                for c, k in enumerate(kinds)],
+            "options": options or None}
+
+
+def test_anchor_method_of_1ppp_4ppl_is_the_physical_closed_form(rng):
+    """Every held-out noiseless sample's true configuration is among the answers (the
+    anchor set reached it on 7-14 %), each answer real, tight and with the points in
+    front, and solve_many's batch gives what solve() gives one at a time."""
+    from solver_core.solve import solve_many
+
+    S = anchors.scene_samples("1PPP+4PPL", ("object", "forward", "sideways", "wide"), 6,
+                              seed=_held_out_seed(rng))
+    R2, t2, R3, t3 = S.truth_frame
+    pays = [_payload_of("1PPP+4PPL", S.data[n], method="anchor") for n in range(len(S))]
+    results = [solve(p) for p in pays]
+    for n, r in enumerate(results):
+        assert r.status == "partial" and r.solutions, r.warnings
+        assert r.stats["closed_form"] is True and r.stats["paths"] == 0
+        assert r.versions["anchor_set"] is None
+        assert "closed form" in r.warnings[0]
+        truth = np.concatenate([t2[n], t3[n]])
+        truth /= np.linalg.norm(truth)
+        found = 0
+        for s in r.solutions:
+            assert s.real and s.cheiral is True and s.residual <= TIGHT_TOL
+            t = np.concatenate([s.t2, s.t3]) / np.linalg.norm(np.concatenate([s.t2, s.t3]))
+            found += (np.abs(s.R2 - R2[n]).max() < 1e-6 and np.abs(s.R3 - R3[n]).max() < 1e-6
+                      and min(np.abs(t - truth).max(), np.abs(t + truth).max()) < 1e-6)
+        assert found == 1, n
+    for a, b in zip(solve_many(pays), results):
+        assert len(a.solutions) == len(b.solutions)
+        for x, y in zip(a.solutions, b.solutions):
+            assert np.array_equal(x.key(), y.key())
