@@ -8,7 +8,16 @@ answer unless the time limit cuts it short):
 1. Samples. Each batch of BATCH samples is drawn for one of the request's problems
    (round robin over options.problems, by default the first applicable of
    estimation_input.PREFERENCE: 3PPP+1PPL for points, 3PPP+1LLL with 3 points and a
-   line, then 1PPP+4LLL, then 5LLL+1PLL). Tracks within a sample are distinct.
+   line, then 1PPP+4LLL, then 5LLL+1PLL). Tracks within a sample are distinct. Line-
+   heavy data (fewer than JUNCTION_POINTS_BELOW point tracks, options.junctions "auto";
+   or junctions true) add junction tracks to the point tracks samples draw from: where
+   two line tracks' image lines meet in all three views (solver_core.junctions), a
+   point track if the two 3D lines meet, an outlier otherwise. Samples of 3PPP+1PPL from
+   them replace the line problems, whose anchor solvers succeed on < 2 % of samples:
+   measured on bench/estimate.py's line-heavy scenes (40 segments, 25 % wrong, 1 px),
+   20-60 % of junction tracks were consistent with the true cameras in forward and
+   sideways scenes, 3-12 % in object scenes. A junction only proposes models: scores,
+   local optimisation and the refinement use the request's own tracks.
 2. Minimal solves. solver "anchor" (and "auto"): one real path per anchor tried
    (options.anchor_tries, default 1: per correct solution the cheapest,
    results/anchor.md), all samples of a batch in one kernel call; a configuration is
@@ -103,6 +112,9 @@ REFINE_RESTARTS = 3
 # a model must be confirmed by this many tracks beyond its own sample's (a minimal
 # sample fits itself exactly: on random pixels the best model had 4 inliers, its own)
 MIN_SUPPORT = 5
+# junction tracks (solver_core.junctions) join the point tracks samples draw from when a
+# request has fewer point tracks than this (options.junctions "auto")
+JUNCTION_POINTS_BELOW = 10
 SUCCESS_PRIOR = (1.0, 4.0)  # Beta(a, b) pseudo counts of hits and misses: mean 0.2
 
 
@@ -191,13 +203,14 @@ def _cams_from(R2, t2, R3, t3):
 # minimal solvers on samples
 
 
-def _anchor_models(aset, data, ip, il, tries):
-    """Hypotheses (H, 3, 3, 4) and their sample index (H,), one per sample at most."""
+def _anchor_models(aset, x, l, ip, il, tries):
+    """Hypotheses (H, 3, 3, 4) and their sample index (H,), one per sample at most, of
+    samples ip of the point tracks x (calibrated) and il of the line tracks l."""
     from .anchors import LAYOUTS, normalise, solve_normalised
 
     lay = LAYOUTS[aset.problem]
-    pts = data.x[ip] if lay.n_points else np.zeros((len(ip), 0, 3, 3))
-    lns = data.l[il] if lay.n_lines else np.zeros((len(il), 0, 3, 3))
+    pts = x[ip] if lay.n_points else np.zeros((len(ip), 0, 3, 3))
+    lns = l[il] if lay.n_lines else np.zeros((len(il), 0, 3, 3))
     nd, Q, perm = normalise(lay, pts, lns)
     sols = solve_normalised(aset, nd, Q, perm, tries=tries)
     ok = np.flatnonzero(sols.ok)
@@ -209,7 +222,7 @@ def _anchor_models(aset, data, ip, il, tries):
     return cams, ok
 
 
-def _elimination_models(data, ip):
+def _elimination_models(x, ip):
     """1PPP+4PPL in closed form (solver_core.elimination) on samples of five point
     tracks: the first is the PPP track; the others give their third-view point as a
     line through it, horizontal and vertical in turn, so that C is constrained in both
@@ -219,7 +232,7 @@ def _elimination_models(data, ip):
     model per sample is scored, not all): hypotheses (H, 3, 3, 4), sample index (H,)."""
     from .elimination import physical_solutions
 
-    x = data.x[ip]  # (S, 5, 3, 3)
+    x = x[ip]  # (S, 5, 3, 3)
     pc = x[:, 1:, 2]  # (S, 4, 3) third-view points of the PPL tracks
     lc = np.zeros_like(pc)
     # horizontal through (u, v, 1): (0, 1, −v); vertical: (1, 0, −u)
@@ -256,7 +269,7 @@ def _canonical_sample(problem, x, l):
     return corr
 
 
-def _optimal_models(problem, data, ip, il, seed, deadline):
+def _optimal_models(problem, x, l, ip, il, seed, deadline):
     """Every real solution with its sample's points in front, of each sample."""
     from .problems import REGISTRY
     from .solve import solve_canonical
@@ -266,7 +279,7 @@ def _optimal_models(problem, data, ip, il, seed, deadline):
         left = deadline - time.monotonic()
         if left <= 0:
             break
-        corr = _canonical_sample(problem, data.x[ip[s]], data.l[il[s]])
+        corr = _canonical_sample(problem, x[ip[s]], l[il[s]])
         res = solve_canonical(REGISTRY[problem], corr, seed=seed + s, method="optimal",
                               time_limit_s=left, real_only=True)
         for sol in res.solutions:
@@ -282,6 +295,62 @@ def _optimal_models(problem, data, ip, il, seed, deadline):
     if not cams:
         return np.zeros((0, 3, 3, 4)), np.zeros(0, np.int64)
     return np.array(cams), np.array(owner, np.int64)
+
+
+# ----------------------------------------------------------------------------------
+# the point tracks samples draw from
+
+
+@dataclass
+class _PointPool:
+    """The point tracks that point samples draw from: the request's own (the first
+    n_own), then junction tracks (solver_core.junctions) when the request has too few
+    (module doc, 1). Scoring and refinement see only the request's own tracks."""
+
+    x: np.ndarray  # (P, 3, 3) calibrated
+    px: np.ndarray  # (P, 3, 2) pixels
+    n_own: int
+    pairs: np.ndarray  # (P - n_own, 2) the line tracks of each junction
+    used: bool
+
+    def inliers(self, best, data, tau2):
+        """The best model's inliers among the pool (own points: its inlier mask)."""
+        own = best.inliers[:self.n_own]
+        if len(self.x) == self.n_own:
+            return own
+        E = track_errors(best.cams[None], data.K, self.x[self.n_own:], self.px[self.n_own:],
+                         data.l[:0], data.seg[:0])[0]
+        return np.concatenate([own, E < tau2])
+
+    def stats(self, cams, data, tau2):
+        out = {"used": self.used, "tracks": int(len(self.x) - self.n_own)}
+        if self.used and cams is not None and out["tracks"]:
+            E = track_errors(cams[None], data.K, self.x[self.n_own:], self.px[self.n_own:],
+                             data.l[:0], data.seg[:0])[0]
+            out["inliers"] = int(np.sum(E < tau2))
+        return out
+
+
+def _point_pool(data, opt):
+    """Own point tracks, plus junction tracks where options.junctions says so: true, or
+    "auto" with fewer than JUNCTION_POINTS_BELOW point tracks and no options.problems."""
+    from .junctions import junction_tracks
+
+    N = len(data.x)
+    want = opt["junctions"] is True or (opt["junctions"] == "auto" and not opt["problems"]
+                                        and N < JUNCTION_POINTS_BELOW)
+    none = np.zeros((0, 2), np.int64)
+    if not want or len(data.l) < 2:
+        return _PointPool(data.x, data.px, N, none, False)
+    jpx, pairs = junction_tracks(data.seg)
+    if len(jpx) + N < ESTIMATION_PROBLEMS["3PPP+1PPL"][0]:
+        return _PointPool(data.x, data.px, N, none, False)
+    Kinv = np.linalg.inv(data.K)
+    h = np.concatenate([jpx, np.ones(jpx.shape[:2] + (1,))], axis=-1)
+    jx = np.einsum("vij,nvj->nvi", Kinv, h)
+    jx = jx / jx[..., 2:3]
+    return _PointPool(np.ascontiguousarray(np.concatenate([data.x, jx])),
+                      np.ascontiguousarray(np.concatenate([data.px, jpx])), N, pairs, True)
 
 
 # ----------------------------------------------------------------------------------
@@ -326,11 +395,12 @@ def _local_optimisation(cams, data, tau, loss, nfev, rounds, scale):
     return cams, score, E, first
 
 
-def _iterations_needed(best, data, problems, success, prob):
+def _iterations_needed(best, pool_in, data, problems, success, prob):
+    """pool_in: the best model's inliers among the point tracks samples draw from."""
     N = len(data.x)
     if best.cams is None:
         return math.inf
-    eps_p = best.inliers[:N].mean() if N else 1.0
+    eps_p = pool_in.mean() if len(pool_in) else 1.0
     eps_l = best.inliers[N:].mean() if len(data.l) else 1.0
     q = 0.0
     for p in problems:
@@ -362,7 +432,9 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
     tau_s = SAMPLE_THRESHOLD_FACTOR * tau
     tau_s2 = tau_s * tau_s
     rng = np.random.default_rng(opt["seed"])
-    problems = opt["problems"] or applicable_problems(N, M)[:1]
+    pool = _point_pool(data, opt)
+    problems = opt["problems"] or applicable_problems(len(pool.x), M)[:1]
+    NP = len(pool.x)
     solver = opt["solver"]
     samples = {p: 0 for p in problems}
     success = {p: [0, 0] for p in problems}
@@ -372,6 +444,7 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
     versions = {"trifocal": __version__, "anchor_sets": {}}
     window = []  # per anchor sample: returned a configuration
     best = _Best(N + M)
+    pool_in = np.zeros(NP, bool)
     it, k_needed, stopped = 0, math.inf, "max_iterations"
     min_it, max_it = opt["min_iterations"], opt["max_iterations"]
     batch_no = 0
@@ -386,10 +459,10 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
         batch_no += 1
         B = min(BATCH, max_it - it)
         mp, ml = ESTIMATION_PROBLEMS[p]
-        ip, il = _draw(rng, N, mp, B), _draw(rng, M, ml, B)
+        ip, il = _draw(rng, NP, mp, B), _draw(rng, M, ml, B)
         hyps, owners = [], []
         if p in CLOSED_FORM and solver in ("elimination", "auto", "anchor"):
-            cams, own = _elimination_models(data, ip)
+            cams, own = _elimination_models(pool.x, ip)
             counts["elimination_samples"] += B
             counts["elimination_models"] += len(own)
             hyps.append(cams)
@@ -401,7 +474,7 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
             if aset is None:
                 raise RuntimeError(f"no anchor set stored for {p}")
             versions["anchor_sets"][p] = aset.version
-            cams, own = _anchor_models(aset, data, ip, il, opt["anchor_tries"])
+            cams, own = _anchor_models(aset, pool.x, data.l, ip, il, opt["anchor_tries"])
             got = np.zeros(B, bool)
             got[own] = True
             window.extend(got.tolist())
@@ -411,8 +484,8 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
             owners.append(own)
             if solver == "auto" and len(window) >= FALLBACK_WINDOW:
                 if np.mean(window[-FALLBACK_WINDOW:]) < FALLBACK_RATE:
-                    c2, o2 = _optimal_models(p, data, ip[:1], il[:1], opt["seed"] + it,
-                                             deadline)
+                    c2, o2 = _optimal_models(p, pool.x, data.l, ip[:1], il[:1],
+                                             opt["seed"] + it, deadline)
                     counts["fallbacks"] += 1
                     counts["optimal_samples"] += 1
                     counts["optimal_models"] += len(c2)
@@ -420,7 +493,8 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
                     owners.append(o2)
                     window.clear()
         else:
-            cams, own = _optimal_models(p, data, ip, il, opt["seed"] + it, deadline)
+            cams, own = _optimal_models(p, pool.x, data.l, ip, il, opt["seed"] + it,
+                                        deadline)
             counts["optimal_samples"] += B
             counts["optimal_models"] += len(own)
             hyps.append(cams)
@@ -445,9 +519,10 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
                 if s < best.score:
                     counts["new_best"] += 1
                     best.cams, best.score, best.inliers = c, s, e < tau_s2
+                    pool_in = pool.inliers(best, data, tau_s2)
             # the solver's success on all-inlier samples (module doc, 5)
             n_best = best.inliers.sum()
-            all_in = best.inliers[ip].all(axis=1) & best.inliers[N + il].all(axis=1)
+            all_in = pool_in[ip].all(axis=1) & best.inliers[N + il].all(axis=1)
             model_inl = np.zeros(B)
             np.maximum.at(model_inl, own, (E < tau_s2).sum(axis=1))
             success[p][0] += int(np.sum(all_in & (model_inl >= HIT_SHARE * n_best)))
@@ -455,9 +530,10 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
         else:
             n_best = best.inliers.sum()
             if best.cams is not None:
-                all_in = best.inliers[ip].all(axis=1) & best.inliers[N + il].all(axis=1)
+                all_in = pool_in[ip].all(axis=1) & best.inliers[N + il].all(axis=1)
                 success[p][1] += int(np.sum(all_in))
-        k_needed = _iterations_needed(best, data, problems, success, opt["success_prob"])
+        k_needed = _iterations_needed(best, pool_in, data, problems, success,
+                                      opt["success_prob"])
         if progress is not None:
             progress(it, min(max(k_needed, min_it), max_it), int(best.inliers.sum()))
     if it >= max_it and it >= min_it and it >= k_needed:
@@ -521,7 +597,8 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
     stats = {"seconds": round(time.perf_counter() - t0, 4), "seed": opt["seed"],
              "threshold_px": tau, "solver": solver, "problems": problems,
              "iterations_needed": None if not math.isfinite(k_needed) else
-             int(math.ceil(k_needed)), **counts, "solver_success": hits}
+             int(math.ceil(k_needed)), **counts, "solver_success": hits,
+             "junctions": pool.stats(cams_out, data, tau2)}
     return EstimationResult(status=status, cameras=cams_out, inliers_points=inl[:N].copy(),
                             inliers_lines=inl[N:].copy(),
                             score=None if score is None else float(score),

@@ -6,7 +6,7 @@ Input (README, "Robust estimation"; pinned):
      "intrinsics": null | [K_A, K_B, K_C],
      "options": {"threshold_px", "seed", "success_prob", "min_iterations",
                  "max_iterations", "time_limit_s", "solver", "problems", "refine",
-                 "anchor_tries", "loss"}}
+                 "anchor_tries", "loss", "junctions"}}
 
 Points are pixel tracks in views A, B, C; a line is one segment per view (two
 endpoints, as line detectors give) or a homogeneous pixel line a x + b y + c = 0.
@@ -77,7 +77,9 @@ DEFAULT_OPTIONS = {
     "refine": True,
     "anchor_tries": 1,
     "loss": "cauchy",
+    "junctions": "auto",  # junction tracks from line pairs as samples (estimation doc, 1)
 }
+JUNCTIONS = ("auto", True, False)
 _TOP_KEYS = ("points", "lines", "intrinsics", "options")
 
 
@@ -383,6 +385,13 @@ def _options(obj, errs, settings: Settings, n_points, n_lines):
             out["refine"] = given["refine"]
     if "anchor_tries" in given:
         out["anchor_tries"] = _int_option(given, "anchor_tries", 1, 64, errs)
+    if "junctions" in given:
+        j = given["junctions"]
+        if not (j == "auto" or isinstance(j, bool)):
+            errs.add("options.junctions", 'expected "auto", true or false, got '
+                     + (repr(j[:40]) if isinstance(j, str) else _what(j)))
+        else:
+            out["junctions"] = j
     if "problems" in given:
         ps = given["problems"]
         if not isinstance(ps, (list, tuple)) or not ps or len(ps) > len(ESTIMATION_PROBLEMS):

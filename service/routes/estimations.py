@@ -96,6 +96,11 @@ REQUEST_SCHEMA = {
                 "anchor_tries": {"type": "integer", "minimum": 1, "maximum": 64,
                                  "default": 1},
                 "loss": {"enum": list(LOSSES), "default": "cauchy"},
+                "junctions": {"enum": ["auto", True, False], "default": "auto",
+                              "description": "samples also from junction tracks (where "
+                                             "two line tracks meet in all three views): "
+                                             "auto when the request has fewer than 10 "
+                                             "point tracks and no options.problems"},
             },
         },
     },

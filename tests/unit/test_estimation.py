@@ -247,3 +247,63 @@ def test_the_refinements_cameras_are_its_documented_parametrisation(rng):
         assert np.abs(got - want).max() <= 1e-15 * max(1.0, np.abs(want).max())
         ref = pixel_cams(tracks.K, want)
         assert np.abs(KP - ref).max() <= 1e-12 * np.abs(ref).max()
+
+
+# ----------------------------------------------------------------------------------
+# line-heavy data: junction tracks (solver_core.junctions)
+
+
+def test_junctions_are_the_meeting_points_of_lines_that_meet():
+    """Noiseless forward scene (facades, road): a junction track is explained exactly by
+    the true cameras exactly when its two 3D lines meet; there are such pairs."""
+    from solver_core.junctions import junction_tracks
+    from solver_core.scenes import sample_scene, scene_rng
+
+    sc = sample_scene("forward", scene_rng(3, "forward", 0))
+    rng = np.random.default_rng(1)
+    S = sc.sample_segments(40, rng)
+    px, pairs = junction_tracks(sc.project_segments(S))
+    assert len(px) == len(pairs) > 0
+    d = tracks_of(parse_estimation({"points": px.tolist(), "lines": [],
+                                    "intrinsics": sc.K.tolist()}))
+    E = errors(np.array(sc.cams)[None], d.K, d.x, d.px, d.l, d.seg)[0]
+    a, b = S[pairs[:, 0]], S[pairs[:, 1]]
+    u, v = a[:, 1] - a[:, 0], b[:, 1] - b[:, 0]
+    n = np.cross(u, v)
+    gap = np.abs(np.sum((b[:, 0] - a[:, 0]) * n, axis=1)) / np.linalg.norm(n, axis=1)
+    size = np.linalg.norm(a[:, 0], axis=1)
+    meet = gap < 1e-9 * size
+    assert meet.sum() >= 5  # coplanar segments of one facade or the road
+    assert np.all(E[meet] < 1e-12)
+    assert np.all(E[~meet] > 1e-6)
+
+
+def test_line_heavy_estimation_samples_junctions():
+    """40 segments, 25 % wrong matches, 1 px, no points: 3PPP+1PPL samples from junction
+    tracks recover the cameras within 2° (the line problems' anchor solvers succeed on
+    < 2 % of samples and ran to the time limit here); with junctions off, samples are
+    5LLL+1PLL's again."""
+    for i in (0, 1):
+        inst = robust_instance("forward", 2026, i, 0, 40, 1.0, 0.25,
+                               options={"seed": i, "threshold_px": 2.0})
+        res = estimate_request(inst.request)
+        assert res.status == "ok" and res.stopped == "converged"
+        assert res.samples == {"3PPP+1PPL": res.iterations}
+        j = res.stats["junctions"]
+        assert j["used"] and j["tracks"] > 20 and j["inliers"] >= 4
+        assert pose_errors_deg(res.cameras, inst.scene)["max"] < 2.0
+        assert (res.inliers_lines & inst.outlier_lines).sum() <= 1
+    inst = robust_instance("forward", 2026, 0, 0, 40, 1.0, 0.25,
+                           options={"junctions": False, "solver": "anchor",
+                                    "max_iterations": 64, "min_iterations": 64})
+    res = estimate_request(inst.request)
+    assert list(res.samples) == ["5LLL+1PLL"] and res.stats["junctions"]["used"] is False
+
+
+@pytest.mark.parametrize("bad", ["yes", 1, [True]])
+def test_junctions_option_is_validated(small_request, bad):
+    req = json.loads(json.dumps(small_request))
+    req["options"] = {"junctions": bad}
+    with pytest.raises(InputError) as e:
+        parse_estimation(req)
+    assert "options.junctions" in _locs(e)
