@@ -158,6 +158,11 @@ def estimation_summary(result: dict) -> str:
              f"{st.get('anchor_models', 0)} of {st.get('anchor_samples', 0)} samples, optimal "
              f"{st.get('optimal_models', 0)} from {st.get('optimal_samples', 0)} "
              f"({st.get('fallbacks', 0)} fallbacks)"]
+    junctions = st.get("junctions") or {}
+    if junctions.get("used"):
+        lines.append(f"junctions (where two line tracks meet): {junctions['tracks']} "
+                     "tracks sampled with the points"
+                     + (f", {junctions['inliers']} inliers" if "inliers" in junctions else ""))
     ref = result.get("refinement")
     if ref:
         lines.append(f"refinement: cost {ref['initial_cost']:.6g} -> {ref['final_cost']:.6g} "

@@ -13,6 +13,7 @@ from solver_core.payload import InputError
 from solver_core.refine import optimal_structure, refine, residuals_of, rodrigues
 from solver_core.scenes import pose_errors_deg, robust_instance
 from solver_core.scoring import errors
+from solver_core.summary import estimation_summary
 
 
 def _locs(excinfo):
@@ -293,6 +294,8 @@ def test_line_heavy_estimation_samples_junctions():
         assert j["used"] and j["tracks"] > 20 and j["inliers"] >= 4
         assert pose_errors_deg(res.cameras, inst.scene)["max"] < 2.0
         assert (res.inliers_lines & inst.outlier_lines).sum() <= 1
+        text = estimation_summary(json.loads(json.dumps(res.to_dict())))
+        assert f"junctions (where two line tracks meet): {j['tracks']} tracks" in text
     inst = robust_instance("forward", 2026, 0, 0, 40, 1.0, 0.25,
                            options={"junctions": False, "solver": "anchor",
                                     "max_iterations": 64, "min_iterations": 64})
@@ -307,3 +310,16 @@ def test_junctions_option_is_validated(small_request, bad):
     with pytest.raises(InputError) as e:
         parse_estimation(req)
     assert "options.junctions" in _locs(e)
+
+
+def test_the_documented_request_schema_names_every_option():
+    """POST /v1/estimations' documented schema (additionalProperties false) lists exactly
+    the options the validator knows, with the same defaults."""
+    from service.routes.estimations import REQUEST_SCHEMA
+    from solver_core.estimation_input import DEFAULT_OPTIONS
+
+    props = REQUEST_SCHEMA["properties"]["options"]["properties"]
+    assert set(props) == set(DEFAULT_OPTIONS)
+    for k, v in props.items():
+        if "default" in v:
+            assert v["default"] == DEFAULT_OPTIONS[k], k
