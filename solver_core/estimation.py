@@ -95,7 +95,14 @@ from .estimation_input import (
     parse_estimation,
     parse_estimation_json,
 )
-from .refine import Tracks, normal_form, optimal_structure, refine, residuals_of
+from .refine import (
+    Refinement,
+    Tracks,
+    normal_form,
+    optimal_structure,
+    refine,
+    residuals_of,
+)
 from .scoring import errors as track_errors
 
 __all__ = ["EstimationResult", "estimate", "estimate_request", "tracks_of"]
@@ -107,6 +114,9 @@ FALLBACK_WINDOW = 256
 FALLBACK_RATE = 0.02
 LO_NFEV = 20
 LO_ROUNDS = 2
+# Levenberg–Marquardt steps of a point-only local optimisation (point_bundle: 14-35
+# steps converged from cameras ~1° off)
+LO_BUNDLE_STEPS = 40
 REFINE_NFEV = 200
 REFINE_RESTARTS = 3
 # a model must be confirmed by this many tracks beyond its own sample's (a minimal
@@ -381,8 +391,11 @@ def _local_optimisation(cams, data, tau, loss, nfev, rounds, scale):
         N = len(data.x)
         if inl.sum() < 6:
             break
-        r = refine(cams, data.subset(inl[:N], inl[N:]), loss=loss, scale=scale,
-                   max_nfev=nfev)
+        sub = data.subset(inl[:N], inl[N:])
+        if len(sub.seg) == 0 and loss == "cauchy":
+            r = _bundle_points(cams, sub, scale)
+        else:
+            r = refine(cams, sub, loss=loss, scale=scale, max_nfev=nfev)
         first = first or r
         E2 = track_errors(r.cams[None], data.K, data.x, data.px, data.l, data.seg)[0]
         s2 = float(np.minimum(E2, tau2).sum())
@@ -393,6 +406,18 @@ def _local_optimisation(cams, data, tau, loss, nfev, rounds, scale):
         if not grew:
             break
     return cams, score, E, first
+
+
+def _bundle_points(cams, tracks, scale):
+    """Local optimisation over point tracks only: solver_core.point_bundle's
+    Levenberg–Marquardt (points as variables, analytic Jacobians, Cauchy loss) from the
+    linear structure, as a refine.Refinement. Measured on 150-point scenes from
+    perturbed cameras: the same minimum as refine's (costs within 0.02 %; one forward
+    scene lower, where refine's budget ran out) in 0.6-1.6 ms against 7-32 ms."""
+    from .point_bundle import refine_points
+
+    out, c0, c1, steps, _ = refine_points(cams, tracks, scale, LO_BUNDLE_STEPS)
+    return Refinement(out, c0, c1, int(steps), 0, "point bundle adjustment")
 
 
 def _iterations_needed(best, pool_in, data, problems, success, prob):

@@ -323,3 +323,59 @@ def test_the_documented_request_schema_names_every_option():
     for k, v in props.items():
         if "default" in v:
             assert v["default"] == DEFAULT_OPTIONS[k], k
+
+
+# ----------------------------------------------------------------------------------
+# the point-only local optimisation (solver_core.point_bundle)
+
+
+def _perturbed(cams, rng, rot=0.01, shift=0.02):
+    from solver_core.refine import normal_form
+
+    c = np.array(cams, float)
+    for v in (1, 2):
+        c[v, :, :3] = c[v, :, :3] @ rodrigues(rng.normal(0, rot, 3))
+        c[v, :, 3] += rng.normal(0, shift, 3)
+    return normal_form(c)
+
+
+@pytest.mark.parametrize("family", ["object", "forward", "sideways"])
+def test_point_bundle_reaches_refines_minimum(family):
+    """From cameras ~1° off: noiseless, the true cameras to 1e-5°; with 1 px noise,
+    refine's minimum to 0.1° (0.06° measured): its cost as refine measures it (each
+    point's structure by least squares, where the bundle's points minimise the robust
+    loss) within 0.1 % of refine's (measured: 0.013 % above, or below where refine's
+    budget ran out); and never a cost above the start's."""
+    from solver_core.point_bundle import refine_points
+    from solver_core.refine import robust_cost
+
+    rng = np.random.default_rng(4)
+    for noise in (0.0, 1.0):
+        inst = robust_instance(family, 2026, 3, 150, 0, noise, 0.0)
+        d = tracks_of(parse_estimation(inst.request))
+        start = _perturbed(inst.scene.cams, rng)
+        out_c, c0, c1, steps, used = refine_points(start, d, 2.0, 200)
+        assert c1 <= c0 < np.inf and steps > 0 and used >= 140
+        err = pose_errors_deg(out_c, inst.scene)["max"]
+        if noise == 0.0:
+            assert err < 1e-5 and c1 < 1e-12
+        else:
+            ref = refine(start, d, loss="cauchy", scale=2.0, max_nfev=400)
+            X2, P2, D2 = optimal_structure(out_c, d)
+            ours = robust_cost(residuals_of(out_c, d, X2, P2, D2), "cauchy", 2.0)
+            assert ours <= ref.final_cost * (1 + 1e-3), (ours, ref.final_cost)
+            assert abs(err - pose_errors_deg(ref.cams, inst.scene)["max"]) < 0.1
+
+
+def test_point_bundle_keeps_a_start_with_a_point_behind_a_camera():
+    from solver_core.point_bundle import bundle_points
+
+    inst = robust_instance("object", 2026, 3, 30, 0, 0.0, 0.0)
+    d = tracks_of(parse_estimation(inst.request))
+    cams = np.array(inst.scene.cams)
+    X = optimal_structure(cams, d)[0]
+    X[0] *= -1.0  # behind A
+    out_c, out_X = np.empty((3, 3, 4)), np.empty_like(X)
+    c0, c1, steps = bundle_points(cams, d.K, d.px, X, 2.0, 20, out_c, out_X)
+    assert c0 == c1 == np.inf and steps == 0
+    assert np.array_equal(out_c, cams) and np.array_equal(out_X, X)
