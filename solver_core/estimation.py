@@ -114,9 +114,14 @@ FALLBACK_WINDOW = 256
 FALLBACK_RATE = 0.02
 LO_NFEV = 20
 LO_ROUNDS = 2
-# Levenberg–Marquardt steps of a point-only local optimisation (point_bundle: 14-35
-# steps converged from cameras ~1° off)
+# Levenberg–Marquardt steps of a local optimisation (solver_core.bundle: 14-35 steps
+# converged from cameras ~1° off)
 LO_BUNDLE_STEPS = 40
+# ... used when the inliers hold at least this many points; line-only inliers go through
+# refine (bench/estimate.py's line-heavy cells, 10 scenes each, with the bundle for
+# them too: AUC@10 0.585 / 0.545 / 0.510 against 0.655 / 0.500 / 0.574 in the forward
+# and sideways cells; the mixed cells the same or +0.001)
+BUNDLE_MIN_POINTS = 10
 REFINE_NFEV = 200
 REFINE_RESTARTS = 3
 # a model must be confirmed by this many tracks beyond its own sample's (a minimal
@@ -392,8 +397,8 @@ def _local_optimisation(cams, data, tau, loss, nfev, rounds, scale):
         if inl.sum() < 6:
             break
         sub = data.subset(inl[:N], inl[N:])
-        if len(sub.seg) == 0 and loss == "cauchy":
-            r = _bundle_points(cams, sub, scale)
+        if loss == "cauchy" and len(sub.px) >= BUNDLE_MIN_POINTS:
+            r = _bundle(cams, sub, scale)
         else:
             r = refine(cams, sub, loss=loss, scale=scale, max_nfev=nfev)
         first = first or r
@@ -408,16 +413,17 @@ def _local_optimisation(cams, data, tau, loss, nfev, rounds, scale):
     return cams, score, E, first
 
 
-def _bundle_points(cams, tracks, scale):
-    """Local optimisation over point tracks only: solver_core.point_bundle's
-    Levenberg–Marquardt (points as variables, analytic Jacobians, Cauchy loss) from the
-    linear structure, as a refine.Refinement. Measured on 150-point scenes from
-    perturbed cameras: the same minimum as refine's (costs within 0.02 %; one forward
-    scene lower, where refine's budget ran out) in 0.6-1.6 ms against 7-32 ms."""
-    from .point_bundle import refine_points
+def _bundle(cams, tracks, scale):
+    """Local optimisation with the default loss: solver_core.bundle's Levenberg–Marquardt
+    (structure as variables, eliminated by its Schur complement) from the linear
+    structure, as a refine.Refinement. Measured from cameras ~1° off, back to back in
+    one process: 150 points 1.3 ms against refine's 7-32 ms at the same minimum (cost
+    within 0.02 %); 150 points and 40 lines 6-8 ms against 21-35 ms, at a cost as low
+    or lower (refine's 400 evaluations ran out on 4 of 6 scenes)."""
+    from .bundle import refine_bundle
 
-    out, c0, c1, steps, _ = refine_points(cams, tracks, scale, LO_BUNDLE_STEPS)
-    return Refinement(out, c0, c1, int(steps), 0, "point bundle adjustment")
+    out, c0, c1, steps, _ = refine_bundle(cams, tracks, scale, LO_BUNDLE_STEPS)
+    return Refinement(out, c0, c1, int(steps), 0, "bundle adjustment")
 
 
 def _iterations_needed(best, pool_in, data, problems, success, prob):

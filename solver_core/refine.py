@@ -62,7 +62,7 @@ def rodrigues(w):
 
 
 @njit(cache=True)
-def _rotate_by(R0, w, out):
+def rotate_by(R0, w, out):
     """out (3, 3) = R0 @ rodrigues(w) for one rotation vector w (3,): rodrigues' formula
     in scalars (the numpy version took ~44 µs a call on 3-vectors under cProfile, and
     the outer problem's finite differences need 44 per Jacobian)."""
@@ -91,8 +91,8 @@ def _model_pixel_cams(K, RB0, RC0, tB0, tB_basis, tC0, p, cams, KP):
     cams[:] = 0.0
     for i in range(3):
         cams[0, i, i] = 1.0
-    _rotate_by(RB0, p[0:3], cams[1, :, :3])
-    _rotate_by(RC0, p[3:6], cams[2, :, :3])
+    rotate_by(RB0, p[0:3], cams[1, :, :3])
+    rotate_by(RC0, p[3:6], cams[2, :, :3])
     tB = tB0 + p[6] * tB_basis[0] + p[7] * tB_basis[1]
     tB = tB / np.sqrt(tB[0] * tB[0] + tB[1] * tB[1] + tB[2] * tB[2])
     for i in range(3):
@@ -196,7 +196,7 @@ def _point_jac(KP, X, J):
 
 
 @njit(cache=True)
-def _basis(d, B):
+def orthonormal_basis(d, B):
     """B (2, 3): unit vectors orthogonal to unit d and to each other."""
     if abs(d[0]) < 0.9:
         h0, h1, h2 = 1.0, 0.0, 0.0
@@ -212,27 +212,34 @@ def _basis(d, B):
     B[1, 2] = d[0] * B[0, 1] - d[1] * B[0, 0]
 
 
+@njit(cache=True, inline="always")
+def line_view_residuals(KPv, P, D, segv, r, at):
+    """r[at], r[at + 1]: signed pixel distances of one view's endpoints segv (2, 2) to
+    the image of the 3D line (P, D) under that view's pixel camera KPv (3, 4)."""
+    a0 = KPv[0, 3] + KPv[0, 0] * P[0] + KPv[0, 1] * P[1] + KPv[0, 2] * P[2]
+    a1 = KPv[1, 3] + KPv[1, 0] * P[0] + KPv[1, 1] * P[1] + KPv[1, 2] * P[2]
+    a2 = KPv[2, 3] + KPv[2, 0] * P[0] + KPv[2, 1] * P[1] + KPv[2, 2] * P[2]
+    b0 = KPv[0, 0] * D[0] + KPv[0, 1] * D[1] + KPv[0, 2] * D[2]
+    b1 = KPv[1, 0] * D[0] + KPv[1, 1] * D[1] + KPv[1, 2] * D[2]
+    b2 = KPv[2, 0] * D[0] + KPv[2, 1] * D[1] + KPv[2, 2] * D[2]
+    l0 = a1 * b2 - a2 * b1
+    l1 = a2 * b0 - a0 * b2
+    l2 = a0 * b1 - a1 * b0
+    n = np.sqrt(l0 * l0 + l1 * l1)
+    for k in range(2):
+        r[at + k] = (l0 * segv[k, 0] + l1 * segv[k, 1] + l2) / n
+
+
 @njit(cache=True)
-def _line_res(KP, P, D, seg, r):
+def line_residuals(KP, P, D, seg, r):
     """r (6,): signed pixel distances of seg's endpoints (3, 2, 2) to the images of the
     3D line (P, D)."""
     for v in range(3):
-        a0 = KP[v, 0, 3] + KP[v, 0, 0] * P[0] + KP[v, 0, 1] * P[1] + KP[v, 0, 2] * P[2]
-        a1 = KP[v, 1, 3] + KP[v, 1, 0] * P[0] + KP[v, 1, 1] * P[1] + KP[v, 1, 2] * P[2]
-        a2 = KP[v, 2, 3] + KP[v, 2, 0] * P[0] + KP[v, 2, 1] * P[1] + KP[v, 2, 2] * P[2]
-        b0 = KP[v, 0, 0] * D[0] + KP[v, 0, 1] * D[1] + KP[v, 0, 2] * D[2]
-        b1 = KP[v, 1, 0] * D[0] + KP[v, 1, 1] * D[1] + KP[v, 1, 2] * D[2]
-        b2 = KP[v, 2, 0] * D[0] + KP[v, 2, 1] * D[1] + KP[v, 2, 2] * D[2]
-        l0 = a1 * b2 - a2 * b1
-        l1 = a2 * b0 - a0 * b2
-        l2 = a0 * b1 - a1 * b0
-        n = np.sqrt(l0 * l0 + l1 * l1)
-        for k in range(2):
-            r[2 * v + k] = (l0 * seg[v, k, 0] + l1 * seg[v, k, 1] + l2) / n
+        line_view_residuals(KP[v], P, D, seg[v], r, 2 * v)
 
 
 @njit(cache=True)
-def _line_at(P, D, B, q, Pq, Dq):
+def moved_line(P, D, B, q, Pq, Dq):
     for i in range(3):
         Pq[i] = P[i] + q[0] * B[0, i] + q[1] * B[1, i]
         Dq[i] = D[i] + q[2] * B[0, i] + q[3] * B[1, i]
@@ -242,10 +249,10 @@ def _line_at(P, D, B, q, Pq, Dq):
 
 
 @njit(cache=True)
-def _line_jac(KP, P, D, seg, J):
+def line_jacobian(KP, P, D, seg, J):
     """J (6, 4) = ∂ residuals / ∂ chart coordinates at 0 (central differences)."""
     B = np.empty((2, 3))
-    _basis(D, B)
+    orthonormal_basis(D, B)
     q = np.zeros(4)
     Pq = np.empty(3)
     Dq = np.empty(3)
@@ -256,11 +263,11 @@ def _line_jac(KP, P, D, seg, J):
         h = 1e-6 * (size if k < 2 else 1.0)
         q[:] = 0.0
         q[k] = h
-        _line_at(P, D, B, q, Pq, Dq)
-        _line_res(KP, Pq, Dq, seg, rp)
+        moved_line(P, D, B, q, Pq, Dq)
+        line_residuals(KP, Pq, Dq, seg, rp)
         q[k] = -h
-        _line_at(P, D, B, q, Pq, Dq)
-        _line_res(KP, Pq, Dq, seg, rm)
+        moved_line(P, D, B, q, Pq, Dq)
+        line_residuals(KP, Pq, Dq, seg, rm)
         for i in range(6):
             J[i, k] = (rp[i] - rm[i]) / (2 * h)
 
@@ -341,12 +348,12 @@ def solve_structure(KP, px, seg, X, P, D, iterations):
                 break
     for m in range(P.shape[0]):
         for _ in range(iterations):
-            _line_res(KP, P[m], D[m], seg[m], r)
-            _line_jac(KP, P[m], D[m], seg[m], Jl)
+            line_residuals(KP, P[m], D[m], seg[m], r)
+            line_jacobian(KP, P[m], D[m], seg[m], Jl)
             if not _gn(Jl, r, step4):
                 break
-            _basis(D[m], B)
-            _line_at(P[m], D[m], B, step4, Pq, Dq)
+            orthonormal_basis(D[m], B)
+            moved_line(P[m], D[m], B, step4, Pq, Dq)
             P[m, :] = Pq
             D[m, :] = Dq
             big = 0.0
@@ -370,7 +377,7 @@ def residuals_kernel(KP, px, seg, X, P, D, out):
         for i in range(6):
             out[6 * n + i] = r[i] if np.isfinite(r[i]) else 1e6
     for m in range(P.shape[0]):
-        _line_res(KP, P[m], D[m], seg[m], r)
+        line_residuals(KP, P[m], D[m], seg[m], r)
         for i in range(6):
             out[6 * (N + m) + i] = r[i] if np.isfinite(r[i]) else 1e6
 
@@ -387,7 +394,7 @@ def project_out_structure(KP, px, seg, X, P, D, Jt):
             _point_jac(KP, X[t], Jp)
             Js = Jp
         else:
-            _line_jac(KP, P[t - N], D[t - N], seg[t - N], Jl)
+            line_jacobian(KP, P[t - N], D[t - N], seg[t - N], Jl)
             Js = Jl
         k = Js.shape[1]
         # orthonormal basis of J_s's columns (modified Gram–Schmidt), then project

@@ -326,7 +326,7 @@ def test_the_documented_request_schema_names_every_option():
 
 
 # ----------------------------------------------------------------------------------
-# the point-only local optimisation (solver_core.point_bundle)
+# the local optimisation (solver_core.bundle)
 
 
 def _perturbed(cams, rng, rot=0.01, shift=0.02):
@@ -346,7 +346,7 @@ def test_point_bundle_reaches_refines_minimum(family):
     point's structure by least squares, where the bundle's points minimise the robust
     loss) within 0.1 % of refine's (measured: 0.013 % above, or below where refine's
     budget ran out); and never a cost above the start's."""
-    from solver_core.point_bundle import refine_points
+    from solver_core.bundle import refine_bundle
     from solver_core.refine import robust_cost
 
     rng = np.random.default_rng(4)
@@ -354,7 +354,7 @@ def test_point_bundle_reaches_refines_minimum(family):
         inst = robust_instance(family, 2026, 3, 150, 0, noise, 0.0)
         d = tracks_of(parse_estimation(inst.request))
         start = _perturbed(inst.scene.cams, rng)
-        out_c, c0, c1, steps, used = refine_points(start, d, 2.0, 200)
+        out_c, c0, c1, steps, used = refine_bundle(start, d, 2.0, 200)
         assert c1 <= c0 < np.inf and steps > 0 and used >= 140
         err = pose_errors_deg(out_c, inst.scene)["max"]
         if noise == 0.0:
@@ -368,14 +368,40 @@ def test_point_bundle_reaches_refines_minimum(family):
 
 
 def test_point_bundle_keeps_a_start_with_a_point_behind_a_camera():
-    from solver_core.point_bundle import bundle_points
+    from solver_core.bundle import bundle_adjust
 
     inst = robust_instance("object", 2026, 3, 30, 0, 0.0, 0.0)
     d = tracks_of(parse_estimation(inst.request))
     cams = np.array(inst.scene.cams)
     X = optimal_structure(cams, d)[0]
     X[0] *= -1.0  # behind A
+    none = np.zeros((0, 3))
     out_c, out_X = np.empty((3, 3, 4)), np.empty_like(X)
-    c0, c1, steps = bundle_points(cams, d.K, d.px, X, 2.0, 20, out_c, out_X)
+    c0, c1, steps = bundle_adjust(cams, d.K, d.px, X, d.seg, none, none, 2.0, 20, out_c,
+                                  out_X, none.copy(), none.copy())
     assert c0 == c1 == np.inf and steps == 0
     assert np.array_equal(out_c, cams) and np.array_equal(out_X, X)
+
+
+@pytest.mark.parametrize("family", ["object", "sideways"])
+def test_bundle_with_lines_reaches_the_true_or_a_lower_cost(family):
+    """150 points and 40 lines from cameras ~1° off: noiseless, the true cameras; with
+    1 px noise, a cost (as refine measures it) no higher than refine's with 400
+    evaluations (measured: 0.01 % above to 80 % below: refine's budget runs out)."""
+    from solver_core.bundle import refine_bundle
+    from solver_core.refine import robust_cost
+
+    rng = np.random.default_rng(0)
+    for noise in (0.0, 1.0):
+        inst = robust_instance(family, 2026, 3, 150, 40, noise, 0.0)
+        d = tracks_of(parse_estimation(inst.request))
+        start = _perturbed(inst.scene.cams, rng)
+        out_c, c0, c1, steps, used = refine_bundle(start, d, 2.0, 200)
+        assert c1 <= c0 < np.inf and used == 190
+        if noise == 0.0:
+            assert pose_errors_deg(out_c, inst.scene)["max"] < 1e-5
+        else:
+            ref = refine(start, d, loss="cauchy", scale=2.0, max_nfev=400)
+            ours = robust_cost(residuals_of(out_c, d, *optimal_structure(out_c, d)),
+                               "cauchy", 2.0)
+            assert ours <= ref.final_cost * (1 + 1e-3), (ours, ref.final_cost)
