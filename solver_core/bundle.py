@@ -33,6 +33,8 @@ import numpy as np
 from numba import njit
 
 from .refine import (
+    cholesky_into,
+    cholesky_solve,
     line_jacobian,
     line_residuals,
     line_view_residuals,
@@ -94,61 +96,26 @@ def _cost(cams, K, px, X, seg, P, D, s2):
 def _solve_spd(A, b, out):
     """out = A⁻¹ b for a symmetric positive definite A (n ≤ 11) by Cholesky; False if
     not positive definite."""
-    n = A.shape[0]
-    L = np.zeros((n, n))
-    for i in range(n):
-        for j in range(i + 1):
-            s = A[i, j]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            if i == j:
-                if not s > 0.0:
-                    return False
-                L[i, i] = np.sqrt(s)
-            else:
-                L[i, j] = s / L[j, j]
-    y = np.empty(n)
-    for i in range(n):
-        s = b[i]
-        for k in range(i):
-            s -= L[i, k] * y[k]
-        y[i] = s / L[i, i]
-    for i in range(n - 1, -1, -1):
-        s = y[i]
-        for k in range(i + 1, n):
-            s -= L[k, i] * out[k]
-        out[i] = s / L[i, i]
+    L = np.zeros(A.shape)
+    if not cholesky_into(A, L):
+        return False
+    cholesky_solve(L, b, out)
     return True
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _inv_spd(A, out, L):
+def _inv_spd(A, out, L, e, col):
     """out = A⁻¹ for a small symmetric positive definite A (n ≤ 4) by Cholesky, with L
-    (n, n) as work; False if A is not positive definite."""
+    (n, n), e and col (n,) as work; False if A is not positive definite."""
     n = A.shape[0]
-    for i in range(n):
-        for j in range(i + 1):
-            t = A[i, j]
-            for k in range(j):
-                t -= L[i, k] * L[j, k]
-            if i == j:
-                if not t > 0.0:
-                    return False
-                L[i, i] = np.sqrt(t)
-            else:
-                L[i, j] = t / L[j, j]
-    # out = L⁻ᵀ L⁻¹, column by column: forward then back substitution of e_j
+    if not cholesky_into(A, L):
+        return False
     for j in range(n):
+        e[:] = 0.0
+        e[j] = 1.0
+        cholesky_solve(L, e, col)
         for i in range(n):
-            t = 1.0 if i == j else 0.0
-            for k in range(i):
-                t -= L[i, k] * out[k, j]
-            out[i, j] = t / L[i, i]
-        for i in range(n - 1, -1, -1):
-            t = out[i, j]
-            for k in range(i + 1, n):
-                t -= L[k, i] * out[k, j]
-            out[i, j] = t / L[i, i]
+            out[i, j] = col[i]
     return True
 
 
@@ -325,12 +292,14 @@ def _schur(lam, Hcf, Hff, bf, Finv, S, rhs):
     A = np.empty((nf, nf))
     L = np.empty((nf, nf))
     q = np.empty(nf)
+    e = np.empty(nf)
+    col = np.empty(nf)
     for n in range(Hff.shape[0]):
         for a in range(nf):
             for b in range(nf):
                 A[a, b] = Hff[n, a, b]
             A[a, a] += lam * max(Hff[n, a, a], 1e-12)
-        if not _inv_spd(A, Finv[n], L):
+        if not _inv_spd(A, Finv[n], L, e, col):
             return False
         H = Hcf[n]
         Fi = Finv[n]

@@ -293,7 +293,19 @@ def _gn(J, r, step):
         return False
     for i in range(n):
         A[i, i] += 1e-12 * tr
+        g[i] = -g[i]
     L = np.zeros((n, n))
+    if not cholesky_into(A, L):
+        return False
+    cholesky_solve(L, g, step)
+    return np.all(np.isfinite(step))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def cholesky_into(A, L):
+    """L (n, n) ← the lower Cholesky factor of the symmetric A (its lower triangle
+    read); False if A is not positive definite."""
+    n = A.shape[0]
     for i in range(n):
         for j in range(i + 1):
             s = A[i, j]
@@ -305,18 +317,23 @@ def _gn(J, r, step):
                 L[i, i] = np.sqrt(s)
             else:
                 L[i, j] = s / L[j, j]
-    y = np.empty(n)
+    return True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def cholesky_solve(L, b, out):
+    """out ← (L Lᵀ)⁻¹ b (out may not be b)."""
+    n = L.shape[0]
     for i in range(n):
-        s = -g[i]
+        s = b[i]
         for k in range(i):
-            s -= L[i, k] * y[k]
-        y[i] = s / L[i, i]
+            s -= L[i, k] * out[k]
+        out[i] = s / L[i, i]
     for i in range(n - 1, -1, -1):
-        s = y[i]
+        s = out[i]
         for k in range(i + 1, n):
-            s -= L[k, i] * step[k]
-        step[i] = s / L[i, i]
-    return np.all(np.isfinite(step))
+            s -= L[k, i] * out[k]
+        out[i] = s / L[i, i]
 
 
 @njit(cache=True)

@@ -339,31 +339,35 @@ def _perturbed(cams, rng, rot=0.01, shift=0.02):
     return normal_form(c)
 
 
-@pytest.mark.parametrize("family", ["object", "forward", "sideways"])
-def test_point_bundle_reaches_refines_minimum(family):
-    """From cameras ~1° off: noiseless, the true cameras to 1e-5°; with 1 px noise,
-    refine's minimum to 0.1° (0.06° measured): its cost as refine measures it (each
-    point's structure by least squares, where the bundle's points minimise the robust
-    loss) within 0.1 % of refine's (measured: 0.013 % above, or below where refine's
-    budget ran out); and never a cost above the start's."""
+@pytest.mark.parametrize("family, n_lines", [
+    ("object", 0), ("forward", 0), ("sideways", 0), ("object", 40), ("sideways", 40),
+])
+def test_bundle_reaches_refines_minimum(family, n_lines):
+    """150 points (and 40 lines) from cameras ~1° off: noiseless, the true cameras to
+    1e-5°; with 1 px noise, a cost as refine measures it (each feature's structure by
+    least squares, where the bundle's minimise the robust loss) within 0.1 % of refine's
+    with 400 evaluations or lower (measured: 0.013 % above; with lines up to 80 % below,
+    where refine's budget ran out), points alone within 0.1° of refine's pose (0.06°
+    measured); never a cost above the start's."""
     from solver_core.bundle import refine_bundle
     from solver_core.refine import robust_cost
 
     rng = np.random.default_rng(4)
     for noise in (0.0, 1.0):
-        inst = robust_instance(family, 2026, 3, 150, 0, noise, 0.0)
+        inst = robust_instance(family, 2026, 3, 150, n_lines, noise, 0.0)
         d = tracks_of(parse_estimation(inst.request))
         start = _perturbed(inst.scene.cams, rng)
         out_c, c0, c1, steps, used = refine_bundle(start, d, 2.0, 200)
-        assert c1 <= c0 < np.inf and steps > 0 and used >= 140
+        assert c1 <= c0 < np.inf and steps > 0 and used >= 140 + n_lines
         err = pose_errors_deg(out_c, inst.scene)["max"]
         if noise == 0.0:
             assert err < 1e-5 and c1 < 1e-12
-        else:
-            ref = refine(start, d, loss="cauchy", scale=2.0, max_nfev=400)
-            X2, P2, D2 = optimal_structure(out_c, d)
-            ours = robust_cost(residuals_of(out_c, d, X2, P2, D2), "cauchy", 2.0)
-            assert ours <= ref.final_cost * (1 + 1e-3), (ours, ref.final_cost)
+            continue
+        ref = refine(start, d, loss="cauchy", scale=2.0, max_nfev=400)
+        ours = robust_cost(residuals_of(out_c, d, *optimal_structure(out_c, d)), "cauchy",
+                           2.0)
+        assert ours <= ref.final_cost * (1 + 1e-3), (ours, ref.final_cost)
+        if not n_lines:
             assert abs(err - pose_errors_deg(ref.cams, inst.scene)["max"]) < 0.1
 
 
@@ -381,27 +385,3 @@ def test_point_bundle_keeps_a_start_with_a_point_behind_a_camera():
                                   out_X, none.copy(), none.copy())
     assert c0 == c1 == np.inf and steps == 0
     assert np.array_equal(out_c, cams) and np.array_equal(out_X, X)
-
-
-@pytest.mark.parametrize("family", ["object", "sideways"])
-def test_bundle_with_lines_reaches_the_true_or_a_lower_cost(family):
-    """150 points and 40 lines from cameras ~1° off: noiseless, the true cameras; with
-    1 px noise, a cost (as refine measures it) no higher than refine's with 400
-    evaluations (measured: 0.01 % above to 80 % below: refine's budget runs out)."""
-    from solver_core.bundle import refine_bundle
-    from solver_core.refine import robust_cost
-
-    rng = np.random.default_rng(0)
-    for noise in (0.0, 1.0):
-        inst = robust_instance(family, 2026, 3, 150, 40, noise, 0.0)
-        d = tracks_of(parse_estimation(inst.request))
-        start = _perturbed(inst.scene.cams, rng)
-        out_c, c0, c1, steps, used = refine_bundle(start, d, 2.0, 200)
-        assert c1 <= c0 < np.inf and used == 190
-        if noise == 0.0:
-            assert pose_errors_deg(out_c, inst.scene)["max"] < 1e-5
-        else:
-            ref = refine(start, d, loss="cauchy", scale=2.0, max_nfev=400)
-            ours = robust_cost(residuals_of(out_c, d, *optimal_structure(out_c, d)),
-                               "cauchy", 2.0)
-            assert ours <= ref.final_cost * (1 + 1e-3), (ours, ref.final_cost)
