@@ -42,6 +42,7 @@ from .refine import (
     orthonormal_basis,
     rotate_by,
 )
+from .scoring import pixel_cams_into
 
 COST_RTOL = 1e-10
 LAMBDA0 = 1e-3
@@ -50,15 +51,6 @@ FD_STEP = 1e-7  # central differences of the lines' residuals in the camera para
 RESTARTS = 2  # refine_bundle: again from the cameras' own structure
 
 __all__ = ["bundle_adjust", "refine_bundle"]
-
-
-@njit(cache=True, nogil=True)
-def _pixel_cams(K, cams, KP):
-    for v in range(3):
-        for i in range(3):
-            for j in range(4):
-                KP[v, i, j] = (K[v, i, 0] * cams[v, 0, j] + K[v, i, 1] * cams[v, 1, j]
-                               + K[v, i, 2] * cams[v, 2, j])
 
 
 @njit(cache=True, nogil=True)
@@ -81,7 +73,7 @@ def _cost(cams, K, px, X, seg, P, D, s2):
             c += np.log1p(ru * ru / s2) + np.log1p(rv * rv / s2)
     if P.shape[0]:
         KP = np.empty((3, 3, 4))
-        _pixel_cams(K, cams, KP)
+        pixel_cams_into(K, cams, KP)
         r = np.empty(6)
         for m in range(P.shape[0]):
             line_residuals(KP, P[m], D[m], seg[m], r)
@@ -236,7 +228,7 @@ def _lines_normal_equations(cams, K, seg, P, D, s2, Hcc, bc, Hcl, Hll, bl):
     M = P.shape[0]
     if M:
         KP = np.empty((3, 3, 4))
-        _pixel_cams(K, cams, KP)
+        pixel_cams_into(K, cams, KP)
         KPp = np.empty((11, 2, 3, 3, 4))  # (parameter, ±, view, 3, 4)
         moved = np.empty((3, 3, 4))
         dc = np.zeros(11)
@@ -247,7 +239,7 @@ def _lines_normal_equations(cams, K, seg, P, D, s2, Hcc, bc, Hcl, Hll, bl):
                 dc[:] = 0.0
                 dc[k] = h[k] if sgn == 0 else -h[k]
                 _step_cams(cams, dc, moved)
-                _pixel_cams(K, moved, KPp[k, sgn])
+                pixel_cams_into(K, moved, KPp[k, sgn])
         r = np.empty(6)
         rp = np.empty(6)
         rm = np.empty(6)

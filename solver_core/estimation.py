@@ -15,8 +15,8 @@ answer unless the time limit cuts it short):
    point track if the two 3D lines meet, an outlier otherwise. Samples of 3PPP+1PPL from
    them replace the line problems, whose anchor solvers succeed on < 2 % of samples:
    measured on bench/estimate.py's line-heavy scenes (40 segments, 25 % wrong, 1 px),
-   20-60 % of junction tracks were consistent with the true cameras in forward and
-   sideways scenes, 3-12 % in object scenes. A junction only proposes models: scores,
+   5-60 % of junction tracks (median 28 %) were consistent with the true cameras in
+   forward and sideways scenes, 3-12 % in object scenes. A junction only proposes models: scores,
    local optimisation and the refinement use the request's own tracks.
 2. Minimal solves. solver "anchor" (and "auto"): one real path per anchor tried
    (options.anchor_tries, default 1: per correct solution the cheapest,
@@ -181,15 +181,19 @@ class EstimationResult:
 def tracks_of(inp: EstimationInput) -> Tracks:
     """A request's tracks as scoring and refinement take them: pixels, K, calibrated
     points (z = 1) and unit calibrated lines (Kᵀ l)."""
-    Kinv = np.linalg.inv(inp.K)
-    h = np.concatenate([inp.points, np.ones(inp.points.shape[:2] + (1,))], axis=-1)
-    x = np.einsum("vij,nvj->nvi", Kinv, h)
-    x = x / x[..., 2:3]
+    x = _calibrated(inp.K, inp.points)
     l = np.einsum("vji,mvj->mvi", inp.K, inp.lines)
     l = l / np.linalg.norm(l, axis=-1, keepdims=True)
     return Tracks(np.ascontiguousarray(inp.K), np.ascontiguousarray(inp.points),
                   np.ascontiguousarray(x), np.ascontiguousarray(inp.segments),
                   np.ascontiguousarray(l))
+
+
+def _calibrated(K, px):
+    """Pixel point tracks (N, 3, 2) as calibrated points (N, 3, 3), z = 1."""
+    h = np.concatenate([px, np.ones(px.shape[:2] + (1,))], axis=-1)
+    x = np.einsum("vij,nvj->nvi", np.linalg.inv(K), h)
+    return x / x[..., 2:3]
 
 
 def _draw(rng, n, m, count):
@@ -325,24 +329,26 @@ class _PointPool:
     x: np.ndarray  # (P, 3, 3) calibrated
     px: np.ndarray  # (P, 3, 2) pixels
     n_own: int
-    pairs: np.ndarray  # (P - n_own, 2) the line tracks of each junction
-    used: bool
+
+    @property
+    def used(self):
+        return len(self.x) > self.n_own
+
+    def _junction_errors(self, cams, data):
+        return track_errors(cams[None], data.K, self.x[self.n_own:], self.px[self.n_own:],
+                            data.l[:0], data.seg[:0])[0]
 
     def inliers(self, best, data, tau2):
         """The best model's inliers among the pool (own points: its inlier mask)."""
         own = best.inliers[:self.n_own]
-        if len(self.x) == self.n_own:
+        if not self.used:
             return own
-        E = track_errors(best.cams[None], data.K, self.x[self.n_own:], self.px[self.n_own:],
-                         data.l[:0], data.seg[:0])[0]
-        return np.concatenate([own, E < tau2])
+        return np.concatenate([own, self._junction_errors(best.cams, data) < tau2])
 
     def stats(self, cams, data, tau2):
         out = {"used": self.used, "tracks": int(len(self.x) - self.n_own)}
-        if self.used and cams is not None and out["tracks"]:
-            E = track_errors(cams[None], data.K, self.x[self.n_own:], self.px[self.n_own:],
-                             data.l[:0], data.seg[:0])[0]
-            out["inliers"] = int(np.sum(E < tau2))
+        if self.used and cams is not None:
+            out["inliers"] = int(np.sum(self._junction_errors(cams, data) < tau2))
         return out
 
 
@@ -354,18 +360,14 @@ def _point_pool(data, opt):
     N = len(data.x)
     want = opt["junctions"] is True or (opt["junctions"] == "auto" and not opt["problems"]
                                         and N < JUNCTION_POINTS_BELOW)
-    none = np.zeros((0, 2), np.int64)
+    own = _PointPool(data.x, data.px, N)
     if not want or len(data.l) < 2:
-        return _PointPool(data.x, data.px, N, none, False)
-    jpx, pairs = junction_tracks(data.seg)
-    if len(jpx) + N < ESTIMATION_PROBLEMS["3PPP+1PPL"][0]:
-        return _PointPool(data.x, data.px, N, none, False)
-    Kinv = np.linalg.inv(data.K)
-    h = np.concatenate([jpx, np.ones(jpx.shape[:2] + (1,))], axis=-1)
-    jx = np.einsum("vij,nvj->nvi", Kinv, h)
-    jx = jx / jx[..., 2:3]
-    return _PointPool(np.ascontiguousarray(np.concatenate([data.x, jx])),
-                      np.ascontiguousarray(np.concatenate([data.px, jpx])), N, pairs, True)
+        return own
+    jpx, _ = junction_tracks(data.seg)
+    if not len(jpx) or len(jpx) + N < ESTIMATION_PROBLEMS["3PPP+1PPL"][0]:
+        return own
+    return _PointPool(np.ascontiguousarray(np.concatenate([data.x, _calibrated(data.K, jpx)])),
+                      np.ascontiguousarray(np.concatenate([data.px, jpx])), N)
 
 
 # ----------------------------------------------------------------------------------

@@ -55,9 +55,10 @@ ESTIMATION_PROBLEMS = {
 # falls from 16-25 % (3PPP+1PPL) to 3-6 % (3PPP+1LLL) and < 1 % (line-only problems)
 PREFERENCE = ("3PPP+1PPL", "3PPP+1LLL", "1PPP+4LLL", "5LLL+1PLL", "1PPP+4PPL")
 SOLVERS = ("anchor", "optimal", "elimination", "auto")
-# the estimation problems with a closed-form solver (solver_core.elimination):
-# "elimination" names it, "auto" prefers it to the problem's anchors
-CLOSED_FORM = tuple(p for p in ESTIMATION_PROBLEMS if p in problems.CLOSED_FORM)
+# the estimation problems with the closed form's physical mode (elimination
+# .physical_solutions, problems.PHYSICAL_CLOSED_FORM): "elimination" names it, "auto" and
+# "anchor" prefer it to the problem's anchors
+CLOSED_FORM = tuple(p for p in ESTIMATION_PROBLEMS if p in problems.PHYSICAL_CLOSED_FORM)
 LOSSES = ("cauchy", "huber", "soft_l1", "linear")
 MAX_FEATURES = 100_000
 MAX_ERRORS = 20

@@ -15,9 +15,9 @@ A pair is kept only where its junction is well defined and plausible in every vi
   that meet in 3D mostly do so near their observed segments; distant intersections are
   mostly of lines that do not meet).
 Measured on the line-heavy scenes of bench/estimate.py (40 segments, 25 % wrong
-matches, 1 px noise): 25-155 junction tracks a scene, of which 20-60 % are consistent
-with the true cameras within 2 px in forward and sideways scenes (facades, road), and
-3-12 % in object scenes (segments in free space).
+matches, 1 px noise): 25-260 junction tracks a scene, of which 5-60 % (median 28 %, 24
+scenes) are consistent with the true cameras within 2 px in forward and sideways scenes
+(facades, road), and 3-12 % (12 scenes) in object scenes (segments in free space).
 
 The lines considered are at most MAX_LINES (the longest), so that the pairs stay
 O(MAX_LINES²). Pure numpy; no numba.

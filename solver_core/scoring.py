@@ -24,7 +24,7 @@ NO_POINT = np.inf
 
 
 @njit(cache=True)
-def _pixel_cams(K, cams, out):
+def pixel_cams_into(K, cams, out):
     """out (3, 3, 4) = K_v @ cams_v."""
     for v in range(3):
         for i in range(3):
@@ -85,7 +85,7 @@ def point_errors(cams, K, x, px, out):
     KP = np.empty((3, 3, 4))
     X = np.empty(3)
     for h in range(H):
-        _pixel_cams(K, cams[h], KP)
+        pixel_cams_into(K, cams[h], KP)
         for n in range(N):
             if not triangulate_point(cams[h], x[n], X):
                 out[h, n] = NO_POINT
@@ -205,7 +205,7 @@ def line_errors(cams, K, l, seg, out):
     p = np.empty(3)
     q = np.empty(3)
     for h in range(H):
-        _pixel_cams(K, cams[h], KP)
+        pixel_cams_into(K, cams[h], KP)
         for m in range(M):
             if not line_by_planes(cams[h], l[m], X1, X2) or not line_in_front(
                     cams[h], KP, X1, X2, seg[m]):
