@@ -84,14 +84,33 @@ def warm_anchors() -> int:
     corr = [{"type": k, "views": [rng.standard_normal(3).tolist() for _ in range(3)]}
             for k in REGISTRY["1PPP+4PPL"].kinds]
     solve({"correspondences": corr, "options": {"method": "elimination"}}).to_json()
+    warm_estimator()
     return len(names)
+
+
+def warm_estimator() -> dict:
+    """Compile the estimator's kernels (scoring, junctions, local optimisation by the
+    bundle with points and lines, refine's line residuals) with two small estimations:
+    points with lines, and lines alone (the junction samples). Without it the first
+    estimation job of a fresh install compiles inside its own time limit (~25 s + 7 s
+    for the bundle with an empty numba cache; 0.6 s from the cache). Returns their
+    statuses by name."""
+    from solver_core.estimation import estimate_request
+    from solver_core.scenes import robust_instance
+
+    opts = {"seed": 0, "min_iterations": 20, "max_iterations": 50, "time_limit_s": 120}
+    out = {}
+    for name, n_points, n_lines in (("mixed", 30, 10), ("lines", 0, 12)):
+        req = robust_instance("forward", 0, 0, n_points, n_lines, 1.0, 0.0, opts).request
+        out[name] = estimate_request(req).status
+    return out
 
 
 def _warm_anchors_in_background():
     """A simple worker forks no horse: it listens once the complete solvers are warm and
-    compiles the anchor and closed-form kernels meanwhile (~50 + 33 s on a fresh clone
-    without numba's cache; an anchor or 1PPP+4PPL job arriving first waits for that
-    compile, nothing else does)."""
+    compiles the anchor, closed-form and estimator kernels meanwhile (~50 + 33 + 31 s on
+    a fresh clone without numba's cache; an anchor, 1PPP+4PPL or estimation job arriving
+    first waits for that compile, nothing else does)."""
     def run():
         t0 = time.perf_counter()
         try:
@@ -99,7 +118,7 @@ def _warm_anchors_in_background():
         except Exception:  # a broken anchor set fails its jobs with the reason, not here
             log.exception("warming the anchor sets failed")
             return
-        log.info("anchor sets and the closed form warm in %.1f s (%d sets)",
+        log.info("anchor sets, the closed form and the estimator warm in %.1f s (%d sets)",
                  time.perf_counter() - t0, n)
         _freeze_heap()
 

@@ -171,16 +171,22 @@ def _at(stamp):
     return datetime.fromisoformat(stamp.replace("Z", "+00:00"))
 
 
-def _cpu_ticks(pid):
-    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
-    return int(fields[11]) + int(fields[12])  # utime + stime
+def _job_worker(data_dir, job_id, deadline):
+    """The pid of the rq worker whose current job is job_id, from rq's worker registry
+    on the embedded Redis (not by CPU use: an idle worker may be busy warming up)."""
+    from redis import Redis
+    from rq import Worker
 
-
-def _busiest(pids):
-    """The process among pids that used the most CPU over 0.3 s (the one solving)."""
-    before = {q: _cpu_ticks(q) for q in pids}
-    time.sleep(0.3)
-    return max(pids, key=lambda q: _cpu_ticks(q) - before[q])
+    conn = Redis(unix_socket_path=str(data_dir / "redis.sock"))
+    try:
+        while True:
+            for w in Worker.all(connection=conn):
+                if w.get_current_job_id() == job_id and w.pid:
+                    return w.pid
+            assert time.monotonic() < deadline, "no worker holds the job"
+            time.sleep(0.05)
+    finally:
+        conn.close()
 
 
 @pytest.mark.faults
@@ -211,8 +217,9 @@ def test_serve_requeues_a_killed_workers_job_at_once(tmp_path, example5, workers
                     horses = children(busy[0]) if busy else []
                     time.sleep(0.05)
                 time.sleep(0.5)  # mid-solve (the witness method takes seconds here)
-            else:  # the job runs in the worker itself: the one using the CPU
-                busy = [_busiest(_workers(p))]
+            else:  # the job runs in the worker itself
+                busy = [_job_worker(tmp_path / "data", job["id"], end)]
+                assert busy[0] in _workers(p), (busy, _workers(p))
                 assert not children(busy[0]), "simple mode forked a horse"
                 time.sleep(0.2)
             t_kill = time.monotonic()

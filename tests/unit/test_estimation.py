@@ -385,3 +385,12 @@ def test_point_bundle_keeps_a_start_with_a_point_behind_a_camera():
                                   out_X, none.copy(), none.copy())
     assert c0 == c1 == np.inf and steps == 0
     assert np.array_equal(out_c, cams) and np.array_equal(out_X, X)
+
+
+def test_the_workers_estimator_warm_up_finds_models():
+    """Workers compile the estimator's kernels with two small estimations (points with
+    lines, lines alone): both must find a model, or the warm-up compiled a path that
+    real jobs do not take."""
+    from worker.main import warm_estimator
+
+    assert warm_estimator() == {"mixed": "ok", "lines": "ok"}
