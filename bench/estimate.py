@@ -6,9 +6,10 @@ Cells (scenes from solver_core.scenes.robust_instance, noise --noise px per coor
 a wrong match keeps its view A and takes views B and C of another feature):
 - points: --points points, families × outlier fractions (--outliers);
 - mixed: --points points + --lines lines, families × outlier fractions;
-- line-heavy: 2 points + --heavy-lines lines and 0 points + --heavy-lines lines, at
-  --heavy-outliers, --heavy-count scenes per family, each with time_limit_s =
-  --heavy-time-limit (these often run to the limit).
+- line-heavy: 2 points + L lines and 0 points + L lines for each L of --heavy-lines
+  (default 40 and 100: at 40 the noise floor itself is under 2° on only 30-90 % of the
+  scenes, at 100 on 80-100 %), at --heavy-outliers, --heavy-count scenes per family,
+  each with time_limit_s = --heavy-time-limit (these often run to the limit).
 Scene i of a cell is robust_instance(family, --seed, i, ...) and its RANSAC seed is i:
 every number here can be re-run scene by scene.
 
@@ -320,11 +321,12 @@ def cells(a):
                 out.append({"kind": kind, "family": f, "n_points": n_p, "n_lines": n_l,
                             "outliers": o, "count": a.count, "time_limit_s": a.time_limit})
     hfams = [f for f in a.heavy_families.split(",") if f]
-    for kind, n_p in (("lines+2pts", 2), ("lines", 0)):
-        for f in hfams:
-            out.append({"kind": kind, "family": f, "n_points": n_p,
-                        "n_lines": a.heavy_lines, "outliers": a.heavy_outliers,
-                        "count": a.heavy_count, "time_limit_s": a.heavy_time_limit})
+    for n_l in (int(n) for n in str(a.heavy_lines).split(",") if n):
+        for kind, n_p in (("lines+2pts", 2), ("lines", 0)):
+            for f in hfams:
+                out.append({"kind": kind, "family": f, "n_points": n_p,
+                            "n_lines": n_l, "outliers": a.heavy_outliers,
+                            "count": a.heavy_count, "time_limit_s": a.heavy_time_limit})
     return [c for c in out if c["count"] > 0]
 
 
@@ -483,7 +485,7 @@ def targets(result):
     # the floor's own fraction says whether a cell's data allow the target at all: the
     # true cameras refined over the true inliers (the best any estimator can return)
     t["below_2deg_at_25_mixed_and_line_heavy"] = [
-        {"kind": c["kind"], "family": c["family"],
+        {"kind": c["kind"], "family": c["family"], "n_lines": c["n_lines"],
          "frac_below_2deg": c["ours"]["frac_below_2deg"],
          "floor_frac_below_2deg": (c["ours"].get("floor") or {}).get("frac_below_2deg"),
          "pass": c["ours"]["frac_below_2deg"] >= 0.9}
@@ -495,6 +497,11 @@ def targets(result):
 
 def _f(x, fmt="{:.3f}"):
     return "∞" if x is None else fmt.format(x)
+
+
+def _kind(c):
+    """A cell's kind with its line count where line-heavy cells come in several."""
+    return f"{c['kind']} {c['n_lines']}l" if c["kind"].startswith("lines") else c["kind"]
 
 
 def _pass(items):
@@ -569,7 +576,7 @@ def markdown(result):
                 f"{_f(o.get('recall_points_median'))}") if c["n_points"] else "—"
         pr_l = (f"{_f(o.get('precision_lines_median'))} / "
                 f"{_f(o.get('recall_lines_median'))}") if c["n_lines"] else "—"
-        L.append(f"| {c['kind']} | {c['family']} | {c['outliers']:g} | "
+        L.append(f"| {_kind(c)} | {c['family']} | {c['outliers']:g} | "
                  f"{_f(o['seconds_median'])} / {_f(o['seconds_p95'])} | {pls} | "
                  f"{_f(o['iterations_median'], '{:.0f}')} / "
                  f"{_f(o['iterations_p95'], '{:.0f}')} | {stopped} | "
@@ -596,7 +603,7 @@ def markdown(result):
             continue
         pose_med = _q([r["ours"]["pose"] for r in c["rows"]], 0.5)
         n = len(c["rows"])
-        L.append(f"| {c['kind']} | {c['family']} | {c['outliers']:g} | {_f(pose_med)} | "
+        L.append(f"| {_kind(c)} | {c['family']} | {c['outliers']:g} | {_f(pose_med)} | "
                  f"{_f(f['pose_median'])} / {_f(f['pose_p95'])} | "
                  f"{_f(c['ours']['frac_below_2deg'], '{:.2f}')} / "
                  f"{_f(f.get('frac_below_2deg'), '{:.2f}')} | "
@@ -642,7 +649,7 @@ def markdown(result):
         items = t["below_2deg_at_25_mixed_and_line_heavy"]
         L.append("- Mixed and line-heavy, 25 % outliers, < 2° on ≥ 90 %: " + _pass(items)
                  + " (ours / the floor's: "
-                 + "; ".join(f"{i['kind']} {i['family']} {_f(i['frac_below_2deg'], '{:.2f}')}"
+                 + "; ".join(f"{_kind(i)} {i['family']} {_f(i['frac_below_2deg'], '{:.2f}')}"
                              f" / {_f(i.get('floor_frac_below_2deg'), '{:.2f}')}"
                              for i in items) + ").")
         short = [i for i in items if (i.get("floor_frac_below_2deg") or 0) < 0.9]
@@ -661,7 +668,7 @@ def main():
     ap = parser(__doc__, count=20, seed=2026, noise=1.0, threshold=2.0,
                 families="object,forward,sideways", outliers="0,0.25,0.5", points=200,
                 lines=50, time_limit=20.0, heavy_count=10,
-                heavy_families="object,forward,sideways", heavy_lines=40,
+                heavy_families="object,forward,sideways", heavy_lines="40,100",
                 heavy_outliers=0.25, heavy_time_limit=20.0, poselib=1, options="{}",
                 markdown="")
     ap.add_argument("--from-json", default="",
