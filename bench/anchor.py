@@ -293,10 +293,7 @@ def main():
             result["reference_4p3v"] = json.loads(out.stdout)
         except json.JSONDecodeError:
             result["reference_4p3v"] = {"error": out.stderr[-2000:]}
-    text = emit(result, a.out)
-    if a.markdown:
-        with open(a.markdown, "w") as f:
-            f.write(markdown(json.loads(text)))
+    emit(result, a.out, a.markdown, markdown)
 
 
 if __name__ == "__main__":

@@ -121,10 +121,7 @@ def main():
     families = [f for f in a.families.split(",") if f]
     result = {"seed": a.seed, "count_per_family": a.count,
               "rows": run(problems, families, a.count, a.seed, a.threads)}
-    text = emit(result, a.out)
-    if a.markdown:
-        with open(a.markdown, "w") as f:
-            f.write(markdown(json.loads(text)))
+    emit(result, a.out, a.markdown, markdown)
 
 
 if __name__ == "__main__":

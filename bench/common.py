@@ -24,10 +24,13 @@ def parser(doc, **defaults):
     return ap
 
 
-def emit(result, out=None):
-    """Print the result, provenance first, and write it to `out` when given."""
+def emit(result, out=None, markdown_path=None, render=None):
+    """Print the result, provenance first, and write it to `out` when given; with
+    markdown_path, also render(the printed result) there (the benchmark's table)."""
     text = json.dumps({"provenance": provenance(), **result}, indent=2)
     print(text)
     if out:
         Path(out).write_text(text + "\n")
+    if markdown_path:
+        Path(markdown_path).write_text(render(json.loads(text)))
     return text

@@ -228,10 +228,7 @@ def main():
     if a.complete_5ppl:
         result["complete_5ppl_1pll"] = complete_5ppl_row(a.complete_5ppl, a.seed)
         print(json.dumps(result["complete_5ppl_1pll"]), file=sys.stderr, flush=True)
-    text = emit(result, a.out)
-    if a.markdown:
-        with open(a.markdown, "w") as f:
-            f.write(markdown(json.loads(text)))
+    emit(result, a.out, a.markdown, markdown)
 
 
 if __name__ == "__main__":

@@ -714,10 +714,7 @@ def main():
     result["cells"] = [run_cell(c, a) for c in cells(a)]
     result["targets"] = targets(result)
     result["total_seconds"] = round(time.perf_counter() - t_start, 1)
-    text = emit(result, a.out)
-    if a.markdown:
-        with open(a.markdown, "w") as f:
-            f.write(markdown(json.loads(text)))
+    emit(result, a.out, a.markdown, markdown)
     if not result["targets"]["reproducible"]:
         sys.exit(1)
 
