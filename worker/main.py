@@ -68,7 +68,8 @@ def warm_anchors() -> int:
     complete kernels (method "elimination", auto's first step for 1PPP+4PPL and
     5PPL+1PLL): ~33 s to compile with an empty numba cache, 0.1 s from it. All of this:
     78 s with an empty cache, against 69 s before the physical mode was warmed here
-    (one run each). Returns the number of sets."""
+    (one run each). Then the estimator's (warm_estimator). Returns the number of
+    sets."""
     import numpy as np
 
     from solver_core.anchors import available_anchor_sets
@@ -92,9 +93,9 @@ def warm_estimator() -> dict:
     """Compile the estimator's kernels (scoring, junctions, local optimisation by the
     bundle with points and lines, refine's line residuals) with two small estimations:
     points with lines, and lines alone (the junction samples). Without it the first
-    estimation job of a fresh install compiles inside its own time limit (~25 s + 7 s
-    for the bundle with an empty numba cache; 0.6 s from the cache). Returns their
-    statuses by name."""
+    estimation job of a fresh install compiles inside its own time limit. Measured:
+    31 s with an empty numba cache after the rest of warm_anchors, 0.8 s from the
+    cache. Returns their statuses by name."""
     from solver_core.estimation import estimate_request
     from solver_core.scenes import robust_instance
 
