@@ -11,7 +11,9 @@ the speed ratio per correct solution. The shifted family ("wide") was never buil
 
 Also measured: one real step (evaluate + 11×11 LU + solve) against one complex step of
 the complete solvers' kernel, and, with --reference DIR, the learned 4p3v solver of
-Hruby et al. on the same scenes in the same run (bench/reference_4p3v.py).
+Hruby et al. on the same scenes in the same run (bench/reference_4p3v.py). --predictor
+rk4 | midpoint | euler tracks every problem with that predictor of the loose trackers
+(default: each problem's own, anchors.tracker_options).
 
   python bench/anchor.py --out results/anchor.json --markdown results/anchor.md
 """
@@ -43,19 +45,21 @@ from solver_core.tolerances import TIGHT_TOL  # noqa: E402
 NOISY_DEG = 1.0  # a noisy sample is solved when every angle is within this
 
 
-def _timed_solve(aset, S, tries, repeats, selector):
-    """(solutions, µs per sample of selection, of tracking): medians of repeats."""
+def _timed_solve(aset, S, tries, repeats, selector, options=None):
+    """(solutions, µs per sample of selection, of tracking): medians of repeats. options:
+    the tracker's (default: the problem's, anchors.tracker_options)."""
     sel, trk = [], []
     aset.ranked_anchors(S.data[:2], tries, selector)  # the tree is built once per set
     for _ in range(repeats):
         t0 = time.perf_counter()
         order = aset.ranked_anchors(S.data, tries, selector)
         t1 = time.perf_counter()
-        an.solve_samples_cams(aset.problem, S.data, aset.data, aset.x, aset.chart, order)
+        an.solve_samples_cams(aset.problem, S.data, aset.data, aset.x, aset.chart, order,
+                              options)
         t2 = time.perf_counter()
         sel.append((t1 - t0) / len(S) * 1e6)
         trk.append((t2 - t1) / len(S) * 1e6)
-    sol = an.solve_normalised(aset, S.data, S.Q, S.perm, order=order)
+    sol = an.solve_normalised(aset, S.data, S.Q, S.perm, order=order, options=options)
     return sol, float(np.median(sel)), float(np.median(trk))
 
 
@@ -182,10 +186,17 @@ def step_costs(repeats=200000):
     return out
 
 
+def tracker_options(problem, predictor=""):
+    """The problem's tracker options, with another predictor when one is named."""
+    o = an.tracker_options(problem)
+    return dataclasses.replace(o, predictor=predictor) if predictor else o
+
+
 def run(problems, families, count, seed, noise, tries_list, repeats, n_optimal,
-        directory=an.ANCHOR_DIR):
+        directory=an.ANCHOR_DIR, predictor=""):
     rows = []
     for problem in problems:
+        options = tracker_options(problem, predictor)
         aset = an.load_anchor_set(problem, directory)
         if aset is None:
             print(f"{problem}: no anchor set (trifocal anchors build)", file=sys.stderr)
@@ -198,7 +209,8 @@ def run(problems, families, count, seed, noise, tries_list, repeats, n_optimal,
                 if px == 0.0 and n_optimal:
                     opt_s = _optimal_seconds(problem, S, n_optimal)
                 for tries, selector in ((t, sel) for t in tries_list for sel in an.SELECTORS):
-                    sol, us_sel, us_trk = _timed_solve(aset, S, tries, repeats, selector)
+                    sol, us_sel, us_trk = _timed_solve(aset, S, tries, repeats, selector,
+                                                       options)
                     if px == 0.0:
                         hit = sol.ok & an.same_configuration(sol.R2, sol.t2, sol.R3, sol.t3,
                                                              S.truth, 1e-6)
@@ -274,17 +286,18 @@ def main():
     ap = parser(__doc__, count=300, seed=8128, noise=1.0, repeats=3, optimal=5,
                 tries="1,3", problems=",".join(an.ANCHOR_PROBLEMS),
                 families=",".join(FAMILIES + SHIFTED_FAMILIES), markdown="", reference="",
-                anchor_dir=str(an.ANCHOR_DIR))
+                anchor_dir=str(an.ANCHOR_DIR), predictor="")
     a = ap.parse_args()
     problems = [p for p in a.problems.split(",") if p]
     families = [f for f in a.families.split(",") if f]
     tries = [int(t) for t in a.tries.split(",")]
     result = {"seed": a.seed, "count_per_family": a.count, "repeats": a.repeats,
               "tries": tries,
-              "tracker_options": {p: dataclasses.asdict(an.tracker_options(p)) for p in problems},
+              "tracker_options": {p: dataclasses.asdict(tracker_options(p, a.predictor))
+                                  for p in problems},
               "step_costs": step_costs()}
     result["rows"] = run(problems, families, a.count, a.seed, a.noise, tries, a.repeats,
-                         a.optimal, a.anchor_dir)
+                         a.optimal, a.anchor_dir, a.predictor)
     if a.reference:
         cmd = [sys.executable, os.path.join(os.path.dirname(__file__), "reference_4p3v.py"),
                "--source", a.reference, "--n", str(a.count), "--seed", str(a.seed)]

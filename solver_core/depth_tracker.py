@@ -43,6 +43,9 @@ from .real_tracker import (
     PIVOT_MIN,
     POLISH_ITERS,
     POLISH_TOL,
+    PREDICTOR,
+    PREDICTOR_EULER,
+    PREDICTOR_MIDPOINT,
     REJECT_FACTOR,
     START_PIVOT_MIN,
     X_MAX,
@@ -55,10 +58,16 @@ NZ = 12
 # the loose tracker's options (Hruby et al.'s trainParam.txt: initial step 0.05, smallest
 # 1e-4, corrector tolerance 4e-2 with up to 9 updates, ×3 / ÷3 steps), polished at s = 1
 # max_contraction: a corrector update larger than this × the last one fails the step
-# (2.0: 27 % less time per path for 7 % fewer connections, measured on 140 scenes)
+# (2.0: 27 % less time per path for 7 % fewer connections, measured on 140 scenes).
+# predictor: Euler (one tangent a step) instead of the reference's RK4 (four): the
+# corrector accepts 4e-2·|z| anyway. On 1000 held-out scenes a family (seed 4242, the
+# anchor set labelled with RK4) success moved by −0.011 to −0.002 (object, forward,
+# sideways; 0 and 1 px: within 1.5 standard errors) at 0.61-0.66× the time per sample
+# (midpoint: −0.005 to +0.001 at 0.74-0.78×); per correct solution Euler is fastest
 LOOSE = RealTrackerOptions(h_init=0.05, h_min=1e-4, newton_tol=4e-2, corrector_iters=9,
                            max_contraction=2.0, max_steps=500, max_step_factor=3.0,
-                           reject_factor=1 / 3, polish_iters=6, polish_tol=1e-12)
+                           reject_factor=1 / 3, polish_iters=6, polish_tol=1e-12,
+                           predictor="euler")
 PAIRS = np.array([(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)], np.int64)
 FIT_TOL = 1e-9  # Procrustes fit residual (relative) of a configuration (~1e-15 exact)
 
@@ -509,7 +518,8 @@ def _tangent(xa, xd, s, z, F, Hs, JB, JC, S, X, Y, dY, out):
 
 @njit(cache=True, nogil=True)
 def track_depths_loose(a, b, z0, opts, z, info):
-    """The loose tracker of Hruby et al.'s solvers, in these coordinates: RK4 predictor,
+    """The loose tracker of Hruby et al.'s solvers, in these coordinates: RK4 predictor
+    (or midpoint, or Euler: opts[PREDICTOR]; LOOSE uses Euler),
     Newton corrector accepted once an update is below newton_tol·|z| (2-norms; 4e-2
     there), the step ×(1/reject_factor)... ×max_step_factor after four successes in a
     row and ×reject_factor on a failure, stopped below h_min. A loose corrector goes on
@@ -519,7 +529,7 @@ def track_depths_loose(a, b, z0, opts, z, info):
     s reached, relative residual].
 
     The Jacobian is eliminated in blocks (eliminate_neg); a rejected step keeps its first
-    RK4 stage (the same point, the same tangent)."""
+    stage (the same point, the same tangent)."""
     xa = np.empty((4, 3, 3))
     xd = np.empty((4, 3, 3))
     path_data(a, b, xa, xd)
@@ -552,6 +562,7 @@ def track_depths_loose(a, b, z0, opts, z, info):
     tol2 = opts[NEWTON_TOL] ** 2
     max_contr2 = opts[MAX_CONTR] ** 2
     corr_iters = int(opts[CORR_ITERS])
+    pred = int(opts[PREDICTOR])
     have_k1 = False  # k1 is the tangent at (s, z): kept over a rejected step
     code = CODE_TRACKING
     while code == CODE_TRACKING:
@@ -571,22 +582,33 @@ def track_depths_loose(a, b, z0, opts, z, info):
         if not ok:
             ok = _tangent(xa, xd, s, z, F, Hs, JB, JC, S, X, Y, dY, k1)
             have_k1 = ok
-        if ok:
+        if ok and pred == PREDICTOR_EULER:
+            for i in range(NZ):
+                zp[i] = z[i] + hh * k1[i]
+        elif ok and pred == PREDICTOR_MIDPOINT:
             for i in range(NZ):
                 zt[i] = z[i] + 0.5 * hh * k1[i]
             ok = _tangent(xa, xd, s + 0.5 * hh, zt, F, Hs, JB, JC, S, X, Y, dY, k2)
-        if ok:
+            if ok:
+                for i in range(NZ):
+                    zp[i] = z[i] + hh * k2[i]
+        elif ok:  # RK4
             for i in range(NZ):
-                zt[i] = z[i] + 0.5 * hh * k2[i]
-            ok = _tangent(xa, xd, s + 0.5 * hh, zt, F, Hs, JB, JC, S, X, Y, dY, k3)
-        if ok:
-            for i in range(NZ):
-                zt[i] = z[i] + hh * k3[i]
-            ok = _tangent(xa, xd, s + hh, zt, F, Hs, JB, JC, S, X, Y, dY, k4)
+                zt[i] = z[i] + 0.5 * hh * k1[i]
+            ok = _tangent(xa, xd, s + 0.5 * hh, zt, F, Hs, JB, JC, S, X, Y, dY, k2)
+            if ok:
+                for i in range(NZ):
+                    zt[i] = z[i] + 0.5 * hh * k2[i]
+                ok = _tangent(xa, xd, s + 0.5 * hh, zt, F, Hs, JB, JC, S, X, Y, dY, k3)
+            if ok:
+                for i in range(NZ):
+                    zt[i] = z[i] + hh * k3[i]
+                ok = _tangent(xa, xd, s + hh, zt, F, Hs, JB, JC, S, X, Y, dY, k4)
+            if ok:
+                for i in range(NZ):
+                    zp[i] = z[i] + (hh / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         accepted = False
         if ok:
-            for i in range(NZ):
-                zp[i] = z[i] + (hh / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
             d2_prev = np.inf
             for _ in range(corr_iters):
                 evaluate_blocks(xa, xd, s + hh, zp, F, Hs, JB, JC, X, Y, dY)

@@ -85,15 +85,29 @@ class RealTrackerOptions:
     leap_h: float = 0.02
     genuine_tol: float = 1e-9
     loose: int = 0  # 1: the drivers track with track_real_loose
+    # the loose trackers' predictor: "rk4" (the reference's), "midpoint" (2 tangents) or
+    # "euler" (1 tangent). Their corrector accepts updates up to newton_tol = 4e-2·|x|, so
+    # the predictor's order buys little: see PREDICTORS' measurements
+    predictor: str = "rk4"
 
     def vector(self):
-        return np.array(list(asdict(self).values()), np.float64)
+        d = asdict(self)
+        if d["predictor"] not in PREDICTORS:
+            raise ValueError(f"predictor: {d['predictor']!r}; expected one of "
+                             f"{', '.join(PREDICTORS)}")
+        d["predictor"] = PREDICTORS[d["predictor"]]
+        return np.array(list(d.values()), np.float64)
+
+
+# the loose trackers' predictors: tangent evaluations per step 4, 2, 1
+PREDICTOR_RK4, PREDICTOR_MIDPOINT, PREDICTOR_EULER = 0, 1, 2
+PREDICTORS = {"rk4": PREDICTOR_RK4, "midpoint": PREDICTOR_MIDPOINT, "euler": PREDICTOR_EULER}
 
 
 DEFAULT_REAL = RealTrackerOptions()
 (H_INIT, H_MIN, MAX_STEPS, PRED_TOL, MAX_UPD1, MAX_CONTR, NEWTON_TOL, CORR_ITERS, X_MAX,
  POLISH_ITERS, POLISH_TOL, MAX_FACTOR, MIN_FACTOR, REJECT_FACTOR, MAX_LEAPS, LEAP_H,
- GENUINE_TOL, LOOSE_MODE) = range(18)
+ GENUINE_TOL, LOOSE_MODE, PREDICTOR) = range(19)
 
 
 # ----------------------------------------------------------------------------------
@@ -722,6 +736,7 @@ def track_real_loose(C, x0, chart, opts, x, info, wf, wi):
     rejected = 0
     successes = 0
     tol2 = opts[NEWTON_TOL] ** 2
+    pred = int(opts[PREDICTOR])
     code = CODE_TRACKING
     while code == CODE_TRACKING:
         if 1.0 - s <= 1e-14:
@@ -737,25 +752,37 @@ def track_real_loose(C, x0, chart, opts, x, info, wf, wi):
             hh = 1.0 - LOOSE_END_ZONE - s
         steps += 1
         ok = _tangent_at(C, s, x, chart, Ls, phi, F, Hs, Jx, Ju, tau, piv, qw, du, k1, sc)
-        if ok:
+        if ok and pred == PREDICTOR_EULER:
+            for i in range(N):
+                xp[i] = x[i] + hh * k1[i]
+        elif ok and pred == PREDICTOR_MIDPOINT:
             for i in range(N):
                 xt[i] = x[i] + 0.5 * hh * k1[i]
             ok = _tangent_at(C, s + 0.5 * hh, xt, chart, Ls, phi, F, Hs, Jx, Ju, tau, piv,
                              qw, du, k2, sc)
-        if ok:
+            if ok:
+                for i in range(N):
+                    xp[i] = x[i] + hh * k2[i]
+        elif ok:  # RK4
             for i in range(N):
-                xt[i] = x[i] + 0.5 * hh * k2[i]
+                xt[i] = x[i] + 0.5 * hh * k1[i]
             ok = _tangent_at(C, s + 0.5 * hh, xt, chart, Ls, phi, F, Hs, Jx, Ju, tau, piv,
-                             qw, du, k3, sc)
-        if ok:
-            for i in range(N):
-                xt[i] = x[i] + hh * k3[i]
-            ok = _tangent_at(C, s + hh, xt, chart, Ls, phi, F, Hs, Jx, Ju, tau, piv, qw, du,
-                             k4, sc)
+                             qw, du, k2, sc)
+            if ok:
+                for i in range(N):
+                    xt[i] = x[i] + 0.5 * hh * k2[i]
+                ok = _tangent_at(C, s + 0.5 * hh, xt, chart, Ls, phi, F, Hs, Jx, Ju, tau,
+                                 piv, qw, du, k3, sc)
+            if ok:
+                for i in range(N):
+                    xt[i] = x[i] + hh * k3[i]
+                ok = _tangent_at(C, s + hh, xt, chart, Ls, phi, F, Hs, Jx, Ju, tau, piv, qw,
+                                 du, k4, sc)
+            if ok:
+                for i in range(N):
+                    xp[i] = x[i] + (hh / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         accepted = False
         if ok:
-            for i in range(N):
-                xp[i] = x[i] + (hh / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
             form_L(C, s + hh, Ls)
             d2_prev = np.inf
             for _ in range(int(opts[CORR_ITERS])):

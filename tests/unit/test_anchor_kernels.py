@@ -89,3 +89,30 @@ def test_block_elimination_solves_the_dense_system():
         assert np.allclose(F2, F) and np.allclose(Hs2, Hs)
         want = -np.linalg.solve(J, rhs)
         assert np.allclose(out, want, rtol=1e-8, atol=1e-10 * np.abs(want).max())
+
+
+@pytest.mark.parametrize("problem", ["3PPP+1PPL", "3PPP+1LLL"])
+@pytest.mark.parametrize("predictor", ["rk4", "midpoint", "euler"])
+def test_each_loose_predictor_tracks_to_the_noisy_instances_solution(problem, predictor):
+    """One loose path per scene, from its noise-free sample (the true configuration as
+    start) to its 0.3-px-noisy one, with each predictor: the endpoint is the noisy
+    instance's continuation of the truth (scene_samples' truth) to 1e-6."""
+    import dataclasses
+
+    S0 = an.scene_samples(problem, ("object", "forward"), 6, seed=33, noise_px=0.0)
+    S1 = an.scene_samples(problem, ("object", "forward"), 6, seed=33, noise_px=0.3)
+    x, chart = S0.start_points()
+    opts = dataclasses.replace(an.tracker_options(problem), predictor=predictor)
+    pairs = np.stack([np.arange(len(S0)), np.arange(len(S0))], 1)
+    cams, ok = an.track_pairs_cams(problem, S1.data, S0.data, x, chart, pairs, opts)
+    same = an.same_configuration(*an.cams_split(cams), S1.truth_frame, 1e-6)
+    defined = S1.truth_defined
+    assert defined.sum() >= 6
+    assert (ok & same)[defined].sum() >= defined.sum() - 1, (ok, same, defined)
+
+
+def test_an_unknown_predictor_is_refused():
+    import dataclasses
+
+    with pytest.raises(ValueError, match="predictor"):
+        dataclasses.replace(an.tracker_options("3PPP+1PPL"), predictor="rk2").vector()
