@@ -699,7 +699,8 @@ def _tangent_at(C, s, x, chart, Ls, phi, F, Hs, Jx, Ju, tau, piv, qw, du, out, s
 @njit(cache=True, nogil=True)
 def track_real_loose(C, x0, chart, opts, x, info, wf, wi):
     """The loose tracker of Hruby et al.'s solvers on the tensor rows (as
-    depth_tracker.track_depths_loose): RK4, a Newton corrector accepted once an update
+    depth_tracker.track_depths_loose): RK4 (or midpoint, or Euler: opts[PREDICTOR]; LOOSE_REAL
+    uses Euler), a Newton corrector accepted once an update
     is below newton_tol·|x| (2-norms), ×max_step_factor after LOOSE_SUCCESSES steps in a
     row, ×reject_factor on a failure, and a strict polish at s = 1. Returns a Code;
     info as track_real."""
@@ -842,11 +843,16 @@ def track_real_loose(C, x0, chart, opts, x, info, wf, wi):
 # the loose tracker's options (Hruby et al.'s trainParam.txt: initial step 0.05, smallest
 # 1e-4, corrector tolerance 4e-2 with up to 9 updates, ×3 / ÷3 steps), polished at s = 1;
 # max_contraction: an update larger than this × the last one fails the step;
-# loose = 1 selects track_real_loose in the drivers
+# loose = 1 selects track_real_loose in the drivers; predictor Euler instead of RK4 (1
+# tangent a step instead of 4): on 600 held-out scenes a family (seed 4242, object /
+# forward / sideways, 0 and 1 px, the sets labelled with RK4) 0.52-0.64× the time per
+# sample; success 1PPP+4PPL −0.005 to +0.013, 3PPP+1LLL −0.013 to +0.001 (of 0.02-0.07:
+# lower in 5 of 6 cells, by up to 1.5 standard errors), 1PPP+4LLL and 5LLL+1PLL ≤ 0.008
+# either way; time per correct solution lower in every cell that had one
 LOOSE_REAL = RealTrackerOptions(h_init=0.05, h_min=1e-4, newton_tol=4e-2, corrector_iters=9,
                                 max_contraction=2.0, max_steps=500, max_step_factor=3.0,
                                 reject_factor=1 / 3, polish_iters=6, polish_tol=1e-12,
-                                loose=1)
+                                loose=1, predictor="euler")
 
 
 @njit(cache=True, nogil=True)
