@@ -23,7 +23,6 @@ The chunk job is an ordinary rq job: retried when its worker dies (rq's maintena
 from __future__ import annotations
 
 import math
-import zlib
 
 import orjson
 from rq import Queue, Retry
@@ -211,9 +210,11 @@ def _item_fields(queue: Queue, datas) -> list[tuple[dict, bytes, bytes]]:
                 job_id=d.job_id, meta={}, status=JobStatus.QUEUED, retry=d.retry)
             base = templates[shape] = {k: v for k, v in job.to_dict().items()
                                        if k not in ("data", "meta")}
-        # Job.data: the serializer's (function name, instance, args, kwargs), compressed
-        # (orjson: the same JSON values as rq's json.dumps, a few times faster)
-        data = zlib.compress(orjson.dumps(
-            (d.func, None, tuple(d.args or ()), dict(d.kwargs or {}))))
+        # Job.data: the serializer's (function name, instance, args, kwargs); orjson:
+        # the same JSON values as rq's json.dumps, a few times faster. Not compressed, as
+        # rq would: rq's restore and fetch_items take it as is (a JSON array is never a
+        # zlib stream), and zlib.compress took 14 µs of the API's ~170 µs an item, to
+        # save ~420 of 912 bytes (a 3PPP+1PPL item)
+        data = orjson.dumps((d.func, None, tuple(d.args or ()), dict(d.kwargs or {})))
         out.append((base, data, orjson.dumps(d.meta or {})))
     return out

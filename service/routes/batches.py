@@ -4,10 +4,11 @@ from fastapi import APIRouter, Query, Response
 
 from ..deps import ScopeDep, SettingsDep, StoreDep
 from ..errors import ApiError
+from ..json_body import ValidatedJsonRoute
 from ..responses import MAX_CURSOR, error_responses, raw_json, raw_or_none
 from ..schemas import BatchCreate, BatchPublic, BatchResults
 
-router = APIRouter(prefix="/v1/batches", tags=["batches"])
+router = APIRouter(prefix="/v1/batches", tags=["batches"], route_class=ValidatedJsonRoute)
 
 
 def _get(store, bid, scope):

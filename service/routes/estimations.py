@@ -9,7 +9,6 @@ The request schema in the OpenAPI document is written out here for the docs.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 from fastapi import APIRouter, Request, Response
@@ -28,6 +27,7 @@ from solver_core.payload import InputError
 from ..config import ESTIMATE_TASK
 from ..deps import ScopeDep, SettingsDep, StoreDep
 from ..errors import ApiError
+from ..json_body import loads
 from ..responses import error_responses, raw_json, raw_or_none
 from ..schemas import JobPublic
 from ..store import JobView, Store
@@ -111,7 +111,7 @@ _BODY = {"requestBody": {"required": True,
 
 def _validated(body: bytes, settings) -> tuple[dict, EstimationInput]:
     try:
-        obj = json.loads(body)
+        obj = loads(body)
     except (ValueError, RecursionError) as e:
         raise InputError([{"loc": "body", "msg": f"invalid JSON: {str(e)[:200]}"}]) from None
     return obj, parse_estimation(obj, settings)

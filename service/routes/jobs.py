@@ -6,11 +6,12 @@ from starlette.concurrency import run_in_threadpool
 
 from ..deps import ScopeDep, SettingsDep, StoreDep
 from ..errors import ApiError
+from ..json_body import ValidatedJsonRoute
 from ..responses import MAX_CURSOR, error_responses, raw_json, raw_or_none
 from ..schemas import JobPublic, SolutionsPage, SolveRequest
 from ..store import JobView, Store
 
-router = APIRouter(tags=["jobs"])
+router = APIRouter(tags=["jobs"], route_class=ValidatedJsonRoute)
 
 # The operations that wait (create, cancel, solve) are async: a wait runs on
 # redis.asyncio and holds no thread; their short rq calls go to the thread pool.

@@ -93,7 +93,7 @@ def test_item_hashes_are_what_rq_writes(settings, redis):
         assert set(m) == set(ref), d.job_id
         for f in ref:
             if f in ("data", "meta"):  # the same JSON values (orjson's spacing)
-                dec = (lambda b: JSONSerializer.loads(zlib.decompress(b))) if f == "data" \
+                dec = (lambda b: JSONSerializer.loads(_inflate(b))) if f == "data" \
                     else JSONSerializer.loads
                 assert dec(m[f]) == dec(ref[f]), (d.job_id, f)
             elif f != "created_at":  # a batch's items share one creation time
@@ -111,9 +111,17 @@ def test_item_hashes_are_what_rq_writes(settings, redis):
         redis.delete(Job.key_for(d.job_id))
 
 
+def _inflate(b: bytes) -> bytes:
+    """Job.data as rq's restore reads it: compressed (rq's own) or not (save_items')."""
+    try:
+        return zlib.decompress(b)
+    except zlib.error:
+        return b
+
+
 def test_a_chunk_reads_its_items_payload_and_meta(settings, redis):
     """worker.chunk_tasks.fetch_items: the payload and meta of each item that still
-    exists, from rq's compressed data (and uncompressed, which rq's restore accepts)."""
+    exists, from save_items' uncompressed data and from rq's compressed data."""
     from worker.chunk_tasks import fetch_items
 
     q = _queue(settings, redis)
@@ -126,7 +134,8 @@ def test_a_chunk_reads_its_items_payload_and_meta(settings, redis):
         chunks.save_items(q, datas, pipe, 100)
         pipe.execute()
     raw = JSONSerializer.dumps(["worker.tasks.solve_job", None, [pays[1]], {}])
-    redis.hset(Job.key_for("f1"), "data", raw)  # uncompressed
+    assert redis.hget(Job.key_for("f0"), "data")[:1] == b"["  # save_items': uncompressed
+    redis.hset(Job.key_for("f1"), "data", zlib.compress(raw))  # as rq writes it
     try:
         got = fetch_items(redis, ["f0", "gone", "f1"])
         assert [g.id for g in got] == ["f0", "f1"]  # a missing hash is skipped
