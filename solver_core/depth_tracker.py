@@ -50,6 +50,7 @@ from .real_tracker import (
     START_PIVOT_MIN,
     X_MAX,
     RealTrackerOptions,
+    axpy,
     polish_configuration,
     tight_within,
 )
@@ -583,26 +584,20 @@ def track_depths_loose(a, b, z0, opts, z, info):
             ok = _tangent(xa, xd, s, z, F, Hs, JB, JC, S, X, Y, dY, k1)
             have_k1 = ok
         if ok and pred == PREDICTOR_EULER:
-            for i in range(NZ):
-                zp[i] = z[i] + hh * k1[i]
+            axpy(zp, z, hh, k1)
         elif ok and pred == PREDICTOR_MIDPOINT:
-            for i in range(NZ):
-                zt[i] = z[i] + 0.5 * hh * k1[i]
+            axpy(zt, z, 0.5 * hh, k1)
             ok = _tangent(xa, xd, s + 0.5 * hh, zt, F, Hs, JB, JC, S, X, Y, dY, k2)
             if ok:
-                for i in range(NZ):
-                    zp[i] = z[i] + hh * k2[i]
+                axpy(zp, z, hh, k2)
         elif ok:  # RK4
-            for i in range(NZ):
-                zt[i] = z[i] + 0.5 * hh * k1[i]
+            axpy(zt, z, 0.5 * hh, k1)
             ok = _tangent(xa, xd, s + 0.5 * hh, zt, F, Hs, JB, JC, S, X, Y, dY, k2)
             if ok:
-                for i in range(NZ):
-                    zt[i] = z[i] + 0.5 * hh * k2[i]
+                axpy(zt, z, 0.5 * hh, k2)
                 ok = _tangent(xa, xd, s + 0.5 * hh, zt, F, Hs, JB, JC, S, X, Y, dY, k3)
             if ok:
-                for i in range(NZ):
-                    zt[i] = z[i] + hh * k3[i]
+                axpy(zt, z, hh, k3)
                 ok = _tangent(xa, xd, s + hh, zt, F, Hs, JB, JC, S, X, Y, dY, k4)
             if ok:
                 for i in range(NZ):

@@ -104,6 +104,13 @@ PREDICTOR_RK4, PREDICTOR_MIDPOINT, PREDICTOR_EULER = 0, 1, 2
 PREDICTORS = {"rk4": PREDICTOR_RK4, "midpoint": PREDICTOR_MIDPOINT, "euler": PREDICTOR_EULER}
 
 
+@njit(cache=True, nogil=True, inline="always")
+def axpy(out, x, a, k):
+    """out = x + a·k (a predictor's stage point), in place; out's length decides."""
+    for i in range(out.shape[0]):
+        out[i] = x[i] + a * k[i]
+
+
 DEFAULT_REAL = RealTrackerOptions()
 (H_INIT, H_MIN, MAX_STEPS, PRED_TOL, MAX_UPD1, MAX_CONTR, NEWTON_TOL, CORR_ITERS, X_MAX,
  POLISH_ITERS, POLISH_TOL, MAX_FACTOR, MIN_FACTOR, REJECT_FACTOR, MAX_LEAPS, LEAP_H,
@@ -754,29 +761,23 @@ def track_real_loose(C, x0, chart, opts, x, info, wf, wi):
         steps += 1
         ok = _tangent_at(C, s, x, chart, Ls, phi, F, Hs, Jx, Ju, tau, piv, qw, du, k1, sc)
         if ok and pred == PREDICTOR_EULER:
-            for i in range(N):
-                xp[i] = x[i] + hh * k1[i]
+            axpy(xp, x, hh, k1)
         elif ok and pred == PREDICTOR_MIDPOINT:
-            for i in range(N):
-                xt[i] = x[i] + 0.5 * hh * k1[i]
+            axpy(xt, x, 0.5 * hh, k1)
             ok = _tangent_at(C, s + 0.5 * hh, xt, chart, Ls, phi, F, Hs, Jx, Ju, tau, piv,
                              qw, du, k2, sc)
             if ok:
-                for i in range(N):
-                    xp[i] = x[i] + hh * k2[i]
+                axpy(xp, x, hh, k2)
         elif ok:  # RK4
-            for i in range(N):
-                xt[i] = x[i] + 0.5 * hh * k1[i]
+            axpy(xt, x, 0.5 * hh, k1)
             ok = _tangent_at(C, s + 0.5 * hh, xt, chart, Ls, phi, F, Hs, Jx, Ju, tau, piv,
                              qw, du, k2, sc)
             if ok:
-                for i in range(N):
-                    xt[i] = x[i] + 0.5 * hh * k2[i]
+                axpy(xt, x, 0.5 * hh, k2)
                 ok = _tangent_at(C, s + 0.5 * hh, xt, chart, Ls, phi, F, Hs, Jx, Ju, tau,
                                  piv, qw, du, k3, sc)
             if ok:
-                for i in range(N):
-                    xt[i] = x[i] + hh * k3[i]
+                axpy(xt, x, hh, k3)
                 ok = _tangent_at(C, s + hh, xt, chart, Ls, phi, F, Hs, Jx, Ju, tau, piv, qw,
                                  du, k4, sc)
             if ok:
