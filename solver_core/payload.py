@@ -18,7 +18,7 @@ import functools
 import hashlib
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -98,6 +98,11 @@ class Instance:
     intrinsics: tuple | None
     anchor_tries: int = DEFAULT_ANCHOR_TRIES  # anchors tried by the anchor method
     certify: bool = False  # interval certificates of the solutions (solver_core.certify)
+    # (method, real_only, time_limit_s, anchor_tries, data_hash() without certify) as
+    # parse_payload computed it for the seed: the service's dedup key reads the hash
+    # again for every item. Keyed by the fields it hashes, so that a replace() of one
+    # of them (solve's method= and seed= overrides) computes it anew.
+    hash_uncertified: tuple | None = field(default=None, repr=False)
 
     @property
     def problem(self):
@@ -123,16 +128,23 @@ class Instance:
         real_only, time_limit_s, anchor_tries for the anchor method, certify when set),
         not the seed: job identity. The default seed is derived from the same hash
         without certify, so a certified solve certifies the answer of the uncertified one."""
+        c = self.hash_uncertified
+        if not self.certify and c is not None and \
+                c[:4] == (self.method, self.real_only, self.time_limit_s, self.anchor_tries):
+            return c[4]
         return _data_hash(self.kinds, self.views, self.method, self.real_only, self.time_limit_s,
                           self.anchor_tries, self.certify)
 
 
 def _data_hash(kinds, views, method, real_only, time_limit_s,
-               anchor_tries=DEFAULT_ANCHOR_TRIES, certify=False) -> str:
+               anchor_tries=DEFAULT_ANCHOR_TRIES, certify=False, blob=None) -> str:
+    """blob: the views' bytes when known (parse_payload's fast path: its rows, in order,
+    are every vector's float64 bytes, one tobytes instead of one per vector)."""
     h = hashlib.sha256(_hash_head(tuple(kinds), method, bool(real_only), float(time_limit_s),
                                   int(anchor_tries), bool(certify)))
     # Every vector has 3 entries and len(kinds) is in the header: fixed framing.
-    h.update(b"".join(np.ascontiguousarray(v, dtype="<f8").tobytes()
+    h.update(blob if blob is not None else
+             b"".join(np.ascontiguousarray(v, dtype="<f8").tobytes()
                       for triple in views for v in triple))
     return h.hexdigest()
 
@@ -338,8 +350,9 @@ def _calibrate(v: np.ndarray, letter: str, Ks: np.ndarray, loc: str, errs: list)
 
 
 def _correspondences(obj, errs: list):
-    """(kinds, raw normalised views) with None entries where invalid, or None if the
-    list itself is unusable."""
+    """(kinds, raw normalised views, block) with None entries where invalid, or None if
+    the list itself is unusable. block: the read-only (3n, 3) array whose rows are the
+    views, in order (the fast path), else None."""
     loc = "correspondences"
     if not isinstance(obj, (list, tuple)):
         errs.append({"loc": loc,
@@ -413,7 +426,7 @@ def _correspondences(obj, errs: list):
         )
         if kind is not None and all(v is not None for v in triple):
             views[i] = triple
-    return kinds, views
+    return kinds, views, None
 
 
 _KIND_SET = frozenset(ALL_KINDS)
@@ -452,8 +465,8 @@ def _well_formed_views(obj):
     if not np.isfinite(a).all() or not (m > 0.0).all():
         return None
     a = a / m + 0.0
-    a.setflags(write=False)
-    return kinds, [(a[3 * i], a[3 * i + 1], a[3 * i + 2]) for i in range(len(kinds))]
+    a.setflags(write=False)  # and so every row view of it
+    return kinds, [(a[3 * i], a[3 * i + 1], a[3 * i + 2]) for i in range(len(kinds))], a
 
 
 def _intrinsics(obj, errs: list):
@@ -628,7 +641,7 @@ def _parse(obj, settings: Settings) -> Instance:
     relab = None
     views = None
     if corr is not None:
-        kinds, raw = corr
+        kinds, raw, block = corr
         try:
             relab = relabel(kinds)
         except ProblemError as e:
@@ -657,10 +670,13 @@ def _parse(obj, settings: Settings) -> Instance:
         raise InputError(errs)
 
     kinds = tuple(kinds)
-    views = tuple(tuple(_ro(v) for v in triple) for triple in views)
+    if views is raw and block is not None:  # rows of one read-only array, in order
+        views, blob = tuple(raw), block.tobytes()
+    else:
+        views, blob = tuple(tuple(_ro(v) for v in triple) for triple in views), None
     # the seed from the hash without certify: certifying does not change the solve
     h = _data_hash(kinds, views, opts["method"], opts["real_only"], opts["time_limit_s"],
-                   opts["anchor_tries"])
+                   opts["anchor_tries"], blob=blob)
     seed_derived = opts["seed"] is None
     seed = int(h[:16], 16) & (2**63 - 1) if seed_derived else opts["seed"]
     return Instance(
@@ -675,6 +691,8 @@ def _parse(obj, settings: Settings) -> Instance:
         intrinsics=None if intr is None else intr[0],
         anchor_tries=opts["anchor_tries"],
         certify=opts["certify"],
+        hash_uncertified=(opts["method"], opts["real_only"], opts["time_limit_s"],
+                          opts["anchor_tries"], h),
     )
 
 

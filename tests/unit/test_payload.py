@@ -356,6 +356,26 @@ def test_the_vectorised_path_equals_the_element_wise_one(rng):
     assert solved >= 30
 
 
+def test_the_hash_kept_from_parsing_is_the_hash_and_follows_replace():
+    """parse_payload keeps the hash it derived the seed from; data_hash() returns it only
+    while the fields it hashes are unchanged (solve's overrides replace() them)."""
+    import dataclasses
+
+    from solver_core.payload import _data_hash  # the computation itself
+
+    inst = parse_payload(example5())
+    fresh = _data_hash(inst.kinds, inst.views, inst.method, inst.real_only,
+                       inst.time_limit_s, inst.anchor_tries)
+    assert inst.data_hash() == fresh
+    for change in ({"method": "optimal"}, {"real_only": True}, {"time_limit_s": 7.0},
+                   {"certify": True}):
+        other = dataclasses.replace(inst, **change)
+        want = _data_hash(other.kinds, other.views, other.method, other.real_only,
+                          other.time_limit_s, other.anchor_tries, other.certify)
+        assert other.data_hash() == want != fresh, change
+    assert dataclasses.replace(inst, seed=5).data_hash() == fresh  # the seed is not hashed
+
+
 # ----------------------------------------------------------------------------------
 # Relabelled payloads
 # ----------------------------------------------------------------------------------
