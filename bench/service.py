@@ -178,20 +178,39 @@ def _wait_batch(c, bid, limit_s=600):
     raise RuntimeError(f"batch {bid} not done in {limit_s} s")
 
 
+WARM_LINE = b"the closed form and the estimator warm in"  # worker.main's log line
+
+
+def _wait_warm(stack, limit_s=600):
+    """Seconds until every worker's log says its background warm-up (anchor, closed-form
+    and estimator kernels) is done: until then that compile shares the cores with the
+    timed batch (py-spy: ~12 % of a worker's samples after the warm-up batch)."""
+    t0 = time.perf_counter()
+    logs = [stack.dir / f"worker{i}.log" for i in range(len(stack.workers))]
+    while time.perf_counter() - t0 < limit_s:
+        if all(p.exists() and WARM_LINE in p.read_bytes() for p in logs):
+            return round(time.perf_counter() - t0, 2)
+        time.sleep(0.5)
+    raise RuntimeError(f"workers not warm in {limit_s} s")
+
+
 def anchor_batch(stack, payloads, batch_size, warmup=()):
     """Submit payloads in batches, wait until every item ended, then read every result
     page (limit 200): end-to-end instances per second, what came back, and the CPU
     seconds each process of the stack spent on it. The `warmup` payloads (other
     instances: no dedup with the timed ones) are solved first, untimed: a simple
     worker listens before its anchor sets are loaded and compiled (in a background
-    thread), and a service in use has warm workers."""
+    thread), and a service in use has warm workers; then it waits until every worker
+    has logged the end of that background warm-up."""
     procs = {"api": [stack.api.pid], "workers": [w.pid for w in stack.workers],
              "redis": [stack.redis.pid]}
+    waited = None
     if warmup:
         with httpx.Client(base_url=stack.url, timeout=120) as c:
             r = c.post("/v1/batches", json={"items": list(warmup)})
             assert r.status_code == 202, r.text[:500]
             _wait_batch(c, r.json()["id"])
+        waited = _wait_warm(stack)
     cpu0 = {k: sum(cpu_s(p) for p in v) for k, v in procs.items()}
     t0 = time.perf_counter()
     bids, submit_ms = [], []
@@ -225,7 +244,7 @@ def anchor_batch(stack, payloads, batch_size, warmup=()):
     cpu = {k: round(sum(cpu_s(p) for p in v) - cpu0[k], 2) for k, v in procs.items()}
     n = len(payloads)
     return {"instances": n, "batch_size": batch_size, "batches": len(bids),
-            "warmup_instances": len(warmup),
+            "warmup_instances": len(warmup), "waited_for_warm_s": waited,
             "cpu_s": cpu, "worker_cpu_ms_per_instance": round(1e3 * cpu["workers"] / n, 3),
             "statuses": statuses, "lost": n - sum(statuses.values()),
             "results": results, "with_a_solution": solved,
