@@ -2,8 +2,8 @@
 
 FastAPI decodes a JSON body with json.loads, then validates the dict against the body
 model. For a batch of 2500 anchor instances (2.4 MB) that was 31 ms + 145 ms; pydantic
-validating the bytes itself (model_validate_json) took 47 ms for the same model instance
-(service/json_body measured by /v1/batches' profile). So the routes of the job routers
+validating the bytes itself (model_validate_json) made the same model instance in 47 ms
+(measured in one process, 2026-12-24). So the routes of the job routers
 use ValidatedJsonRoute: their request's json() tries the body model on the raw bytes
 first and hands FastAPI the model instance, which its validation passes through as is.
 When that fails, the body is decoded as before (json.loads) and FastAPI's validation
