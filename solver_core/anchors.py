@@ -515,12 +515,24 @@ class AnchorSet:
 
     @cached_property
     def version(self):
-        """Content hash of the set, its selector's weights included: two sets with the
-        same anchors and another selector try other anchors (computed once: the arrays
-        are not changed)."""
-        weights = [np.asarray(self.selector[k]) for k in sorted(self.selector or {})]
-        return content_version(FORMAT_VERSION, (self.data, self.x, self.train_features,
-                                                self.train_labels, *weights))
+        """Content hash of the set as stored (_stored_arrays: a set just built hashes as
+        it will load), its selector's weights included: two sets with the same anchors
+        and another selector try other anchors (computed once: the arrays are not
+        changed)."""
+        st = self._stored_arrays()
+        weights = [st[f"selector_{k}"] for k in sorted(self.selector or {})]
+        return content_version(FORMAT_VERSION, (st["data"], st["x"], st["train_features"],
+                                                st["train_labels"], *weights))
+
+    def _stored_arrays(self) -> dict:
+        """The arrays as save() writes them and load_anchor_set reads them back: the
+        training features and selector weights in float32, the labels in int16."""
+        return {"data": self.data, "x": self.x, "chart": self.chart,
+                "train_features": self.train_features.astype(np.float32),
+                "train_labels": self.train_labels.astype(np.int16),
+                "feature_mask": self.feature_mask,
+                **{f"selector_{k}": np.asarray(v).astype(np.float32)
+                   for k, v in (self.selector or {}).items()}}
 
     def feature_vectors(self, data):
         return selector_features(data, self.feature_mask)
@@ -573,12 +585,7 @@ class AnchorSet:
     def save(self, directory=ANCHOR_DIR):
         path = Path(directory) / f"{self.problem}.npz"
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(path, data=self.data, x=self.x, chart=self.chart,
-                            train_features=self.train_features.astype(np.float32),
-                            train_labels=self.train_labels.astype(np.int16),
-                            feature_mask=self.feature_mask,
-                            **{f"selector_{k}": v.astype(np.float32)
-                               for k, v in (self.selector or {}).items()},
+        np.savez_compressed(path, **self._stored_arrays(),
                             meta=json.dumps({"format_version": FORMAT_VERSION, **self.meta}))
         return path
 

@@ -406,10 +406,7 @@ def _anchors_build(args):
                           "candidates_covered": round(m["candidates_covered"], 4),
                           "train_labelled": round(m["train_labelled"], 4),
                           "seconds": round(time.perf_counter() - t0, 1),
-                          # the stored set's version: save() keeps float32 features
-                          # and weights, so the in-memory set's hash is another one
-                          "anchor_set": anchors.load_anchor_set(name, out).version,
-                          "path": str(saved)}), flush=True)
+                          "anchor_set": aset.version, "path": str(saved)}), flush=True)
     return 0
 
 

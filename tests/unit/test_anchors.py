@@ -234,8 +234,13 @@ def test_selector_training_scenes_train_the_mlp_and_are_not_stored(tmp_path):
                        np.array([[a_yes, j], [a_no, j]]), threads=1)
         assert got.tolist() == [True, False]
     saved = more.save(tmp_path)
-    assert len(an.load_anchor_set("3PPP+1PPL", tmp_path).train_features) == 3 * 80
+    loaded = an.load_anchor_set("3PPP+1PPL", tmp_path)
+    assert len(loaded.train_features) == 3 * 80
     assert saved.exists()
+    # the built set names the version the stored one reports (the MLP is trained in
+    # float64 and stored in float32)
+    assert loaded.selector["w0"].dtype == np.float32 != more.selector["w0"].dtype
+    assert loaded.version == more.version
 
 
 def test_constraint_rows_kernel_matches_geometry():
