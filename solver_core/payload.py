@@ -98,11 +98,11 @@ class Instance:
     intrinsics: tuple | None
     anchor_tries: int = DEFAULT_ANCHOR_TRIES  # anchors tried by the anchor method
     certify: bool = False  # interval certificates of the solutions (solver_core.certify)
-    # (method, real_only, time_limit_s, anchor_tries, data_hash() without certify) as
-    # parse_payload computed it for the seed: the service's dedup key reads the hash
-    # again for every item. Keyed by the fields it hashes, so that a replace() of one
-    # of them (solve's method= and seed= overrides) computes it anew.
-    hash_uncertified: tuple | None = field(default=None, repr=False)
+    # data_hash() without certify, as parse_payload computed it for the seed (the
+    # service's dedup key reads it again for every item). Not an init field: replace()
+    # (solve's method= and seed= overrides) makes an instance without it, which
+    # computes it anew.
+    hash_uncertified: str | None = field(default=None, init=False, repr=False)
 
     @property
     def problem(self):
@@ -128,10 +128,8 @@ class Instance:
         real_only, time_limit_s, anchor_tries for the anchor method, certify when set),
         not the seed: job identity. The default seed is derived from the same hash
         without certify, so a certified solve certifies the answer of the uncertified one."""
-        c = self.hash_uncertified
-        if not self.certify and c is not None and \
-                c[:4] == (self.method, self.real_only, self.time_limit_s, self.anchor_tries):
-            return c[4]
+        if not self.certify and self.hash_uncertified is not None:
+            return self.hash_uncertified
         return _data_hash(self.kinds, self.views, self.method, self.real_only, self.time_limit_s,
                           self.anchor_tries, self.certify)
 
@@ -679,7 +677,7 @@ def _parse(obj, settings: Settings) -> Instance:
                    opts["anchor_tries"], blob=blob)
     seed_derived = opts["seed"] is None
     seed = int(h[:16], 16) & (2**63 - 1) if seed_derived else opts["seed"]
-    return Instance(
+    inst = Instance(
         kinds=kinds,
         views=views,
         relabelling=relab,
@@ -691,9 +689,9 @@ def _parse(obj, settings: Settings) -> Instance:
         intrinsics=None if intr is None else intr[0],
         anchor_tries=opts["anchor_tries"],
         certify=opts["certify"],
-        hash_uncertified=(opts["method"], opts["real_only"], opts["time_limit_s"],
-                          opts["anchor_tries"], h),
     )
+    object.__setattr__(inst, "hash_uncertified", h)  # frozen: set once, here
+    return inst
 
 
 def parse_payload_json(text, settings: Settings | None = None) -> Instance:
