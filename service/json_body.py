@@ -36,19 +36,18 @@ class JsonRequest(Request):
     """A request whose json() is `model` validated from the body bytes when that passes,
     else json.loads(body), as Starlette's."""
 
-    def __init__(self, scope, receive, model: type[BaseModel] | None):
+    def __init__(self, scope, receive, model: type[BaseModel]):
         super().__init__(scope, receive)
         self._body_model = model
 
     async def json(self) -> Any:
         if not hasattr(self, "_json"):
             body = await self.body()
-            if self._body_model is not None:
-                try:
-                    self._json = self._body_model.model_validate_json(body)
-                    return self._json
-                except ValidationError:
-                    pass  # FastAPI's validation of the decoded dict names the errors
+            try:
+                self._json = self._body_model.model_validate_json(body)
+                return self._json
+            except ValidationError:
+                pass  # FastAPI's validation of the decoded dict names the errors
             self._json = json.loads(body)  # exact (ints of any size): the error path
         return self._json
 
@@ -66,6 +65,8 @@ class ValidatedJsonRoute(APIRoute):
     def get_route_handler(self):
         handler = super().get_route_handler()
         model = _body_model(self)
+        if model is None:  # no body (GET, DELETE): FastAPI's request as it is
+            return handler
 
         async def route_handler(request: Request):
             return await handler(JsonRequest(request.scope, request.receive, model))
