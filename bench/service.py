@@ -178,17 +178,17 @@ def _wait_batch(c, bid, limit_s=600):
     raise RuntimeError(f"batch {bid} not done in {limit_s} s")
 
 
-WARM_LINE = b"the closed form and the estimator warm in"  # worker.main's log line
-
-
 def _wait_warm(stack, limit_s=600):
     """Seconds until every worker's log says its background warm-up (anchor, closed-form
     and estimator kernels) is done: until then that compile shares the cores with the
     timed batch (py-spy: ~12 % of a worker's samples after the warm-up batch)."""
+    from worker.main import BACKGROUND_WARM_DONE
+
+    done = BACKGROUND_WARM_DONE.encode()
     t0 = time.perf_counter()
     logs = [stack.dir / f"worker{i}.log" for i in range(len(stack.workers))]
     while time.perf_counter() - t0 < limit_s:
-        if all(p.exists() and WARM_LINE in p.read_bytes() for p in logs):
+        if all(p.exists() and done in p.read_bytes() for p in logs):
             return round(time.perf_counter() - t0, 2)
         time.sleep(0.5)
     raise RuntimeError(f"workers not warm in {limit_s} s")

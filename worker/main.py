@@ -107,6 +107,11 @@ def warm_estimator() -> dict:
     return out
 
 
+# the start of the log line that ends the background warm-up (bench/service.py waits for
+# it before timing)
+BACKGROUND_WARM_DONE = "anchor sets, the closed form and the estimator warm in"
+
+
 def _warm_anchors_in_background():
     """A simple worker forks no horse: it listens once the complete solvers are warm and
     compiles the anchor, closed-form and estimator kernels meanwhile (~50 + 33 + 31 s on
@@ -119,8 +124,7 @@ def _warm_anchors_in_background():
         except Exception:  # a broken anchor set fails its jobs with the reason, not here
             log.exception("warming the anchor sets failed")
             return
-        log.info("anchor sets, the closed form and the estimator warm in %.1f s (%d sets)",
-                 time.perf_counter() - t0, n)
+        log.info(BACKGROUND_WARM_DONE + " %.1f s (%d sets)", time.perf_counter() - t0, n)
         _freeze_heap()
 
     threading.Thread(target=run, name="warm-anchors", daemon=True).start()
