@@ -87,7 +87,8 @@ class RealTrackerOptions:
     loose: int = 0  # 1: the drivers track with track_real_loose
     # the loose trackers' predictor: "rk4" (the reference's), "midpoint" (2 tangents) or
     # "euler" (1 tangent). Their corrector accepts updates up to newton_tol = 4e-2·|x|, so
-    # the predictor's order buys little: see PREDICTORS' measurements
+    # the predictor's order buys little: see the measurements at LOOSE_REAL and
+    # depth_tracker.LOOSE
     predictor: str = "rk4"
 
     def vector(self):

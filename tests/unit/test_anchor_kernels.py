@@ -111,6 +111,27 @@ def test_each_loose_predictor_tracks_to_the_noisy_instances_solution(problem, pr
     assert (ok & same)[defined].sum() >= defined.sum() - 1, (ok, same, defined)
 
 
+@pytest.mark.parametrize("problem", ["3PPP+1PPL", "3PPP+1LLL"])
+def test_the_predictor_option_reaches_the_kernel(problem):
+    """The same paths with RK4 and with Euler take other steps (were the option not read,
+    both would be the same computation, step for step), and both end where the truth
+    continues."""
+    import dataclasses
+
+    S0 = an.scene_samples(problem, ("object", "forward"), 6, seed=33, noise_px=0.0)
+    S1 = an.scene_samples(problem, ("object", "forward"), 6, seed=33, noise_px=0.3)
+    x, chart = S0.start_points()
+    order = np.arange(len(S0))[:, None]  # sample i from anchor i (its own noise-free data)
+    steps = {}
+    for predictor in ("rk4", "euler"):
+        opts = dataclasses.replace(an.tracker_options(problem), predictor=predictor)
+        cams, info = an.solve_samples_cams(problem, S1.data, S0.data, x, chart, order, opts)
+        same = an.same_configuration(*an.cams_split(cams), S1.truth_frame, 1e-6)
+        assert same[S1.truth_defined].sum() >= S1.truth_defined.sum() - 1, predictor
+        steps[predictor] = info[:, 4].copy()
+    assert not np.array_equal(steps["rk4"], steps["euler"]), steps
+
+
 def test_an_unknown_predictor_is_refused():
     import dataclasses
 
