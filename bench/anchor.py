@@ -55,7 +55,7 @@ def _timed_solve(aset, S, tries, repeats, selector, options=None):
         order = aset.ranked_anchors(S.data, tries, selector)
         t1 = time.perf_counter()
         an.solve_samples_cams(aset.problem, S.data, aset.data, aset.x, aset.chart, order,
-                              options)
+                              options, aset.formulation)
         t2 = time.perf_counter()
         sel.append((t1 - t0) / len(S) * 1e6)
         trk.append((t2 - t1) / len(S) * 1e6)
@@ -186,9 +186,10 @@ def step_costs(repeats=200000):
     return out
 
 
-def tracker_options(problem, predictor=""):
-    """The problem's tracker options, with another predictor when one is named."""
-    o = an.tracker_options(problem)
+def tracker_options(problem, predictor="", form=None):
+    """The tracker options of a formulation (default: the problem's), with another
+    predictor when one is named."""
+    o = an.tracker_options(problem, form)
     return dataclasses.replace(o, predictor=predictor) if predictor else o
 
 
@@ -196,11 +197,11 @@ def run(problems, families, count, seed, noise, tries_list, repeats, n_optimal,
         directory=an.ANCHOR_DIR, predictor=""):
     rows = []
     for problem in problems:
-        options = tracker_options(problem, predictor)
         aset = an.load_anchor_set(problem, directory)
         if aset is None:
             print(f"{problem}: no anchor set (trifocal anchors build)", file=sys.stderr)
             continue
+        options = tracker_options(problem, predictor, aset.formulation)
         built_for = set(aset.meta.get("families", FAMILIES))
         for fam in families:
             opt_s = None
@@ -282,6 +283,12 @@ def markdown(result):
     return "\n".join(lines) + "\n"
 
 
+def _set_formulation(problem, directory):
+    """The stored set's formulation (None: no set; the problem's build one)."""
+    aset = an.load_anchor_set(problem, directory)
+    return aset.formulation if aset is not None else None
+
+
 def main():
     ap = parser(__doc__, count=300, seed=8128, noise=1.0, repeats=3, optimal=5,
                 tries="1,3", problems=",".join(an.ANCHOR_PROBLEMS),
@@ -293,8 +300,8 @@ def main():
     tries = [int(t) for t in a.tries.split(",")]
     result = {"seed": a.seed, "count_per_family": a.count, "repeats": a.repeats,
               "tries": tries,
-              "tracker_options": {p: dataclasses.asdict(tracker_options(p, a.predictor))
-                                  for p in problems},
+              "tracker_options": {p: dataclasses.asdict(tracker_options(
+                  p, a.predictor, _set_formulation(p, a.anchor_dir))) for p in problems},
               "step_costs": step_costs()}
     result["rows"] = run(problems, families, a.count, a.seed, a.noise, tries, a.repeats,
                          a.optimal, a.anchor_dir, a.predictor)

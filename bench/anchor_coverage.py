@@ -42,7 +42,8 @@ def reached_matrix(aset, S, threads):
     A = aset.n_anchors
     pairs = np.stack(np.meshgrid(np.arange(A), np.arange(len(S)), indexing="xy"),
                      axis=-1).reshape(-1, 2).astype(np.int64)  # scene-major
-    hit = reach(aset.problem, (aset.data, aset.x, aset.chart), S, pairs, threads)
+    hit = reach(aset.problem, (aset.data, aset.x, aset.chart), S, pairs, threads,
+                form=aset.formulation)
     return hit.reshape(len(S), A)
 
 

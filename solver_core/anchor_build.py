@@ -48,10 +48,10 @@ class BuildOptions:
 
 
 def reach(problem, anchors, targets, pairs, threads=2, options=None, tol=1e-6,
-          progress=None):
+          progress=None, form=None):
     """Per (anchor, target) pair: whether the anchor's path reaches the target's true
-    configuration. anchors: (data, x, chart) arrays; targets: SceneSamples; pairs:
-    (P, 2) int indices."""
+    configuration. anchors: (data, x, chart) arrays in formulation form (default: the
+    problem's build one); targets: SceneSamples; pairs: (P, 2) int indices."""
     data, x, chart = anchors
     hit = np.zeros(len(pairs), bool)
     truth = an.cams_join(*targets.truth_frame)
@@ -60,7 +60,7 @@ def reach(problem, anchors, targets, pairs, threads=2, options=None, tol=1e-6,
     def run(lo_hi):
         lo, hi = lo_hi
         cams, ok = an.track_pairs_cams(problem, targets.data, data, x, chart, pairs[lo:hi],
-                                       options)
+                                       options, form)
         same = an.same_configuration(*an.cams_split(cams),
                                      an.cams_split(truth[pairs[lo:hi, 1]]), tol)
         hit[lo:hi] = ok & same
@@ -249,7 +249,7 @@ def verify_anchor_set(aset, count=200, seed=7, tries=an.DEFAULT_TRIES):
     # every anchor's start is its configuration: its tensor satisfies its stacked rows
     idx = np.arange(aset.n_anchors)
     cams, ok = an.track_pairs_cams(aset.problem, aset.data, aset.data, aset.x, aset.chart,
-                                   np.stack([idx, idx], 1))
+                                   np.stack([idx, idx], 1), form=aset.formulation)
     worst = 0.0 if ok.all() else np.inf
     for i, (R2, t2, R3, t3) in enumerate(zip(*an.cams_split(cams))):
         stacked_rows_into(kinds, aset.data[i], rows)

@@ -15,7 +15,9 @@ The features of a sample (what the selector compares) are its normalised data wi
 the entries the normalisation fixed. An AnchorSet holds the anchors (normalised data,
 real solution, patches) and the selector's labelled training scenes: for each, its
 features and the anchors whose path reaches its true configuration. The selector
-ranks anchors by votes of the nearest training scenes (scipy's cKDTree).
+ranks anchors by a small MLP trained on those labels (or by votes of the nearest
+training scenes, scipy's cKDTree). What a path tracks is the set's formulation
+(FORMULATIONS: depths, pose or tensor), recorded with the set.
 
 Building (connectivity, greedy cover, labels) is solver_core.anchor_build.
 """
@@ -383,35 +385,59 @@ def real_randomizer(problem_name):
 
 # "depths": solver_core.depth_tracker (3PPP+1PPL: congruence of the four points in the
 # three camera frames; 12 unknowns, no non-configuration solutions but mirror images);
+# "pose": solver_core.pose_tracker (rotations, translations and one depth per point
+# track, two per line track; no real solutions but configurations up to cheirality);
 # "tensor": solver_core.real_tracker (the rows of Prop. 13 on T, randomised).
-FORMULATIONS = {"3PPP+1PPL": "depths"}
+# A new build uses FORMULATIONS; a stored set tracks with the one it was built with
+# (AnchorSet.formulation, from its meta). Measured on 3000 random pairs of 120 scenes
+# (40 a family; reach = the path ends on the target's truth), pose against tensor:
+# 1PPP+4PPL 2.2 % vs 1.0 %, 3PPP+1LLL 1.5 % vs 1.3 %, 1PPP+4LLL 0.8 % vs 0.7 %,
+# 5LLL+1PLL 0.7 % vs 0.9 %; 3PPP+1PPL pose 3.0 % vs depths 2.9 % (3.7× the time per path)
+FORMULATIONS = {"3PPP+1PPL": "depths", "1PPP+4PPL": "pose"}
+FORMULATION_NAMES = ("depths", "pose", "tensor")
 
 
 def formulation(problem):
+    """The formulation a new anchor set of problem is built with."""
     return FORMULATIONS.get(problem, "tensor")
 
 
-def tracker_options(problem):
-    """The real tracker's options of a problem's formulation: the loose tracker of the
-    reference for both (on held-out pairs it connected 2.2× as many on 3PPP+1PPL in
-    depths and 4× on 1PPP+4PPL on the tensor rows, at half the cost per connection)."""
-    if formulation(problem) == "depths":
+def tracker_options(problem, form=None):
+    """The real tracker's options of a formulation (default: problem's build
+    formulation): the loose tracker of the reference for all (on held-out pairs it
+    connected 2.2× as many on 3PPP+1PPL in depths and 4× on 1PPP+4PPL on the tensor
+    rows, at half the cost per connection)."""
+    form = form or formulation(problem)
+    if form == "depths":
         from .depth_tracker import LOOSE
 
         return LOOSE
+    if form == "pose":
+        from .pose_tracker import LOOSE as LOOSE_POSE
+
+        return LOOSE_POSE
     from .real_tracker import LOOSE_REAL
 
     return LOOSE_REAL
 
 
-def start_points(problem, data, truth_frame):
+def start_points(problem, data, truth_frame, form=None):
     """(x (S, n), chart (S, 3, 11)) of configurations (normalised frames) on their data:
-    anchor starts. n = 14 (tensor) or 12 (depths, whose chart is unused)."""
+    anchor starts. n = 14 (tensor), 12 (depths) or pose_tracker's count (pose); the
+    chart is the tensor's only."""
     S = len(data)
-    if formulation(problem) == "depths":
+    form = form or formulation(problem)
+    if form == "depths":
         from .depth_tracker import start_depths
 
         z = np.array([start_depths(data[i], *(a[i] for a in truth_frame)) for i in range(S)])
+        return z, np.zeros((S, 3, 11))
+    if form == "pose":
+        from .pose_tracker import start_pose
+
+        kinds = kind_codes(problem)
+        z = np.array([start_pose(kinds, data[i], *(a[i] for a in truth_frame))
+                      for i in range(S)])
         return z, np.zeros((S, 3, 11))
     xs, charts = zip(*(start_point(*(a[i] for a in truth_frame)) for i in range(S)))
     return np.array(xs), np.array(charts)
@@ -429,16 +455,25 @@ def cams_join(R2, t2, R3, t3):
 
 
 def track_pairs_cams(problem, targets, anchor_data, anchor_x, anchor_chart, pairs,
-                     options=None):
+                     options=None, form=None):
     """One path per (anchor, target) pair: (cams (P, 24) = R2, t2, R3, t3 in the
     normalised frames, reached (P,) bool: the path succeeded and its endpoint is a
-    configuration)."""
-    options = options or tracker_options(problem)
+    configuration). form: the anchors' formulation (default: the problem's build one)."""
+    form = form or formulation(problem)
+    options = options or tracker_options(problem, form)
     targets = np.ascontiguousarray(targets)
     pairs = np.ascontiguousarray(pairs, np.int64)
     out = np.zeros((len(pairs), 24))
     codes = np.zeros(len(pairs), np.int64)
-    if formulation(problem) == "depths":
+    if form == "pose":
+        from .pose_tracker import track_pairs_pose
+
+        track_pairs_pose(kind_codes(problem), targets, anchor_data, anchor_x, pairs,
+                         options.vector(), out, codes)
+        ok = codes == 0
+        out[~ok] = cams_join(*endpoint_cameras(NO_SOLUTION_X[None]))
+        return out, ok
+    if form == "depths":
         from .depth_tracker import track_pairs_depths
 
         track_pairs_depths(targets, anchor_data, anchor_x, pairs, options.vector(), out,
@@ -456,15 +491,26 @@ def track_pairs_cams(problem, targets, anchor_data, anchor_x, anchor_chart, pair
 
 
 def solve_samples_cams(problem, targets, anchor_data, anchor_x, anchor_chart, order,
-                       options=None):
+                       options=None, form=None):
     """Per sample, the first anchor of order whose path ends on a configuration that
-    passes the checks: (cams (S, 24) normalised frames, info (S, N_SAMPLE_INFO))."""
-    options = options or tracker_options(problem)
+    passes the checks: (cams (S, 24) normalised frames, info (S, N_SAMPLE_INFO)).
+    form: the anchors' formulation (default: the problem's build one)."""
+    form = form or formulation(problem)
+    options = options or tracker_options(problem, form)
     targets = np.ascontiguousarray(targets)
     order = np.ascontiguousarray(order, np.int64)
     S = len(targets)
     info = np.zeros((S, N_SAMPLE_INFO))
-    if formulation(problem) == "depths":
+    if form == "pose":
+        from .pose_tracker import solve_samples_pose
+
+        cams = np.zeros((S, 24))
+        solve_samples_pose(kind_codes(problem), targets, anchor_data, anchor_x, order,
+                           options.vector(), TIGHT_TOL, cams, info)
+        ok = info[:, 1] >= 0
+        cams[~ok] = cams_join(*endpoint_cameras(NO_SOLUTION_X[None]))
+        return cams, info
+    if form == "depths":
         from .depth_tracker import solve_samples_depths
 
         cams = np.zeros((S, 24))
@@ -492,7 +538,7 @@ class AnchorSet:
 
     problem: str
     data: np.ndarray  # (A, n_corr, 3, 3) normalised anchor data
-    x: np.ndarray  # (A, 14) real solutions on their charts
+    x: np.ndarray  # (A, n) real solutions (start_points, in the set's formulation)
     chart: np.ndarray  # (A, 3, 11) chart arrays (real_tracker.chart_of)
     train_features: np.ndarray  # (T, f) float32
     train_labels: np.ndarray  # (T, L) int16: anchors reaching each scene, -1 padded
@@ -508,6 +554,11 @@ class AnchorSet:
     @property
     def kinds(self):
         return kind_codes(self.problem)
+
+    @property
+    def formulation(self):
+        """What its anchors' paths track (FORMULATIONS): the one it was built with."""
+        return self.meta.get("formulation", "tensor")
 
     @property
     def n_anchors(self):
@@ -686,7 +737,7 @@ def solve_normalised(aset, data, Q, perm, tries=DEFAULT_TRIES, options=None,
     if order is None:
         order = aset.ranked_anchors(data, tries)
     cams, info = solve_samples_cams(aset.problem, data, aset.data, aset.x, aset.chart,
-                                    order, options)
+                                    order, options, aset.formulation)
     ok = info[:, 1] >= 0
     R2, t2, R3, t3 = solution_from_frame(Q, perm, *cams_split(cams))
     return SampleSolutions(ok, cams, R2, t2, R3, t3, info)

@@ -1,0 +1,683 @@
+"""Real path tracker in pose coordinates: the anchor solvers' formulation for problems
+with lines (3PPP+1LLL, 1PPP+4LLL, 5LLL+1PLL; any layout of PPP, PPL, PLP, PLL and LLL
+tracks).
+
+Why not the tensor rows of real_tracker: a system linear in T has real solutions that
+are not configurations, and about half of the failed paths measured stopped where one
+crossed the genuine path. Here every real solution with finite coordinates is a
+configuration (a proper rotation by construction) up to cheirality, as in the depth
+formulation of 3PPP+1PPL (depth_tracker), but lines need no congruence of points.
+
+Unknowns z, in the normalised frames of solver_core.anchors (data: unit rays of points,
+unit normals of lines, the target's signs matched to the anchor's):
+  z[0:3], z[3:6]   c_B, c_C   Cayley parameters, R = ((1 − |c|²) I + 2[c]× + 2ccᵀ)/(1 + |c|²)
+                              (real for every rotation but the half turns, which no scene
+                              of the families comes near)
+  z[6:9], z[9:12]  t_B, t_C   translations
+  then per track, in order: a point in A (PPP, PPL, PLP, PLL): its depth λ (X = λ·x_A;
+  the first such track has λ = 1, which fixes the scale and excludes the negated
+  configuration); LLL: α, β (the line through P = α·p₁ and Q = β·p₂, p₁,₂ = f ± w·d on
+  A's line: its foot f nearest the optical axis and unit direction d).
+Equations (as many as unknowns): each 3D point Y = R_v X + t_v of a track in view
+v = B, C lies on the track's ray there (x_z Y_x − x_x Y_z = 0 and x_z Y_y − x_y Y_z = 0:
+the rays stay near the axis after normalisation) or on its line (l·Y = 0). PPP gives 4,
+PPL and PLP 3, PLL 2, LLL 4 rows. The data move along the straight line from the anchor's
+to the sample's; the rows are linear in the data (A's line points through f and d).
+"""
+
+import numpy as np
+from numba import njit
+
+from .real_tracker import (
+    CODE_ACCURACY_LIMIT,
+    CODE_AT_INFINITY,
+    CODE_MAX_STEPS,
+    CODE_SINGULAR_START,
+    CODE_STEP_SIZE_TOO_SMALL,
+    CODE_SUCCESS,
+    CODE_TRACKING,
+    CORR_ITERS,
+    H_INIT,
+    H_MIN,
+    MAX_CONTR,
+    MAX_FACTOR,
+    MAX_STEPS,
+    NEWTON_TOL,
+    PIVOT_MIN,
+    POLISH_ITERS,
+    POLISH_TOL,
+    PREDICTOR,
+    PREDICTOR_EULER,
+    PREDICTOR_MIDPOINT,
+    REJECT_FACTOR,
+    START_PIVOT_MIN,
+    X_MAX,
+    RealTrackerOptions,
+    axpy,
+    polish_configuration,
+    tight_within,
+)
+
+NPOSE = 12  # c_B, c_C, t_B, t_C
+WS_EVAL = 126  # evaluate's float workspace
+MAX_Z = NPOSE + 2 * 8  # eight LLL tracks at most (5LLL+1PLL has 22 unknowns)
+LINE_HALF_WIDTH = 0.5  # w: A's line points f ± w·d (normalised image units, ±27°)
+
+KIND_PPP, KIND_PPL, KIND_PLP, KIND_LLL, KIND_PLL = 0, 1, 2, 3, 4  # real_tracker.KIND_CODES
+
+CHECK_OK = 0
+CHECK_CHEIRALITY = 4  # a point of a point view is not in front of its camera
+CHECK_TIGHT = 3  # real_tracker.CHECK_TIGHT
+
+# loose tracker options as depth_tracker.LOOSE (Hruby et al.'s loose tracker, Euler)
+LOOSE = RealTrackerOptions(h_init=0.05, h_min=1e-4, newton_tol=4e-2, corrector_iters=9,
+                           max_contraction=2.0, max_steps=500, max_step_factor=3.0,
+                           reject_factor=1 / 3, polish_iters=6, polish_tol=1e-12,
+                           predictor="euler")
+SUCCESSES_BEFORE_INCREASE = 4
+END_ZONE = 0.05
+POLISH_DONE = 1e-14
+POLISH_STEPS = 3  # Gauss–Newton steps of a returned configuration on all stacked rows
+POLISH_STOP = 1e-10
+
+
+@njit(cache=True, nogil=True)
+def unknown_offsets(kinds, offs):
+    """offs[c] ← the index in z of track c's first unknown (−1: the fixed λ = 1);
+    returns the number of unknowns."""
+    o = NPOSE
+    first = True
+    for c in range(kinds.shape[0]):
+        if kinds[c] == KIND_LLL:
+            offs[c] = o
+            o += 2
+        elif first:
+            offs[c] = -1
+            first = False
+        else:
+            offs[c] = o
+            o += 1
+    return o
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _is_point(kind, v):
+    """Whether track kind shows a point (not a line) in view v."""
+    if kind == KIND_PPP:
+        return True
+    if kind == KIND_PPL:
+        return v < 2
+    if kind == KIND_PLP:
+        return v != 1
+    if kind == KIND_PLL:
+        return v == 0
+    return False
+
+
+@njit(cache=True, nogil=True)
+def cayley(c, R, dR):
+    """R ← the Cayley rotation of c, dR[k] ← ∂R/∂c_k."""
+    n2 = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
+    den = 1.0 + n2
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = 2.0 * c[i] * c[j]
+        R[i, i] += 1.0 - n2
+    R[0, 1] -= 2.0 * c[2]
+    R[1, 0] += 2.0 * c[2]
+    R[0, 2] += 2.0 * c[1]
+    R[2, 0] -= 2.0 * c[1]
+    R[1, 2] -= 2.0 * c[0]
+    R[2, 1] += 2.0 * c[0]
+    for i in range(3):
+        for j in range(3):
+            R[i, j] /= den
+    for k in range(3):
+        for i in range(3):
+            for j in range(3):
+                d = 0.0
+                if i == k:
+                    d += 2.0 * c[j]
+                if j == k:
+                    d += 2.0 * c[i]
+                if i == j:
+                    d -= 2.0 * c[k]
+                dR[k, i, j] = d
+        # + 2[e_k]×
+        if k == 0:
+            dR[0, 1, 2] -= 2.0
+            dR[0, 2, 1] += 2.0
+        elif k == 1:
+            dR[1, 0, 2] += 2.0
+            dR[1, 2, 0] -= 2.0
+        else:
+            dR[2, 0, 1] -= 2.0
+            dR[2, 1, 0] += 2.0
+        for i in range(3):
+            for j in range(3):
+                dR[k, i, j] = (dR[k, i, j] - 2.0 * c[k] * R[i, j]) / den
+
+
+@njit(cache=True, nogil=True)
+def line_points(l, dl, p, dp):
+    """p[0], p[1] ← f ± w·d on the line l (f: its point nearest the axis, on z = 1; d:
+    its unit direction), dp ← their derivatives along dl."""
+    n2 = l[0] * l[0] + l[1] * l[1]
+    n = np.sqrt(n2)
+    dn2 = 2.0 * (l[0] * dl[0] + l[1] * dl[1])
+    dn = dn2 / (2.0 * n)
+    f0 = -l[0] * l[2] / n2
+    f1 = -l[1] * l[2] / n2
+    df0 = -(dl[0] * l[2] + l[0] * dl[2]) / n2 + l[0] * l[2] * dn2 / (n2 * n2)
+    df1 = -(dl[1] * l[2] + l[1] * dl[2]) / n2 + l[1] * l[2] * dn2 / (n2 * n2)
+    d0 = -l[1] / n
+    d1 = l[0] / n
+    dd0 = -dl[1] / n + l[1] * dn / n2
+    dd1 = dl[0] / n - l[0] * dn / n2
+    w = LINE_HALF_WIDTH
+    for k in range(2):
+        sg = w if k == 0 else -w
+        p[k, 0] = f0 + sg * d0
+        p[k, 1] = f1 + sg * d1
+        p[k, 2] = 1.0
+        dp[k, 0] = df0 + sg * dd0
+        dp[k, 1] = df1 + sg * dd1
+        dp[k, 2] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def evaluate(kinds, offs, a, b, s, z, F, J, Hs, ws):
+    """F ← the rows at (z, s), J ← ∂F/∂z (nz × nz), Hs ← ∂F/∂s; returns max |Y| (the
+    rows' scale). ws: float workspace (≥ WS_EVAL)."""
+    nz = F.shape[0]
+    R = ws[0:18].reshape((2, 3, 3))
+    dR = ws[18:72].reshape((2, 3, 3, 3))
+    X = ws[72:78].reshape((2, 3))  # the track's 3D points in A
+    dXs = ws[78:84].reshape((2, 3))  # ∂X/∂s
+    dXo = ws[84:90].reshape((2, 3))  # ∂X/∂(its own unknown)
+    p = ws[90:96].reshape((2, 3))
+    dp = ws[96:102].reshape((2, 3))
+    xv = ws[102:105]
+    dxv = ws[105:108]
+    Y = ws[108:111]
+    dYs = ws[111:114]
+    dYo = ws[114:117]
+    dYc = ws[117:126].reshape((3, 3))
+    own0 = 0
+    own1 = 0
+    for v in range(2):
+        cayley(z[3 * v:3 * v + 3], R[v], dR[v])
+    for r in range(nz):
+        F[r] = 0.0
+        Hs[r] = 0.0
+        for k in range(nz):
+            J[r, k] = 0.0
+    size = 0.0
+    r = 0
+    for c in range(kinds.shape[0]):
+        kind = kinds[c]
+        if kind == KIND_LLL:
+            for i in range(3):
+                xv[i] = a[c, 0, i]
+                dxv[i] = b[c, 0, i] - a[c, 0, i]
+                xv[i] += s * dxv[i]
+            line_points(xv, dxv, p, dp)
+            npts = 2
+            own0 = offs[c]
+            own1 = offs[c] + 1
+            for k in range(2):
+                lam = z[offs[c] + k]
+                for i in range(3):
+                    X[k, i] = lam * p[k, i]
+                    dXs[k, i] = lam * dp[k, i]
+                    dXo[k, i] = p[k, i]
+        else:
+            npts = 1
+            lam = 1.0 if offs[c] < 0 else z[offs[c]]
+            own0 = offs[c]
+            for i in range(3):
+                d = b[c, 0, i] - a[c, 0, i]
+                X[0, i] = lam * (a[c, 0, i] + s * d)
+                dXs[0, i] = lam * d
+                dXo[0, i] = a[c, 0, i] + s * d
+        for k in range(3):
+            size = max(size, abs(X[0, k]))
+        for v in range(2):
+            for i in range(3):
+                dxv[i] = b[c, v + 1, i] - a[c, v + 1, i]
+                xv[i] = a[c, v + 1, i] + s * dxv[i]
+            point_view = _is_point(kind, v + 1)
+            ct = 6 + 3 * v  # columns of t_v
+            cc = 3 * v  # columns of c_v
+            for k in range(npts):
+                ok_ = own0 if k == 0 else own1
+                for i in range(3):
+                    Y[i] = z[ct + i]
+                    dYs[i] = 0.0
+                    dYo[i] = 0.0
+                    for j in range(3):
+                        Y[i] += R[v, i, j] * X[k, j]
+                        dYs[i] += R[v, i, j] * dXs[k, j]
+                        dYo[i] += R[v, i, j] * dXo[k, j]
+                    size = max(size, abs(Y[i]))
+                for q in range(3):
+                    for i in range(3):
+                        acc = 0.0
+                        for j in range(3):
+                            acc += dR[v, q, i, j] * X[k, j]
+                        dYc[q, i] = acc
+                if point_view:
+                    for e in range(2):  # x_z Y_e − x_e Y_z
+                        F[r] = xv[2] * Y[e] - xv[e] * Y[2]
+                        Hs[r] = (dxv[2] * Y[e] - dxv[e] * Y[2] + xv[2] * dYs[e]
+                                 - xv[e] * dYs[2])
+                        for q in range(3):
+                            J[r, cc + q] = xv[2] * dYc[q, e] - xv[e] * dYc[q, 2]
+                        J[r, ct + e] += xv[2]
+                        J[r, ct + 2] -= xv[e]
+                        if ok_ >= 0:
+                            J[r, ok_] = xv[2] * dYo[e] - xv[e] * dYo[2]
+                        r += 1
+                else:  # l·Y
+                    acc = 0.0
+                    accs = 0.0
+                    acco = 0.0
+                    for i in range(3):
+                        acc += xv[i] * Y[i]
+                        accs += dxv[i] * Y[i] + xv[i] * dYs[i]
+                        acco += xv[i] * dYo[i]
+                        J[r, ct + i] = xv[i]
+                    F[r] = acc
+                    Hs[r] = accs
+                    for q in range(3):
+                        J[r, cc + q] = (xv[0] * dYc[q, 0] + xv[1] * dYc[q, 1]
+                                        + xv[2] * dYc[q, 2])
+                    if ok_ >= 0:
+                        J[r, ok_] = acco
+                    r += 1
+    return size
+
+
+@njit(cache=True, nogil=True)
+def lu_factor(A, piv):
+    """In-place LU with partial pivoting of the leading n × n of A (n = piv's length);
+    returns min |pivot| / max |pivot| (0: singular)."""
+    n = piv.shape[0]
+    pmin = np.inf
+    pmax = 0.0
+    for k in range(n):
+        p = k
+        best = abs(A[k, k])
+        for i in range(k + 1, n):
+            if abs(A[i, k]) > best:
+                best = abs(A[i, k])
+                p = i
+        piv[k] = p
+        if best == 0.0:
+            return 0.0
+        if p != k:
+            for j in range(n):
+                tmp = A[k, j]
+                A[k, j] = A[p, j]
+                A[p, j] = tmp
+        pmin = min(pmin, best)
+        pmax = max(pmax, best)
+        inv = 1.0 / A[k, k]
+        for i in range(k + 1, n):
+            f = A[i, k] * inv
+            A[i, k] = f
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    A[i, j] -= f * A[k, j]
+    return pmin / pmax
+
+
+@njit(cache=True, nogil=True)
+def lu_solve_neg(A, piv, rhs, out):
+    """out ← −A⁻¹ rhs with A factored by lu_factor."""
+    n = piv.shape[0]
+    for i in range(n):
+        out[i] = -rhs[i]
+    for k in range(n):  # the row swaps first: lu_factor swapped whole rows
+        p = piv[k]
+        if p != k:
+            tmp = out[k]
+            out[k] = out[p]
+            out[p] = tmp
+    for k in range(n):
+        for i in range(k + 1, n):
+            out[i] -= A[i, k] * out[k]
+    for k in range(n - 1, -1, -1):
+        acc = out[k]
+        for j in range(k + 1, n):
+            acc -= A[k, j] * out[j]
+        out[k] = acc / A[k, k]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _tangent(kinds, offs, a, b, s, z, F, J, Hs, piv, ws, out):
+    """out ← dz/ds at (z, s); False where the Jacobian is singular."""
+    evaluate(kinds, offs, a, b, s, z, F, J, Hs, ws)
+    if lu_factor(J, piv) < PIVOT_MIN:
+        return False
+    lu_solve_neg(J, piv, Hs, out)
+    return True
+
+
+@njit(cache=True, nogil=True)
+def aligned(a, b, out):
+    """out ← b with each data vector's sign matched to a's (v and −v are one line; the
+    straight line from a to −b passes near 0)."""
+    for c in range(b.shape[0]):
+        for v in range(3):
+            d = a[c, v, 0] * b[c, v, 0] + a[c, v, 1] * b[c, v, 1] + a[c, v, 2] * b[c, v, 2]
+            sg = -1.0 if d < 0 else 1.0
+            for i in range(3):
+                out[c, v, i] = sg * b[c, v, i]
+
+
+@njit(cache=True, nogil=True)
+def track_pose_loose(kinds, a, b, z0, opts, z, info):
+    """The loose tracker (as depth_tracker.track_depths_loose) from z0 on data a (s = 0)
+    to b (s = 1, signs matched to a's), then Newton at s = 1. Returns a Code; info ←
+    [steps, rejected, s reached, final relative residual]."""
+    nc = kinds.shape[0]
+    offs = np.empty(nc, np.int64)
+    nz = unknown_offsets(kinds, offs)
+    F = np.empty(nz)
+    Hs = np.empty(nz)
+    J = np.empty((nz, nz))
+    piv = np.empty(nz, np.int64)
+    ws = np.empty(WS_EVAL)
+    k1 = np.empty(nz)
+    k2 = np.empty(nz)
+    k3 = np.empty(nz)
+    k4 = np.empty(nz)
+    zp = np.empty(nz)
+    zt = np.empty(nz)
+    dz = np.empty(nz)
+    for i in range(nz):
+        z[i] = z0[i]
+    info[:] = 0.0
+    evaluate(kinds, offs, a, b, 0.0, z, F, J, Hs, ws)
+    if lu_factor(J, piv) < START_PIVOT_MIN:
+        return CODE_SINGULAR_START
+    s = 0.0
+    h = opts[H_INIT]
+    steps = 0
+    rejected = 0
+    successes = 0
+    tol2 = opts[NEWTON_TOL] ** 2
+    max_contr2 = opts[MAX_CONTR] ** 2
+    corr_iters = int(opts[CORR_ITERS])
+    pred = int(opts[PREDICTOR])
+    have_k1 = False  # k1 is the tangent at (s, z): kept over a rejected step
+    code = CODE_TRACKING
+    while code == CODE_TRACKING:
+        if 1.0 - s <= 1e-14:
+            code = CODE_SUCCESS
+            break
+        if steps >= opts[MAX_STEPS]:
+            code = CODE_MAX_STEPS
+            break
+        hh = h
+        if 1.0 - s <= END_ZONE + 1e-14:
+            hh = min(hh, 1.0 - s)
+        elif hh > 1.0 - END_ZONE - s:
+            hh = 1.0 - END_ZONE - s
+        steps += 1
+        ok = have_k1
+        if not ok:
+            ok = _tangent(kinds, offs, a, b, s, z, F, J, Hs, piv, ws, k1)
+            have_k1 = ok
+        if ok and pred == PREDICTOR_EULER:
+            axpy(zp, z, hh, k1)
+        elif ok and pred == PREDICTOR_MIDPOINT:
+            axpy(zt, z, 0.5 * hh, k1)
+            ok = _tangent(kinds, offs, a, b, s + 0.5 * hh, zt, F, J, Hs, piv, ws, k2)
+            if ok:
+                axpy(zp, z, hh, k2)
+        elif ok:  # RK4
+            axpy(zt, z, 0.5 * hh, k1)
+            ok = _tangent(kinds, offs, a, b, s + 0.5 * hh, zt, F, J, Hs, piv, ws, k2)
+            if ok:
+                axpy(zt, z, 0.5 * hh, k2)
+                ok = _tangent(kinds, offs, a, b, s + 0.5 * hh, zt, F, J, Hs, piv, ws, k3)
+            if ok:
+                axpy(zt, z, hh, k3)
+                ok = _tangent(kinds, offs, a, b, s + hh, zt, F, J, Hs, piv, ws, k4)
+            if ok:
+                for i in range(nz):
+                    zp[i] = z[i] + (hh / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        accepted = False
+        if ok:
+            d2_prev = np.inf
+            for _ in range(corr_iters):
+                evaluate(kinds, offs, a, b, s + hh, zp, F, J, Hs, ws)
+                if lu_factor(J, piv) < PIVOT_MIN:
+                    break
+                lu_solve_neg(J, piv, F, dz)
+                d2 = 0.0
+                z2 = 0.0
+                for i in range(nz):
+                    zp[i] += dz[i]
+                    d2 += dz[i] * dz[i]
+                    z2 += zp[i] * zp[i]
+                if d2 < tol2 * z2:
+                    accepted = True
+                    break
+                if d2 > max_contr2 * d2_prev:  # moving away: fail the step now
+                    break
+                d2_prev = d2
+        if accepted:
+            for i in range(nz):
+                z[i] = zp[i]
+            s = s + hh
+            have_k1 = False
+            successes += 1
+            if successes >= SUCCESSES_BEFORE_INCREASE:
+                successes = 0
+                h *= opts[MAX_FACTOR]
+        else:
+            rejected += 1
+            successes = 0
+            h *= opts[REJECT_FACTOR]
+            if h < opts[H_MIN]:
+                code = CODE_STEP_SIZE_TOO_SMALL
+        z2 = 0.0
+        for i in range(nz):
+            z2 += z[i] * z[i]
+        if z2 > opts[X_MAX] ** 2:
+            code = CODE_AT_INFINITY
+    info[0] = steps
+    info[1] = rejected
+    info[2] = s
+    if code != CODE_SUCCESS:
+        return code
+    iters = int(opts[POLISH_ITERS])
+    it = 0
+    while True:
+        size = evaluate(kinds, offs, a, b, 1.0, z, F, J, Hs, ws)
+        res = np.max(np.abs(F)) / max(size, 1e-300)
+        if res <= POLISH_DONE or it >= iters:
+            break
+        it += 1
+        if lu_factor(J, piv) == 0.0:
+            break
+        lu_solve_neg(J, piv, F, dz)
+        for i in range(nz):
+            z[i] += dz[i]
+    info[3] = res
+    return CODE_SUCCESS if res <= opts[POLISH_TOL] else CODE_ACCURACY_LIMIT
+
+
+@njit(cache=True, nogil=True)
+def cameras_of_pose(kinds, b, z, cams):
+    """cams (24,) ← R2, t2, R3, t3 (|t| = 1) of an endpoint on data b; returns CHECK_OK
+    or CHECK_CHEIRALITY (a point of a point view at depth ≤ 0)."""
+    nc = kinds.shape[0]
+    offs = np.empty(nc, np.int64)
+    unknown_offsets(kinds, offs)
+    R = np.empty((2, 3, 3))
+    dR = np.empty((2, 3, 3, 3))
+    for v in range(2):
+        cayley(z[3 * v:3 * v + 3], R[v], dR[v])
+    for c in range(nc):
+        if kinds[c] == KIND_LLL:
+            continue
+        lam = 1.0 if offs[c] < 0 else z[offs[c]]
+        if lam * b[c, 0, 2] <= 0.0:
+            return CHECK_CHEIRALITY
+        for v in range(2):
+            if not _is_point(kinds[c], v + 1):
+                continue
+            depth = z[6 + 3 * v + 2]
+            for j in range(3):
+                depth += R[v, 2, j] * lam * b[c, 0, j]
+            if depth <= 0.0:
+                return CHECK_CHEIRALITY
+    nt = 0.0
+    for i in range(6):
+        nt += z[6 + i] * z[6 + i]
+    nt = np.sqrt(nt)
+    for v in range(2):
+        o = 12 * v
+        for i in range(3):
+            for j in range(3):
+                cams[o + 3 * i + j] = R[v, i, j]
+            cams[o + 9 + i] = z[6 + 3 * v + i] / nt
+    return CHECK_OK
+
+
+@njit(cache=True, nogil=True)
+def solve_samples_pose(kinds, targets, anchor_data, anchor_z, order, opts, tight_tol,
+                       out_cams, info):
+    """As depth_tracker.solve_samples_depths in pose coordinates: per target, the first
+    anchor of order[n] (−1 ends it) whose endpoint is a configuration (cheirality of
+    the point views, the tight residual after a polish on every stacked row).
+    info[n] ← [tries, anchor, last code, last check, steps, residual]."""
+    nc = kinds.shape[0]
+    offs = np.empty(nc, np.int64)
+    nz = unknown_offsets(kinds, offs)
+    z = np.empty(nz)
+    b = np.empty((nc, 3, 3))
+    pinfo = np.empty(4)
+    cams = np.empty(24)
+    for n in range(targets.shape[0]):
+        info[n, :] = 0.0
+        info[n, 1] = -1
+        steps = 0.0
+        for j in range(order.shape[1]):
+            ai = order[n, j]
+            if ai < 0:
+                break
+            info[n, 0] += 1
+            aligned(anchor_data[ai], targets[n], b)
+            code = track_pose_loose(kinds, anchor_data[ai], b, anchor_z[ai], opts, z, pinfo)
+            steps += pinfo[0]
+            info[n, 2] = code
+            info[n, 5] = pinfo[3]
+            if code != CODE_SUCCESS:
+                continue
+            chk = cameras_of_pose(kinds, b, z, cams)
+            info[n, 3] = chk
+            if chk != CHECK_OK:
+                continue
+            info[n, 5] = polish_configuration(kinds, targets[n], cams, POLISH_STEPS,
+                                              POLISH_STOP)
+            if not tight_within(kinds, targets[n], cams, tight_tol):
+                info[n, 3] = CHECK_TIGHT
+                continue
+            info[n, 1] = ai
+            out_cams[n] = cams
+            break
+        info[n, 4] = steps
+
+
+@njit(cache=True, nogil=True)
+def track_pairs_pose(kinds, targets, anchor_data, anchor_z, pairs, opts, out_cams, codes):
+    """One path per (anchor, target) pair; out_cams[p] ← its configuration and codes[p]
+    ← the path Code, or −1 − check when the endpoint is no configuration."""
+    nc = kinds.shape[0]
+    offs = np.empty(nc, np.int64)
+    nz = unknown_offsets(kinds, offs)
+    z = np.empty(nz)
+    b = np.empty((nc, 3, 3))
+    pinfo = np.empty(4)
+    for p in range(pairs.shape[0]):
+        ai = pairs[p, 0]
+        ti = pairs[p, 1]
+        aligned(anchor_data[ai], targets[ti], b)
+        code = track_pose_loose(kinds, anchor_data[ai], b, anchor_z[ai], opts, z, pinfo)
+        if code == CODE_SUCCESS:
+            chk = cameras_of_pose(kinds, b, z, out_cams[p])
+            if chk != CHECK_OK:
+                code = -1 - chk
+        codes[p] = code
+
+
+def cayley_of(R):
+    """The Cayley parameters c of a rotation R (not a half turn): c = v/w of its unit
+    quaternion (w, v)."""
+    from .geometry import rotation_to_quaternion
+
+    q = rotation_to_quaternion(R)
+    return q[1:] / q[0]
+
+
+def start_pose(kinds, data, R2, t2, R3, t3):
+    """z of a configuration on its normalised data (n_corr, 3, 3): the Cayley parameters,
+    t scaled so that the first point track's depth in A is 1, and every track's own
+    unknowns by least squares on its rows (exact for noise-free data)."""
+    kinds = np.asarray(kinds, np.int64)
+    offs = np.empty(len(kinds), np.int64)
+    nz = unknown_offsets(kinds, offs)
+    Rs = (np.asarray(R2, float), np.asarray(R3, float))
+    ts = [np.asarray(t2, float), np.asarray(t3, float)]
+
+    def rows_of(c, X, t):  # coefficients (a, r): rows a·μ + r of a point μ·X of track c
+        A, r = [], []
+        for v in range(2):
+            Y, Y0 = Rs[v] @ X, t[v]
+            x = data[c, v + 1]
+            if _is_point(int(kinds[c]), v + 1):
+                for e in range(2):
+                    A.append(x[2] * Y[e] - x[e] * Y[2])
+                    r.append(x[2] * Y0[e] - x[e] * Y0[2])
+            else:
+                A.append(x @ Y)
+                r.append(x @ Y0)
+        return np.array(A), np.array(r)
+
+    def depth(c, X, t):
+        A, r = rows_of(c, X, t)
+        return -float(A @ r) / float(A @ A)
+
+    first = next(c for c in range(len(kinds)) if kinds[c] != KIND_LLL)
+    scale = depth(first, data[first, 0], ts)
+    ts = [t / scale for t in ts]
+    z = np.zeros(nz)
+    z[0:3], z[3:6] = cayley_of(Rs[0]), cayley_of(Rs[1])
+    z[6:9], z[9:12] = ts
+    p = np.empty((2, 3))
+    dp = np.empty((2, 3))
+    for c in range(len(kinds)):
+        if offs[c] < 0:
+            continue
+        if kinds[c] == KIND_LLL:
+            line_points(data[c, 0], np.zeros(3), p, dp)
+            z[offs[c]] = depth(c, p[0], ts)
+            z[offs[c] + 1] = depth(c, p[1], ts)
+        else:
+            z[offs[c]] = depth(c, data[c, 0], ts)
+    return z
+
+
+def residual_of(kinds, data, z):
+    """Relative residual of z on data (s = 0 of the homotopy from data to itself)."""
+    kinds = np.asarray(kinds, np.int64)
+    offs = np.empty(len(kinds), np.int64)
+    nz = unknown_offsets(kinds, offs)
+    F, Hs, J = np.empty(nz), np.empty(nz), np.empty((nz, nz))
+    size = evaluate(kinds, offs, data, data, 0.0, z, F, J, Hs, np.empty(WS_EVAL))
+    return float(np.max(np.abs(F)) / size)

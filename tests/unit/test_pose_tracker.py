@@ -1,0 +1,140 @@
+"""The pose formulation of the anchor trackers (solver_core.pose_tracker): its derivatives
+against central differences, its start points on their data, its LU against numpy's,
+and paths that end on the noisy instance's continuation of the truth."""
+
+import numpy as np
+import pytest
+
+from solver_core import anchors as an
+from solver_core import pose_tracker as pt
+from solver_core.tolerances import TIGHT_TOL
+
+PROBLEMS = ["1PPP+4PPL", "3PPP+1LLL", "1PPP+4LLL", "5LLL+1PLL", "3PPP+1PPL"]
+
+
+def _evaluate(kinds, a, b, s, z):
+    offs = np.empty(len(kinds), np.int64)
+    nz = pt.unknown_offsets(kinds, offs)
+    F, Hs, J = np.empty(nz), np.empty(nz), np.empty((nz, nz))
+    pt.evaluate(kinds, offs, a, b, s, z, F, J, Hs, np.empty(pt.WS_EVAL))
+    return F, J, Hs
+
+
+@pytest.mark.parametrize("problem", PROBLEMS)
+def test_jacobians_are_the_derivatives(problem):
+    """∂F/∂z and ∂F/∂s of evaluate equal central differences at random points between
+    two scenes' data (every kind of row: points, lines, A's line points)."""
+    S = an.scene_samples(problem, ("object", "sideways"), 2, seed=5)
+    kinds = an.kind_codes(problem)
+    rng = np.random.default_rng(11)
+    for i in range(3):
+        a = np.ascontiguousarray(S.data[i % len(S)])
+        b = np.empty_like(a)
+        pt.aligned(a, np.ascontiguousarray(S.data[(i + 1) % len(S)]), b)
+        nz = pt.unknown_offsets(kinds, np.empty(len(kinds), np.int64))
+        z = rng.standard_normal(nz)
+        s = float(rng.uniform(0, 1))
+        F, J, Hs = _evaluate(kinds, a, b, s, z)
+        h = 1e-6
+        Jfd = np.array([(_evaluate(kinds, a, b, s, z + h * e)[0]
+                         - _evaluate(kinds, a, b, s, z - h * e)[0]) / (2 * h)
+                        for e in np.eye(nz)]).T
+        Hfd = (_evaluate(kinds, a, b, s + h, z)[0] - _evaluate(kinds, a, b, s - h, z)[0]) / (2 * h)
+        assert np.abs(J - Jfd).max() <= 1e-7 * max(1.0, np.abs(J).max())
+        assert np.abs(Hs - Hfd).max() <= 1e-7 * max(1.0, np.abs(Hs).max())
+        assert J.shape == (len(F), len(F))  # square: as many rows as unknowns
+
+
+@pytest.mark.parametrize("problem", PROBLEMS)
+def test_start_points_solve_their_data_and_give_back_the_truth(problem):
+    S = an.scene_samples(problem, ("object", "forward", "sideways"), 5, seed=9)
+    kinds = an.kind_codes(problem)
+    z, _ = an.start_points(problem, S.data, S.truth_frame, form="pose")
+    truth = an.cams_join(*S.truth_frame)
+    for i in range(len(S)):
+        assert pt.residual_of(kinds, S.data[i], z[i]) <= 1e-13
+        cams = np.empty(24)
+        assert pt.cameras_of_pose(kinds, np.ascontiguousarray(S.data[i]), z[i], cams) == \
+            pt.CHECK_OK
+        assert an.same_configuration(*an.cams_split(cams[None]),
+                                     an.cams_split(truth[i:i + 1]), 1e-9)[0]
+
+
+def test_a_negated_configuration_fails_cheirality():
+    """The same rays with every depth and t negated solve the rows (they are linear in
+    the points); the check refuses it."""
+    problem = "3PPP+1LLL"
+    S = an.scene_samples(problem, ("object",), 3, seed=9)
+    kinds = an.kind_codes(problem)
+    z, _ = an.start_points(problem, S.data, S.truth_frame, form="pose")
+    bad = z[0].copy()
+    bad[6:] *= -1.0  # t and every own unknown: the point tracks' depths in A turn negative
+    cams = np.empty(24)
+    assert pt.cameras_of_pose(kinds, np.ascontiguousarray(S.data[0]), bad, cams) == \
+        pt.CHECK_CHEIRALITY
+
+
+def test_lu_solves_as_numpy():
+    rng = np.random.default_rng(2)
+    for n in (1, 5, 16, 22):
+        A = rng.standard_normal((n, n))
+        b = rng.standard_normal(n)
+        M = A.copy()
+        piv = np.empty(n, np.int64)
+        assert pt.lu_factor(M, piv) > 0
+        out = np.empty(n)
+        pt.lu_solve_neg(M, piv, b, out)
+        assert np.allclose(out, -np.linalg.solve(A, b), rtol=1e-9, atol=1e-11)
+
+
+def test_cayley_is_a_rotation_and_its_inverse():
+    rng = np.random.default_rng(4)
+    R, dR = np.empty((3, 3)), np.empty((3, 3, 3))
+    for _ in range(50):
+        c = rng.standard_normal(3)
+        pt.cayley(c, R, dR)
+        assert np.allclose(R @ R.T, np.eye(3), atol=1e-13) and np.linalg.det(R) > 0
+        assert np.allclose(pt.cayley_of(R), c, rtol=1e-9, atol=1e-12)
+
+
+# 5LLL+1PLL is left out: 0.3 px moves its solutions so far that the tensor rows' own
+# continuation of the truth fails the tight check on 2 of 7 such samples too
+@pytest.mark.parametrize("problem", ["1PPP+4PPL", "3PPP+1LLL"])
+def test_paths_reach_the_noisy_instances_solution(problem):
+    """One pose path per scene from its noise-free sample (the truth as start) to its
+    0.3-px-noisy one: the answer, checked as the solvers' (cheirality, tight residual
+    after the polish), is the noisy instance's continuation of the truth to 1e-6."""
+    S0 = an.scene_samples(problem, ("object", "forward"), 6, seed=33, noise_px=0.0)
+    S1 = an.scene_samples(problem, ("object", "forward"), 6, seed=33, noise_px=0.3)
+    z, chart = an.start_points(problem, S0.data, S0.truth_frame, form="pose")
+    order = np.arange(len(S0))[:, None]
+    opts = an.tracker_options(problem, "pose")
+    cams, info = an.solve_samples_cams(problem, S1.data, S0.data, z, chart, order, opts,
+                                       form="pose")
+    same = an.same_configuration(*an.cams_split(cams), S1.truth_frame, 1e-6)
+    defined = S1.truth_defined
+    assert defined.sum() >= 6
+    assert (same & (info[:, 1] >= 0))[defined].sum() >= defined.sum() - 1, (info, same)
+    kinds = an.kind_codes(problem)
+    from solver_core.real_tracker import tight_residual
+
+    for n in np.flatnonzero(info[:, 1] >= 0):
+        assert tight_residual(kinds, np.ascontiguousarray(S1.data[n]), cams[n]) <= TIGHT_TOL
+
+
+@pytest.mark.parametrize("problem", an.ANCHOR_PROBLEMS)
+def test_a_stored_set_tracks_in_its_own_formulation(problem):
+    """Each packaged set names the formulation its anchors' solutions are in, and its
+    anchors solved as samples (the path from an anchor to its own data) give back their
+    own configurations: a set read in another formulation would not (its solutions
+    have another length and meaning)."""
+    aset = an.load_anchor_set(problem)
+    assert aset.formulation in an.FORMULATION_NAMES
+    assert aset.formulation == aset.meta["formulation"]
+    idx = np.arange(min(8, aset.n_anchors))
+    sols = an.solve_samples_cams(problem, aset.data[idx], aset.data, aset.x, aset.chart,
+                                 idx[:, None], form=aset.formulation)
+    cams, info = sols
+    assert (info[:, 1] == idx).all(), info
+    again = an.start_points(problem, aset.data[idx], an.cams_split(cams), aset.formulation)[0]
+    assert np.allclose(again, aset.x[idx], atol=1e-8)
