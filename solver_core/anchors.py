@@ -393,7 +393,7 @@ def real_randomizer(problem_name):
 # (40 a family; reach = the path ends on the target's truth), pose against tensor:
 # 1PPP+4PPL 2.2 % vs 1.0 %, 3PPP+1LLL 1.5 % vs 1.3 %, 1PPP+4LLL 0.8 % vs 0.7 %,
 # 5LLL+1PLL 0.7 % vs 0.9 %; 3PPP+1PPL pose 3.0 % vs depths 2.9 % (3.7× the time per path)
-FORMULATIONS = {"3PPP+1PPL": "depths", "1PPP+4PPL": "pose"}
+FORMULATIONS = {"3PPP+1PPL": "depths", "1PPP+4PPL": "pose", "3PPP+1LLL": "pose"}
 FORMULATION_NAMES = ("depths", "pose", "tensor")
 
 
