@@ -57,6 +57,7 @@ from .real_tracker import (
     polish_configuration,
     tight_within,
 )
+from .tracker import lu_factor, lu_solve
 
 NPOSE = 12  # c_B, c_C, t_B, t_C
 WS_EVAL = 126  # evaluate's float workspace
@@ -298,60 +299,13 @@ def evaluate(kinds, offs, a, b, s, z, F, J, Hs, ws):
     return size
 
 
-@njit(cache=True, nogil=True)
-def lu_factor(A, piv):
-    """In-place LU with partial pivoting of the leading n × n of A (n = piv's length);
-    returns min |pivot| / max |pivot| (0: singular)."""
-    n = piv.shape[0]
-    pmin = np.inf
-    pmax = 0.0
-    for k in range(n):
-        p = k
-        best = abs(A[k, k])
-        for i in range(k + 1, n):
-            if abs(A[i, k]) > best:
-                best = abs(A[i, k])
-                p = i
-        piv[k] = p
-        if best == 0.0:
-            return 0.0
-        if p != k:
-            for j in range(n):
-                tmp = A[k, j]
-                A[k, j] = A[p, j]
-                A[p, j] = tmp
-        pmin = min(pmin, best)
-        pmax = max(pmax, best)
-        inv = 1.0 / A[k, k]
-        for i in range(k + 1, n):
-            f = A[i, k] * inv
-            A[i, k] = f
-            if f != 0.0:
-                for j in range(k + 1, n):
-                    A[i, j] -= f * A[k, j]
-    return pmin / pmax
-
-
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def lu_solve_neg(A, piv, rhs, out):
-    """out ← −A⁻¹ rhs with A factored by lu_factor."""
-    n = piv.shape[0]
-    for i in range(n):
-        out[i] = -rhs[i]
-    for k in range(n):  # the row swaps first: lu_factor swapped whole rows
-        p = piv[k]
-        if p != k:
-            tmp = out[k]
-            out[k] = out[p]
-            out[p] = tmp
-    for k in range(n):
-        for i in range(k + 1, n):
-            out[i] -= A[i, k] * out[k]
-    for k in range(n - 1, -1, -1):
-        acc = out[k]
-        for j in range(k + 1, n):
-            acc -= A[k, j] * out[j]
-        out[k] = acc / A[k, k]
+    """out ← −A⁻¹ rhs with A factored by tracker.lu_factor (the complete solvers' LU:
+    the same partial pivoting, generic over real and complex)."""
+    lu_solve(A, piv, rhs, out)
+    for i in range(out.shape[0]):
+        out[i] = -out[i]
 
 
 @njit(cache=True, nogil=True, inline="always")

@@ -75,6 +75,8 @@ def test_a_negated_configuration_fails_cheirality():
 
 
 def test_lu_solves_as_numpy():
+    """The LU the pose tracker solves with (tracker.lu_factor on real arrays) and its
+    negated solve."""
     rng = np.random.default_rng(2)
     for n in (1, 5, 16, 22):
         A = rng.standard_normal((n, n))
