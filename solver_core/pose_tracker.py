@@ -28,7 +28,16 @@ to the sample's; the rows are linear in the data (A's line points through f and 
 import numpy as np
 from numba import njit
 
+from .depth_tracker import (
+    END_ZONE,
+    POLISH_DONE,
+    POLISH_STEPS,
+    POLISH_STOP,
+    SUCCESSES_BEFORE_INCREASE,
+)
+from .depth_tracker import LOOSE as DEPTH_LOOSE
 from .real_tracker import (
+    CHECK_TIGHT,
     CODE_ACCURACY_LIMIT,
     CODE_AT_INFINITY,
     CODE_MAX_STEPS,
@@ -39,6 +48,7 @@ from .real_tracker import (
     CORR_ITERS,
     H_INIT,
     H_MIN,
+    KIND_CODES,
     MAX_CONTR,
     MAX_FACTOR,
     MAX_STEPS,
@@ -52,7 +62,7 @@ from .real_tracker import (
     REJECT_FACTOR,
     START_PIVOT_MIN,
     X_MAX,
-    RealTrackerOptions,
+    aligned,
     axpy,
     polish_configuration,
     tight_within,
@@ -61,25 +71,14 @@ from .tracker import lu_factor, lu_solve
 
 NPOSE = 12  # c_B, c_C, t_B, t_C
 WS_EVAL = 126  # evaluate's float workspace
-MAX_Z = NPOSE + 2 * 8  # eight LLL tracks at most (5LLL+1PLL has 22 unknowns)
 LINE_HALF_WIDTH = 0.5  # w: A's line points f ± w·d (normalised image units, ±27°)
 
-KIND_PPP, KIND_PPL, KIND_PLP, KIND_LLL, KIND_PLL = 0, 1, 2, 3, 4  # real_tracker.KIND_CODES
-
+KIND_PPP, KIND_PPL, KIND_PLP, KIND_LLL, KIND_PLL = (KIND_CODES[k] for k in
+                                                    ("PPP", "PPL", "PLP", "LLL", "PLL"))
 CHECK_OK = 0
 CHECK_CHEIRALITY = 4  # a point of a point view is not in front of its camera
-CHECK_TIGHT = 3  # real_tracker.CHECK_TIGHT
-
-# loose tracker options as depth_tracker.LOOSE (Hruby et al.'s loose tracker, Euler)
-LOOSE = RealTrackerOptions(h_init=0.05, h_min=1e-4, newton_tol=4e-2, corrector_iters=9,
-                           max_contraction=2.0, max_steps=500, max_step_factor=3.0,
-                           reject_factor=1 / 3, polish_iters=6, polish_tol=1e-12,
-                           predictor="euler")
-SUCCESSES_BEFORE_INCREASE = 4
-END_ZONE = 0.05
-POLISH_DONE = 1e-14
-POLISH_STEPS = 3  # Gauss–Newton steps of a returned configuration on all stacked rows
-POLISH_STOP = 1e-10
+# the loose tracker (options, step rule, end zone, polish) is depth_tracker's, unchanged
+LOOSE = DEPTH_LOOSE
 
 
 @njit(cache=True, nogil=True)
@@ -316,18 +315,6 @@ def _tangent(kinds, offs, a, b, s, z, F, J, Hs, piv, ws, out):
         return False
     lu_solve_neg(J, piv, Hs, out)
     return True
-
-
-@njit(cache=True, nogil=True)
-def aligned(a, b, out):
-    """out ← b with each data vector's sign matched to a's (v and −v are one line; the
-    straight line from a to −b passes near 0)."""
-    for c in range(b.shape[0]):
-        for v in range(3):
-            d = a[c, v, 0] * b[c, v, 0] + a[c, v, 1] * b[c, v, 1] + a[c, v, 2] * b[c, v, 2]
-            sg = -1.0 if d < 0 else 1.0
-            for i in range(3):
-                out[c, v, i] = sg * b[c, v, i]
 
 
 @njit(cache=True, nogil=True)

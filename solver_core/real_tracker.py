@@ -982,7 +982,7 @@ N_SAMPLE_INFO = 6  # solve_samples' info: tries, anchor, last code, check, steps
 
 
 @njit(cache=True, nogil=True)
-def _aligned(a, b, out):
+def aligned(a, b, out):
     """out ← b with each data vector's sign matched to a's (v and −v are the same
     feature, but the straight line from a to −b passes near 0)."""
     for c in range(b.shape[0]):
@@ -1029,7 +1029,7 @@ def solve_samples(R, kinds, targets, anchor_data, anchor_x, anchor_chart, order,
             if ai < 0:
                 break
             info[n, 0] += 1
-            _aligned(anchor_data[ai], targets[n], b)
+            aligned(anchor_data[ai], targets[n], b)
             data_polynomial(R, kinds, anchor_data[ai], b, rows_poly, C)
             if opts[LOOSE_MODE] > 0:
                 code = track_real_loose(C, anchor_x[ai], anchor_chart[ai], opts, x, pinfo, wf,
@@ -1078,7 +1078,7 @@ def track_pairs(R, kinds, targets, anchor_data, anchor_x, anchor_chart, pairs, o
     for p in range(pairs.shape[0]):
         ai = pairs[p, 0]
         ti = pairs[p, 1]
-        _aligned(anchor_data[ai], targets[ti], b)
+        aligned(anchor_data[ai], targets[ti], b)
         data_polynomial(R, kinds, anchor_data[ai], b, rows_poly, C)
         if opts[LOOSE_MODE] > 0:
             codes[p] = track_real_loose(C, anchor_x[ai], anchor_chart[ai], opts, out_x[p],

@@ -7,6 +7,7 @@ import pytest
 
 from solver_core import anchors as an
 from solver_core import pose_tracker as pt
+from solver_core.real_tracker import aligned
 from solver_core.tolerances import TIGHT_TOL
 
 PROBLEMS = ["1PPP+4PPL", "3PPP+1LLL", "1PPP+4LLL", "5LLL+1PLL", "3PPP+1PPL"]
@@ -30,7 +31,7 @@ def test_jacobians_are_the_derivatives(problem):
     for i in range(3):
         a = np.ascontiguousarray(S.data[i % len(S)])
         b = np.empty_like(a)
-        pt.aligned(a, np.ascontiguousarray(S.data[(i + 1) % len(S)]), b)
+        aligned(a, np.ascontiguousarray(S.data[(i + 1) % len(S)]), b)
         nz = pt.unknown_offsets(kinds, np.empty(len(kinds), np.int64))
         z = rng.standard_normal(nz)
         s = float(rng.uniform(0, 1))
@@ -42,7 +43,9 @@ def test_jacobians_are_the_derivatives(problem):
         Hfd = (_evaluate(kinds, a, b, s + h, z)[0] - _evaluate(kinds, a, b, s - h, z)[0]) / (2 * h)
         assert np.abs(J - Jfd).max() <= 1e-7 * max(1.0, np.abs(J).max())
         assert np.abs(Hs - Hfd).max() <= 1e-7 * max(1.0, np.abs(Hs).max())
-        assert J.shape == (len(F), len(F))  # square: as many rows as unknowns
+        # square: every one of the nz rows is written (a layout with fewer rows than
+        # unknowns would leave zero rows here)
+        assert (np.abs(J).sum(axis=1) > 0).all() and (np.abs(Hs) > 0).sum() > 0
 
 
 @pytest.mark.parametrize("problem", PROBLEMS)
@@ -53,6 +56,9 @@ def test_start_points_solve_their_data_and_give_back_the_truth(problem):
     truth = an.cams_join(*S.truth_frame)
     for i in range(len(S)):
         assert pt.residual_of(kinds, S.data[i], z[i]) <= 1e-13
+        _, J, _ = _evaluate(kinds, np.ascontiguousarray(S.data[i]),
+                            np.ascontiguousarray(S.data[i]), 0.0, z[i])
+        assert np.linalg.matrix_rank(J) == len(z[i])  # a regular start: tracking can begin
         cams = np.empty(24)
         assert pt.cameras_of_pose(kinds, np.ascontiguousarray(S.data[i]), z[i], cams) == \
             pt.CHECK_OK
