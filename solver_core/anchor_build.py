@@ -122,8 +122,8 @@ def _options_key(o, problem):
     two builds)."""
     d = asdict(o)
     d.pop("threads")
-    return repr((sorted(d.items()), an.formulation(problem), an.HOMOTOPY_ROWS,
-                 sorted(asdict(an.tracker_options(problem)).items())))
+    return repr((sorted(d.items()), an.formulation(problem), an.detour_meta(problem),
+                 an.HOMOTOPY_ROWS, sorted(asdict(an.tracker_options(problem)).items())))
 
 
 def build_anchor_set(problem, options=BuildOptions(), partial=None, progress=None):
@@ -195,6 +195,7 @@ def build_anchor_set(problem, options=BuildOptions(), partial=None, progress=Non
         "build_options": asdict(o),
         "homotopy_rows": an.HOMOTOPY_ROWS,
         "formulation": an.formulation(problem),
+        "detour": an.detour_meta(problem),
         "tracker_options": asdict(an.tracker_options(problem)),
         "families": list(FAMILIES),
         "n_anchors": len(chosen),

@@ -387,19 +387,47 @@ def real_randomizer(problem_name):
 # three camera frames; 12 unknowns, no non-configuration solutions but mirror images);
 # "pose": solver_core.pose_tracker (rotations, translations and one depth per point
 # track, two per line track; no real solutions but configurations up to cheirality);
+# "detour": the pose rows along a complex path around the real folds
+# (pose_tracker.track_pose_detour: through the midpoint of the data, moved off the reals
+# by i·κ·r); an endpoint counts only when it is real;
 # "tensor": solver_core.real_tracker (the rows of Prop. 13 on T, randomised).
 # A new build uses FORMULATIONS; a stored set tracks with the one it was built with
 # (AnchorSet.formulation, from its meta). Measured on 3000 random pairs of 120 scenes
 # (40 a family; reach = the path ends on the target's truth), pose against tensor:
 # 1PPP+4PPL 2.2 % vs 1.0 %, 3PPP+1LLL 1.5 % vs 1.3 %, 1PPP+4LLL 0.8 % vs 0.7 %,
-# 5LLL+1PLL 0.7 % vs 0.9 %; 3PPP+1PPL pose 3.0 % vs depths 2.9 % (3.7× the time per path)
-FORMULATIONS = {"3PPP+1PPL": "depths", "1PPP+4PPL": "pose", "3PPP+1LLL": "pose"}
-FORMULATION_NAMES = ("depths", "pose", "tensor")
+# 5LLL+1PLL 0.7 % vs 0.9 %; 3PPP+1PPL pose 3.0 % vs depths 2.9 % (3.7× the time per path).
+# Detour against pose (2000-3000 same-family pairs of 120 scenes, seed 4242):
+# 1PPP+4LLL 1.9 % vs 0.0 %, 5LLL+1PLL 1.55 % vs 0.05 % (5× the time per path),
+# 3PPP+1LLL 5.0 % vs 1.9 % (3.2× the time per path: no gain per reached target)
+FORMULATIONS = {"3PPP+1PPL": "depths", "1PPP+4PPL": "pose", "3PPP+1LLL": "pose",
+                "1PPP+4LLL": "detour", "5LLL+1PLL": "detour"}
+FORMULATION_NAMES = ("depths", "pose", "detour", "tensor")
+POSE_FORMULATIONS = ("pose", "detour")  # pose_tracker's rows
+
+
+def detour_of(problem, form):
+    """(κ, r) of pose_tracker's paths in formulation form: κ = 0 (real paths) but for
+    "detour"."""
+    from . import pose_tracker as pt
+
+    r = pt.detour_direction(len(LAYOUTS[problem].kinds))
+    return (pt.DETOUR_KAPPA if form == "detour" else 0.0), r
 
 
 def formulation(problem):
     """The formulation a new anchor set of problem is built with."""
     return FORMULATIONS.get(problem, "tensor")
+
+
+def detour_meta(problem, form=None):
+    """What a set built in formulation form records of its paths' detour (None: real
+    paths): the tracker's κ and the seed of its direction."""
+    form = form or formulation(problem)
+    if form != "detour":
+        return None
+    from . import pose_tracker as pt
+
+    return {"kappa": pt.DETOUR_KAPPA, "seed": pt.DETOUR_SEED}
 
 
 def tracker_options(problem, form=None):
@@ -412,7 +440,7 @@ def tracker_options(problem, form=None):
         from .depth_tracker import LOOSE
 
         return LOOSE
-    if form == "pose":
+    if form in POSE_FORMULATIONS:
         from .pose_tracker import LOOSE as LOOSE_POSE
 
         return LOOSE_POSE
@@ -432,7 +460,7 @@ def start_points(problem, data, truth_frame, form=None):
 
         z = np.array([start_depths(data[i], *(a[i] for a in truth_frame)) for i in range(S)])
         return z, np.zeros((S, 3, 11))
-    if form == "pose":
+    if form in POSE_FORMULATIONS:
         from .pose_tracker import start_pose
 
         kinds = kind_codes(problem)
@@ -465,11 +493,11 @@ def track_pairs_cams(problem, targets, anchor_data, anchor_x, anchor_chart, pair
     pairs = np.ascontiguousarray(pairs, np.int64)
     out = np.zeros((len(pairs), 24))
     codes = np.zeros(len(pairs), np.int64)
-    if form == "pose":
+    if form in POSE_FORMULATIONS:
         from .pose_tracker import track_pairs_pose
 
         track_pairs_pose(kind_codes(problem), targets, anchor_data, anchor_x, pairs,
-                         options.vector(), out, codes)
+                         options.vector(), *detour_of(problem, form), out, codes)
         ok = codes == 0
         out[~ok] = cams_join(*endpoint_cameras(NO_SOLUTION_X[None]))
         return out, ok
@@ -501,12 +529,13 @@ def solve_samples_cams(problem, targets, anchor_data, anchor_x, anchor_chart, or
     order = np.ascontiguousarray(order, np.int64)
     S = len(targets)
     info = np.zeros((S, N_SAMPLE_INFO))
-    if form == "pose":
+    if form in POSE_FORMULATIONS:
         from .pose_tracker import solve_samples_pose
 
         cams = np.zeros((S, 24))
         solve_samples_pose(kind_codes(problem), targets, anchor_data, anchor_x, order,
-                           options.vector(), TIGHT_TOL, cams, info)
+                           options.vector(), *detour_of(problem, form), TIGHT_TOL, cams,
+                           info)
         ok = info[:, 1] >= 0
         cams[~ok] = cams_join(*endpoint_cameras(NO_SOLUTION_X[None]))
         return cams, info
@@ -697,6 +726,12 @@ def _load_cached(path_str, mtime):
         meta = json.loads(str(f["meta"]))
         if meta.get("format_version") != FORMAT_VERSION:
             raise ValueError(f"{path_str}: anchor format {meta.get('format_version')}")
+        form = meta.get("formulation", "tensor")
+        if form == "detour" and meta.get("detour") != detour_meta(meta["problem"], form):
+            # its labels say which anchor reaches which scene along that detour
+            raise ValueError(f"{path_str}: built with the detour {meta.get('detour')}, "
+                             f"this code tracks {detour_meta(meta['problem'], form)}: "
+                             "rebuild it (trifocal anchors build)")
         sel = {k[len("selector_"):]: f[k] for k in f.files if k.startswith("selector_")}
         return AnchorSet(meta["problem"], f["data"], f["x"], f["chart"],
                          f["train_features"], f["train_labels"], f["feature_mask"], meta,

@@ -77,6 +77,15 @@ KIND_PPP, KIND_PPL, KIND_PLP, KIND_LLL, KIND_PLL = (KIND_CODES[k] for k in
                                                     ("PPP", "PPL", "PLP", "LLL", "PLL"))
 CHECK_OK = 0
 CHECK_CHEIRALITY = 4  # a point of a point view is not in front of its camera
+CHECK_NOT_REAL = 5  # a detour's endpoint is a complex solution
+# the detour (track_pose_detour): the imaginary offset of its midpoint, relative to the
+# rms of b − a. Measured on 1500 same-family pairs of 120 scenes with this tracker:
+# 3PPP+1LLL reaches the target's truth on 5.5 / 6.2 / 6.4 / 5.0 / 4.1 % of paths at
+# κ = 0.001 / 0.003 / 0.01 / 0.03 / 0.1 (real paths: 2.3 %), 5LLL+1PLL 0.7 / 1.4 / 1.3 %
+# at 0.003 / 0.01 / 0.03 (real: 0.07 %)
+DETOUR_KAPPA = 0.01
+DETOUR_SEED = 20261225  # the direction r of the imaginary offset: a fixed normal draw
+DETOUR_REAL_TOL = 1e-8  # an endpoint with max |Im z| / max(1, |z|) above this is complex
 # the loose tracker (options, step rule, end zone, polish) is depth_tracker's, unchanged
 LOOSE = DEPTH_LOOSE
 
@@ -308,6 +317,13 @@ def lu_solve_neg(A, piv, rhs, out):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _abs2(x):
+    """|x|² of a real or complex number (|x|·|x|: exactly x·x for a real x)."""
+    m = abs(x)
+    return m * m
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _tangent(kinds, offs, a, b, s, z, F, J, Hs, piv, ws, out):
     """out ← dz/ds at (z, s); False where the Jacobian is singular."""
     evaluate(kinds, offs, a, b, s, z, F, J, Hs, ws)
@@ -318,31 +334,13 @@ def _tangent(kinds, offs, a, b, s, z, F, J, Hs, piv, ws, out):
 
 
 @njit(cache=True, nogil=True)
-def track_pose_loose(kinds, a, b, z0, opts, z, info):
-    """The loose tracker (as depth_tracker.track_depths_loose) from z0 on data a (s = 0)
-    to b (s = 1, signs matched to a's), then Newton at s = 1. Returns a Code; info ←
-    [steps, rejected, s reached, final relative residual]."""
-    nc = kinds.shape[0]
-    offs = np.empty(nc, np.int64)
-    nz = unknown_offsets(kinds, offs)
-    F = np.empty(nz)
-    Hs = np.empty(nz)
-    J = np.empty((nz, nz))
-    piv = np.empty(nz, np.int64)
-    ws = np.empty(WS_EVAL)
-    k1 = np.empty(nz)
-    k2 = np.empty(nz)
-    k3 = np.empty(nz)
-    k4 = np.empty(nz)
-    zp = np.empty(nz)
-    zt = np.empty(nz)
-    dz = np.empty(nz)
-    for i in range(nz):
-        z[i] = z0[i]
-    info[:] = 0.0
-    evaluate(kinds, offs, a, b, 0.0, z, F, J, Hs, ws)
-    if lu_factor(J, piv) < START_PIVOT_MIN:
-        return CODE_SINGULAR_START
+def _loose_segment(kinds, offs, a, b, z, opts, F, J, Hs, piv, ws, k1, k2, k3, k4, zp, zt,
+                   dz, info):
+    """The loose tracker's steps (as depth_tracker.track_depths_loose) from z on data a
+    (s = 0) to b (s = 1): real, or complex on a detour, every array of one dtype.
+    Returns a Code (SUCCESS: s = 1 reached, before any Newton there); info[0], info[1]
+    += steps, rejected; info[2] ← s reached."""
+    nz = z.shape[0]
     s = 0.0
     h = opts[H_INIT]
     steps = 0
@@ -358,7 +356,7 @@ def track_pose_loose(kinds, a, b, z0, opts, z, info):
         if 1.0 - s <= 1e-14:
             code = CODE_SUCCESS
             break
-        if steps >= opts[MAX_STEPS]:
+        if info[0] + steps >= opts[MAX_STEPS]:
             code = CODE_MAX_STEPS
             break
         hh = h
@@ -402,8 +400,8 @@ def track_pose_loose(kinds, a, b, z0, opts, z, info):
                 z2 = 0.0
                 for i in range(nz):
                     zp[i] += dz[i]
-                    d2 += dz[i] * dz[i]
-                    z2 += zp[i] * zp[i]
+                    d2 += _abs2(dz[i])
+                    z2 += _abs2(zp[i])
                 if d2 < tol2 * z2:
                     accepted = True
                     break
@@ -427,29 +425,153 @@ def track_pose_loose(kinds, a, b, z0, opts, z, info):
                 code = CODE_STEP_SIZE_TOO_SMALL
         z2 = 0.0
         for i in range(nz):
-            z2 += z[i] * z[i]
+            z2 += _abs2(z[i])
         if z2 > opts[X_MAX] ** 2:
             code = CODE_AT_INFINITY
-    info[0] = steps
-    info[1] = rejected
+    info[0] += steps
+    info[1] += rejected
     info[2] = s
-    if code != CODE_SUCCESS:
-        return code
-    iters = int(opts[POLISH_ITERS])
+    return code
+
+
+@njit(cache=True, nogil=True)
+def _newton_end(kinds, offs, a, b, z, iters, F, J, Hs, piv, ws, dz):
+    """Newton at s = 1 until the relative residual is POLISH_DONE or iters steps; returns
+    that residual."""
     it = 0
     while True:
         size = evaluate(kinds, offs, a, b, 1.0, z, F, J, Hs, ws)
         res = np.max(np.abs(F)) / max(size, 1e-300)
         if res <= POLISH_DONE or it >= iters:
-            break
+            return res
         it += 1
         if lu_factor(J, piv) == 0.0:
-            break
+            return res
         lu_solve_neg(J, piv, F, dz)
-        for i in range(nz):
+        for i in range(z.shape[0]):
             z[i] += dz[i]
+
+
+@njit(cache=True, nogil=True)
+def track_pose_loose(kinds, a, b, z0, opts, z, info):
+    """The loose tracker (as depth_tracker.track_depths_loose) from z0 on data a (s = 0)
+    to b (s = 1, signs matched to a's), then Newton at s = 1. Returns a Code; info ←
+    [steps, rejected, s reached, final relative residual, 0]."""
+    nc = kinds.shape[0]
+    offs = np.empty(nc, np.int64)
+    nz = unknown_offsets(kinds, offs)
+    F = np.empty(nz)
+    Hs = np.empty(nz)
+    J = np.empty((nz, nz))
+    piv = np.empty(nz, np.int64)
+    ws = np.empty(WS_EVAL)
+    k1 = np.empty(nz)
+    k2 = np.empty(nz)
+    k3 = np.empty(nz)
+    k4 = np.empty(nz)
+    zp = np.empty(nz)
+    zt = np.empty(nz)
+    dz = np.empty(nz)
+    for i in range(nz):
+        z[i] = z0[i]
+    info[:] = 0.0
+    evaluate(kinds, offs, a, b, 0.0, z, F, J, Hs, ws)
+    if lu_factor(J, piv) < START_PIVOT_MIN:
+        return CODE_SINGULAR_START
+    code = _loose_segment(kinds, offs, a, b, z, opts, F, J, Hs, piv, ws, k1, k2, k3, k4,
+                          zp, zt, dz, info)
+    if code != CODE_SUCCESS:
+        return code
+    res = _newton_end(kinds, offs, a, b, z, int(opts[POLISH_ITERS]), F, J, Hs, piv, ws, dz)
     info[3] = res
     return CODE_SUCCESS if res <= opts[POLISH_TOL] else CODE_ACCURACY_LIMIT
+
+
+@njit(cache=True, nogil=True)
+def track_pose_detour(kinds, a, b, z0, opts, kappa, r, z, info):
+    """A complex path around the real folds: the loose tracker from z0 on a (s = 0) to
+    the complex data m = (a + b)/2 + i·κ·rms(b − a)·r, then from m to b, then Newton
+    at s = 1 (complex, then real on the real part). Returns a Code; z ← the real part
+    of the endpoint; info ← [steps, rejected, s reached on the second leg, final
+    relative residual, the endpoint's max |Im z| / max(1, max |z|)]: not a real solution
+    (no configuration) above DETOUR_REAL_TOL."""
+    nc = kinds.shape[0]
+    offs = np.empty(nc, np.int64)
+    nz = unknown_offsets(kinds, offs)
+    F = np.empty(nz, np.complex128)
+    Hs = np.empty(nz, np.complex128)
+    J = np.empty((nz, nz), np.complex128)
+    piv = np.empty(nz, np.int64)
+    ws = np.empty(WS_EVAL, np.complex128)
+    k1 = np.empty(nz, np.complex128)
+    k2 = np.empty(nz, np.complex128)
+    k3 = np.empty(nz, np.complex128)
+    k4 = np.empty(nz, np.complex128)
+    zp = np.empty(nz, np.complex128)
+    zt = np.empty(nz, np.complex128)
+    dz = np.empty(nz, np.complex128)
+    zc = np.empty(nz, np.complex128)
+    ac = np.empty(a.shape, np.complex128)
+    bc = np.empty(a.shape, np.complex128)
+    mc = np.empty(a.shape, np.complex128)
+    rms = 0.0
+    for c in range(a.shape[0]):
+        for v in range(3):
+            for i in range(3):
+                d = b[c, v, i] - a[c, v, i]
+                rms += d * d
+    rms = np.sqrt(rms / a.size)
+    for c in range(a.shape[0]):
+        for v in range(3):
+            for i in range(3):
+                ac[c, v, i] = a[c, v, i]
+                bc[c, v, i] = b[c, v, i]
+                mc[c, v, i] = complex(0.5 * (a[c, v, i] + b[c, v, i]),
+                                      kappa * rms * r[c, v, i])
+    for i in range(nz):
+        zc[i] = z0[i]
+        z[i] = z0[i]
+    info[:] = 0.0
+    evaluate(kinds, offs, ac, mc, 0.0, zc, F, J, Hs, ws)
+    if lu_factor(J, piv) < START_PIVOT_MIN:
+        return CODE_SINGULAR_START
+    code = _loose_segment(kinds, offs, ac, mc, zc, opts, F, J, Hs, piv, ws, k1, k2, k3, k4,
+                          zp, zt, dz, info)
+    if code == CODE_SUCCESS:
+        _newton_end(kinds, offs, ac, mc, zc, 2, F, J, Hs, piv, ws, dz)
+        code = _loose_segment(kinds, offs, mc, bc, zc, opts, F, J, Hs, piv, ws, k1, k2, k3,
+                              k4, zp, zt, dz, info)
+    if code != CODE_SUCCESS:
+        return code
+    res = _newton_end(kinds, offs, mc, bc, zc, int(opts[POLISH_ITERS]), F, J, Hs, piv, ws,
+                      dz)
+    im = 0.0
+    mag = 1.0
+    for i in range(nz):
+        im = max(im, abs(zc[i].imag))
+        mag = max(mag, abs(zc[i]))
+        z[i] = zc[i].real
+    info[4] = im / mag
+    if res > opts[POLISH_TOL]:
+        info[3] = res
+        return CODE_ACCURACY_LIMIT
+    rF = np.empty(nz)
+    rHs = np.empty(nz)
+    rJ = np.empty((nz, nz))
+    rws = np.empty(WS_EVAL)
+    rdz = np.empty(nz)
+    info[3] = _newton_end(kinds, offs, b, b, z, 2, rF, rJ, rHs, piv, rws, rdz)
+    return CODE_SUCCESS if info[3] <= opts[POLISH_TOL] else CODE_ACCURACY_LIMIT
+
+
+@njit(cache=True, nogil=True)
+def track_anchor_path(kinds, a, b, z0, opts, kappa, r, z, info):
+    """One anchor path in pose coordinates: real (κ = 0, track_pose_loose) or around
+    the folds (κ > 0, track_pose_detour). Returns a Code; info as track_pose_detour's
+    (info[4] = 0 on the real path)."""
+    if kappa > 0.0:
+        return track_pose_detour(kinds, a, b, z0, opts, kappa, r, z, info)
+    return track_pose_loose(kinds, a, b, z0, opts, z, info)
 
 
 @njit(cache=True, nogil=True)
@@ -491,18 +613,19 @@ def cameras_of_pose(kinds, b, z, cams):
 
 
 @njit(cache=True, nogil=True)
-def solve_samples_pose(kinds, targets, anchor_data, anchor_z, order, opts, tight_tol,
-                       out_cams, info):
+def solve_samples_pose(kinds, targets, anchor_data, anchor_z, order, opts, kappa, r,
+                       tight_tol, out_cams, info):
     """As depth_tracker.solve_samples_depths in pose coordinates: per target, the first
-    anchor of order[n] (−1 ends it) whose endpoint is a configuration (cheirality of
-    the point views, the tight residual after a polish on every stacked row).
+    anchor of order[n] (−1 ends it) whose endpoint is a configuration (real, cheirality
+    of the point views, the tight residual after a polish on every stacked row); paths
+    as track_anchor_path (κ, r: the set's detour, κ = 0 for none).
     info[n] ← [tries, anchor, last code, last check, steps, residual]."""
     nc = kinds.shape[0]
     offs = np.empty(nc, np.int64)
     nz = unknown_offsets(kinds, offs)
     z = np.empty(nz)
     b = np.empty((nc, 3, 3))
-    pinfo = np.empty(4)
+    pinfo = np.empty(5)
     cams = np.empty(24)
     for n in range(targets.shape[0]):
         info[n, :] = 0.0
@@ -514,11 +637,15 @@ def solve_samples_pose(kinds, targets, anchor_data, anchor_z, order, opts, tight
                 break
             info[n, 0] += 1
             aligned(anchor_data[ai], targets[n], b)
-            code = track_pose_loose(kinds, anchor_data[ai], b, anchor_z[ai], opts, z, pinfo)
+            code = track_anchor_path(kinds, anchor_data[ai], b, anchor_z[ai], opts, kappa, r,
+                                     z, pinfo)
             steps += pinfo[0]
             info[n, 2] = code
             info[n, 5] = pinfo[3]
             if code != CODE_SUCCESS:
+                continue
+            if pinfo[4] > DETOUR_REAL_TOL:
+                info[n, 3] = CHECK_NOT_REAL
                 continue
             chk = cameras_of_pose(kinds, b, z, cams)
             info[n, 3] = chk
@@ -536,25 +663,34 @@ def solve_samples_pose(kinds, targets, anchor_data, anchor_z, order, opts, tight
 
 
 @njit(cache=True, nogil=True)
-def track_pairs_pose(kinds, targets, anchor_data, anchor_z, pairs, opts, out_cams, codes):
-    """One path per (anchor, target) pair; out_cams[p] ← its configuration and codes[p]
-    ← the path Code, or −1 − check when the endpoint is no configuration."""
+def track_pairs_pose(kinds, targets, anchor_data, anchor_z, pairs, opts, kappa, r, out_cams,
+                     codes):
+    """One path per (anchor, target) pair (track_anchor_path); out_cams[p] ← its
+    configuration and codes[p] ← the path Code, or −1 − check when the endpoint is no
+    configuration."""
     nc = kinds.shape[0]
     offs = np.empty(nc, np.int64)
     nz = unknown_offsets(kinds, offs)
     z = np.empty(nz)
     b = np.empty((nc, 3, 3))
-    pinfo = np.empty(4)
+    pinfo = np.empty(5)
     for p in range(pairs.shape[0]):
         ai = pairs[p, 0]
         ti = pairs[p, 1]
         aligned(anchor_data[ai], targets[ti], b)
-        code = track_pose_loose(kinds, anchor_data[ai], b, anchor_z[ai], opts, z, pinfo)
+        code = track_anchor_path(kinds, anchor_data[ai], b, anchor_z[ai], opts, kappa, r, z,
+                                 pinfo)
         if code == CODE_SUCCESS:
-            chk = cameras_of_pose(kinds, b, z, out_cams[p])
+            chk = CHECK_NOT_REAL if pinfo[4] > DETOUR_REAL_TOL else cameras_of_pose(
+                kinds, b, z, out_cams[p])
             if chk != CHECK_OK:
                 code = -1 - chk
         codes[p] = code
+
+
+def detour_direction(n_corr):
+    """r of track_pose_detour for n_corr tracks: seeded, the same for every path."""
+    return np.random.default_rng(DETOUR_SEED).normal(size=(n_corr, 3, 3))
 
 
 def cayley_of(R):

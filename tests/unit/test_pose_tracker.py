@@ -146,3 +146,132 @@ def test_a_stored_set_tracks_in_its_own_formulation(problem):
     assert (info[:, 1] == idx).all(), info
     again = an.start_points(problem, aset.data[idx], an.cams_split(cams), aset.formulation)[0]
     assert np.allclose(again, aset.x[idx], atol=1e-8)
+
+
+# ----------------------------------------------------------------------------------
+# the detour formulation: the same rows along a complex path (track_pose_detour)
+
+
+def _evaluate_complex(kinds, a, b, s, z):
+    offs = np.empty(len(kinds), np.int64)
+    nz = pt.unknown_offsets(kinds, offs)
+    F, Hs = np.empty(nz, complex), np.empty(nz, complex)
+    J = np.empty((nz, nz), complex)
+    pt.evaluate(kinds, offs, a.astype(complex), b.astype(complex), s, z.astype(complex), F,
+                J, Hs, np.empty(pt.WS_EVAL, complex))
+    return F, J, Hs
+
+
+@pytest.mark.parametrize("problem", ["3PPP+1LLL", "1PPP+4LLL", "5LLL+1PLL"])
+def test_the_rows_off_the_reals_are_their_analytic_continuation(problem):
+    """On complex data and unknowns (where a detour runs) evaluate agrees with the real
+    rows at real points, and its J and ∂F/∂s equal complex central differences (the
+    rows are holomorphic: Newton and the tangent are right off the reals)."""
+    S = an.scene_samples(problem, ("object", "forward"), 2, seed=5)
+    kinds = an.kind_codes(problem)
+    rng = np.random.default_rng(12)
+    nz = pt.unknown_offsets(kinds, np.empty(len(kinds), np.int64))
+    for i in range(3):
+        a = np.ascontiguousarray(S.data[i % len(S)])
+        b = np.empty_like(a)
+        aligned(a, np.ascontiguousarray(S.data[(i + 1) % len(S)]), b)
+        z = rng.standard_normal(nz)
+        s = float(rng.uniform(0, 1))
+        assert np.allclose(_evaluate_complex(kinds, a, b, s, z)[0], _evaluate(kinds, a, b, s,
+                                                                               z)[0],
+                           rtol=0, atol=1e-14)
+        ac = a + 0.05j * rng.standard_normal(a.shape)
+        bc = b + 0.05j * rng.standard_normal(b.shape)
+        zc = z + 0.1j * rng.standard_normal(nz)
+        F, J, Hs = _evaluate_complex(kinds, ac, bc, s, zc)
+        assert np.abs(F.imag).max() > 1e-3  # off the reals indeed
+        h = 1e-6
+        for step in (h, 1j * h):  # holomorphic: the same derivative along both directions
+            Jfd = np.array([(_evaluate_complex(kinds, ac, bc, s, zc + step * e)[0]
+                             - _evaluate_complex(kinds, ac, bc, s, zc - step * e)[0])
+                            / (2 * step) for e in np.eye(nz)]).T
+            assert np.abs(J - Jfd).max() <= 1e-7 * max(1.0, np.abs(J).max())
+        Hfd = (_evaluate_complex(kinds, ac, bc, s + h, zc)[0]
+               - _evaluate_complex(kinds, ac, bc, s - h, zc)[0]) / (2 * h)
+        assert np.abs(Hs - Hfd).max() <= 1e-7 * max(1.0, np.abs(Hs).max())
+
+
+def _same_family_pairs(S, n_pairs, seed):
+    rng = np.random.default_rng(seed)
+    pairs = []
+    while len(pairs) < n_pairs:
+        i, j = (int(v) for v in rng.integers(len(S), size=2))
+        if i != j and S.families[i] == S.families[j]:
+            pairs.append((i, j))
+    return np.array(pairs)
+
+
+@pytest.mark.parametrize("problem", ["1PPP+4LLL", "5LLL+1PLL"])
+def test_the_detour_reaches_truths_that_real_paths_do_not(problem):
+    """Why the line problems' sets are built on detours: on 600 same-family pairs of 60
+    seeded scenes the real pose paths almost never end on the target's truth (their
+    paths stop at folds), the detour's several times as often; every endpoint that
+    counts is real, and solved as a sample it passes the solvers' checks."""
+    S = an.scene_samples(problem, ("object", "forward", "sideways"), 20, seed=4242)
+    pairs = _same_family_pairs(S, 600, 11)
+    z, chart = an.start_points(problem, S.data, S.truth_frame, form="pose")
+    truth = tuple(t[pairs[:, 1]] for t in S.truth_frame)
+    hits = {}
+    for form in ("pose", "detour"):
+        cams, ok = an.track_pairs_cams(problem, S.data, S.data, z, chart, pairs, form=form)
+        hits[form] = ok & an.same_configuration(*an.cams_split(cams), truth, 1e-6)
+    assert hits["detour"].sum() >= 6, hits["detour"].sum()
+    assert hits["detour"].sum() >= 4 * hits["pose"].sum(), (hits["detour"].sum(),
+                                                            hits["pose"].sum())
+    # the same pairs as samples: each detour hit is returned, checked (real, cheirality,
+    # the tight residual after the polish); complex endpoints are refused as such
+    sel = pairs[hits["detour"]]
+    cams, info = an.solve_samples_cams(problem, S.data[sel[:, 1]], S.data, z, chart,
+                                       sel[:, :1], form="detour")
+    assert (info[:, 1] == sel[:, 0]).all(), info
+    from solver_core.real_tracker import tight_residual
+
+    kinds = an.kind_codes(problem)
+    for n, j in enumerate(sel[:, 1]):
+        assert tight_residual(kinds, np.ascontiguousarray(S.data[j]), cams[n]) <= TIGHT_TOL
+    rest = pairs[~hits["detour"]][:200]
+    _, info = an.solve_samples_cams(problem, S.data[rest[:, 1]], S.data, z, chart,
+                                    rest[:, :1], form="detour")
+    assert (info[:, 3] == pt.CHECK_NOT_REAL).sum() > 0  # complex endpoints exist, refused
+
+
+@pytest.mark.parametrize("problem", ["1PPP+4PPL", "3PPP+1LLL"])
+def test_a_short_detour_ends_where_the_real_path_does(problem):
+    """From each noise-free sample to its 0.3-px-noisy one the real path reaches the
+    noisy instance's continuation of the truth; the detour around it ends there too,
+    but where it goes round a branch point that the real path passes by (the real path
+    stays on its branch, the detour turns onto the other one: 3PPP+1LLL, 1 of 11)."""
+    S0 = an.scene_samples(problem, ("object", "forward"), 6, seed=33, noise_px=0.0)
+    S1 = an.scene_samples(problem, ("object", "forward"), 6, seed=33, noise_px=0.3)
+    z, chart = an.start_points(problem, S0.data, S0.truth_frame, form="pose")
+    pairs = np.stack([np.arange(len(S0))] * 2, axis=1)
+    got = {}
+    for form in ("pose", "detour"):
+        cams, ok = an.track_pairs_cams(problem, S1.data, S0.data, z, chart, pairs, form=form)
+        got[form] = ok & an.same_configuration(*an.cams_split(cams), S1.truth_frame, 1e-6)
+    assert got["pose"][S1.truth_defined].sum() >= S1.truth_defined.sum() - 1
+    assert (got["detour"] & got["pose"]).sum() >= got["pose"].sum() - 1, got
+
+
+def test_a_detour_set_from_another_detour_is_refused(tmp_path):
+    """A set's labels say which anchor reaches which scene along its detour: loaded by a
+    tracker with another κ or direction it would pick the wrong anchors, so it is
+    refused with a message that says to rebuild it."""
+    import json
+
+    src = an.anchor_path("1PPP+4LLL")
+    with np.load(src) as f:
+        arrays = {k: f[k] for k in f.files}
+    meta = json.loads(str(arrays["meta"]))
+    if meta.get("formulation") != "detour":
+        pytest.skip("the packaged 1PPP+4LLL set is not a detour set")
+    meta["detour"] = {"kappa": meta["detour"]["kappa"] * 2, "seed": meta["detour"]["seed"]}
+    arrays["meta"] = np.array(json.dumps(meta))
+    np.savez(tmp_path / src.name, **arrays)
+    with pytest.raises(ValueError, match="rebuild"):
+        an.load_anchor_set("1PPP+4LLL", tmp_path)
