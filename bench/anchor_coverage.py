@@ -61,10 +61,10 @@ def selector_shares(aset, S, H):
     return out
 
 
-def run(problems, families, count, seed, threads):
+def run(problems, families, count, seed, threads, anchor_dir=None):
     rows = []
     for problem in problems:
-        aset = an.load_anchor_set(problem)
+        aset = an.load_anchor_set(problem, anchor_dir or an.ANCHOR_DIR)
         if aset is None:
             print(f"{problem}: no anchor set stored", file=sys.stderr)
             continue
@@ -116,12 +116,13 @@ def markdown(result):
 def main():
     ap = parser(__doc__, count=120, seed=8128, threads=2,
                 problems=",".join(an.ANCHOR_PROBLEMS),
-                families=",".join(FAMILIES + SHIFTED_FAMILIES), markdown="")
+                families=",".join(FAMILIES + SHIFTED_FAMILIES), markdown="", anchor_dir="")
     a = ap.parse_args()
     problems = [p for p in a.problems.split(",") if p]
     families = [f for f in a.families.split(",") if f]
     result = {"seed": a.seed, "count_per_family": a.count,
-              "rows": run(problems, families, a.count, a.seed, a.threads)}
+              "anchor_dir": a.anchor_dir or None,
+              "rows": run(problems, families, a.count, a.seed, a.threads, a.anchor_dir)}
     emit(result, a.out, a.markdown, markdown)
 
 

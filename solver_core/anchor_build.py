@@ -14,9 +14,10 @@ Everything is seeded; the stages are saved to a partial file as they finish, so 
 interrupted build resumes where it stopped.
 """
 
+import copy
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -213,28 +214,73 @@ def build_anchor_set(problem, options=BuildOptions(), partial=None, progress=Non
         "code_version": commit(),
     }
     aset = an.AnchorSet(problem, anchors.data, x, chart, all_feats, L, mask, meta)
-    extra = None
-    if o.selector_train:
-        more = an.scene_samples(problem, FAMILIES, o.selector_train, seed=o.seed,
-                                start=o.candidates + o.train)
-        if "selector_hit" not in state:
-            sp = _nearest_pairs(cKDTree(an.selector_features(anchors.data, mask)),
-                                an.selector_features(more.data, mask), 0, False)
-            sh = reach(problem, (anchors.data, x, chart), more, sp, o.threads, tol=o.tol,
-                       progress=progress and (lambda n: progress("selector labels", n,
-                                                                 len(sp))))
-            state.update(selector_hit=sh)
-            save()
-        # all pairs, anchor-major: (anchors, scenes) → per scene, the anchors reaching it
-        Y = state["selector_hit"].reshape(len(chosen), len(more)).T
-        extra = (an.selector_features(more.data, mask), Y)
-        meta["selector_scenes"] = int(len(all_feats) + len(more))
-        meta["selector_labelled"] = float(np.mean(np.concatenate(
-            [L[:, 0] >= 0, Y.any(axis=1)])))
+    extra = _selector_scenes(aset, o, state, save, progress)
     if progress:
         progress("selector", 0, 1)
     train_selector(aset, extra=extra)
     aset.meta["seconds"] = round(time.perf_counter() - t0, 1)
+    return aset
+
+
+def _selector_scenes(aset, o, state, save, progress):
+    """The build's selector-only scenes (o.selector_train per family, after the
+    candidates and the training scenes), each tracked from every anchor: (features,
+    reached (M, n_anchors)) for train_selector, or None; records their counts in meta.
+    state["selector_hit"] holds the paths' results once tracked (save() keeps them)."""
+    if not o.selector_train:
+        return None
+    problem, mask = aset.problem, aset.feature_mask
+    more = an.scene_samples(problem, FAMILIES, o.selector_train, seed=o.seed,
+                            start=o.candidates + o.train)
+    if "selector_hit" not in state:
+        sp = _nearest_pairs(cKDTree(an.selector_features(aset.data, mask)),
+                            an.selector_features(more.data, mask), 0, False)
+        sh = reach(problem, (aset.data, aset.x, aset.chart), more, sp, o.threads, tol=o.tol,
+                   progress=progress and (lambda n: progress("selector labels", n, len(sp))),
+                   form=aset.formulation)
+        state.update(selector_hit=sh)
+        save()
+    # all pairs, anchor-major: (anchors, scenes) → per scene, the anchors reaching it
+    Y = state["selector_hit"].reshape(aset.n_anchors, len(more)).T
+    L = aset.train_labels
+    aset.meta["selector_scenes"] = int(len(aset.train_features) + len(more))
+    aset.meta["selector_labelled"] = float(np.mean(np.concatenate(
+        [L[:, 0] >= 0, Y.any(axis=1)])))
+    return an.selector_features(more.data, mask), Y
+
+
+def retrain_selector(aset, selector_train, threads=2, partial=None, progress=None):
+    """Train a built set's MLP selector again with selector_train labelled scenes per
+    family beyond its training scenes (the build's last stage, on its stored anchors):
+    the set a build with that --selector-train gives, without tracking connectivity and
+    labels again. partial: a path to keep the tracked paths in (resumable)."""
+    t0 = time.perf_counter()
+    built = aset.version
+    # a new set (the loaded one may be load_anchor_set's cached object), whose version
+    # is computed once its selector is trained
+    aset = replace(aset, meta=copy.deepcopy(aset.meta), selector=None, _tree=None)
+    o = BuildOptions(**{**aset.meta["build_options"], "selector_train": selector_train,
+                        "threads": threads})
+    key = repr((built, selector_train, aset.formulation, an.detour_meta(
+        aset.problem, aset.formulation)))
+    state = {}
+    if partial is not None and Path(partial).exists():
+        with np.load(partial, allow_pickle=False) as f:
+            if str(f["key"]) == key:
+                state = {"selector_hit": f["selector_hit"]}
+
+    def save():
+        if partial is not None:
+            Path(partial).parent.mkdir(parents=True, exist_ok=True)
+            np.savez(partial, key=np.array(key), selector_hit=state["selector_hit"])
+
+    extra = _selector_scenes(aset, o, state, save, progress)
+    if progress:
+        progress("selector", 0, 1)
+    train_selector(aset, extra=extra)
+    aset.meta["build_options"]["selector_train"] = selector_train
+    aset.meta["selector_retrained"] = {"seconds": round(time.perf_counter() - t0, 1),
+                                       "code_version": commit()}
     return aset
 
 

@@ -410,6 +410,48 @@ def _anchors_build(args):
     return 0
 
 
+def _anchors_retrain(args):
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from . import anchors
+    from .anchor_build import retrain_selector
+
+    src = Path(args.dir) if args.dir else anchors.ANCHOR_DIR
+    out = Path(args.out) if args.out else src
+    for name in args.problem:
+        aset = anchors.load_anchor_set(name, src)
+        if aset is None:
+            print(f"trifocal anchors retrain: no {name} set in {src}", file=sys.stderr)
+            return 2
+        before = aset.version
+        partial = out / f"{name}.retrain.partial.npz"
+        bars = {}
+
+        def progress(stage, n, total, bars=bars, name=name):
+            if stage not in bars:
+                for old in bars.values():
+                    old.close()
+                bars[stage] = tqdm(desc=f"{name} {stage}", total=total, unit=" paths",
+                                   file=sys.stderr, disable=args.quiet)
+            bars[stage].update(n)
+
+        try:
+            aset = retrain_selector(aset, args.selector_train, args.threads, partial, progress)
+        finally:
+            for bar in bars.values():
+                bar.close()
+        saved = aset.save(out)
+        partial.unlink(missing_ok=True)
+        print(json.dumps({"problem": name, "selector_scenes": aset.meta["selector_scenes"],
+                          "selector_labelled": round(aset.meta["selector_labelled"], 4),
+                          "seconds": aset.meta["selector_retrained"]["seconds"],
+                          "anchor_set_before": before, "anchor_set": aset.version,
+                          "path": str(saved)}), flush=True)
+    return 0
+
+
 def _anchors_verify(args):
     from .anchor_build import verify_anchor_set
     from .anchors import ANCHOR_DIR, available_anchor_sets, load_anchor_set
@@ -588,6 +630,17 @@ def build_parser():
     ab.add_argument("--threads", type=int, default=None)
     ab.add_argument("--quiet", action="store_true", help="no progress bar")
     ab.set_defaults(func=_anchors_build)
+    ar = ansub.add_parser("retrain", help="train a built set's MLP selector again on more "
+                                          "labelled scenes (the set a build with that "
+                                          "--selector-train gives; resumable)")
+    ar.add_argument("--problem", nargs="+", required=True, choices=ANCHOR_PROBLEMS)
+    ar.add_argument("--selector-train", type=int, required=True,
+                    help="labelled scenes per family for the MLP only, not stored")
+    ar.add_argument("--dir", default=None, help="where the set is (default: the packaged one)")
+    ar.add_argument("--out", default=None, help="where to write it (default: --dir)")
+    ar.add_argument("--threads", type=int, default=2)
+    ar.add_argument("--quiet", action="store_true", help="no progress bar")
+    ar.set_defaults(func=_anchors_retrain)
     av = ansub.add_parser("verify", help="anchor residuals and held-out success per family")
     av.add_argument("--problem", nargs="*", default=None, choices=ANCHOR_PROBLEMS)
     av.add_argument("--dir", default=None, help="directory (default: the packaged one)")

@@ -207,6 +207,19 @@ def test_cli_anchors_build_and_verify(tmp_path, capsys):
     assert cli.main(["anchors", "verify", "--dir", str(d), "--problem", "1PPP+4PPL",
                      "--json"]) == 1
     assert json.loads(capsys.readouterr().out)["error"] == "not built"
+    # retrain: the set's selector on more labelled scenes, written where --out says
+    out = tmp_path / "retrained"
+    assert cli.main(["anchors", "retrain", "--problem", PROBLEM, "--selector-train", "10",
+                     "--dir", str(d), "--out", str(out), "--threads", "1", "--quiet"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["problem"] == PROBLEM and r["selector_scenes"] == 3 * (30 + 30 + 10)
+    assert r["anchor_set"] != r["anchor_set_before"]
+    again = anchors.load_anchor_set(PROBLEM, out)
+    assert again.version == r["anchor_set"]
+    assert again.meta["build_options"]["selector_train"] == 10
+    assert not (out / f"{PROBLEM}.retrain.partial.npz").exists()
+    assert cli.main(["anchors", "retrain", "--problem", "1PPP+4PPL", "--selector-train", "10",
+                     "--dir", str(d)]) == 2  # not built there
 
 
 def _comparable(res):

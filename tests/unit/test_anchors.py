@@ -241,6 +241,15 @@ def test_selector_training_scenes_train_the_mlp_and_are_not_stored(tmp_path):
     # float64 and stored in float32)
     assert loaded.selector["w0"].dtype == np.float32 != more.selector["w0"].dtype
     assert loaded.version == more.version
+    # the plain set as stored, its selector retrained on the same 30 more scenes a
+    # family (trifocal anchors retrain): the set the build with them gave
+    plain.save(tmp_path / "plain")
+    stored = an.load_anchor_set("3PPP+1PPL", tmp_path / "plain")
+    again = ab.retrain_selector(stored, 30, threads=1, partial=tmp_path / "r.npz")
+    assert again.version == more.version and again.version != stored.version
+    assert an.load_anchor_set("3PPP+1PPL", tmp_path / "plain").version == stored.version
+    assert again.meta["selector_scenes"] == more.meta["selector_scenes"]
+    assert again.meta["build_options"] == more.meta["build_options"]
 
 
 def test_constraint_rows_kernel_matches_geometry():
