@@ -362,10 +362,26 @@ def _starts_verify(args):
     return 0 if ok and names else 1
 
 
+def _stage_bars(name, quiet):
+    """(bars, progress): one tqdm bar per stage of an anchor build (connectivity, labels,
+    ...), opened as progress(stage, n_done, total) first names it; close bars after."""
+    from tqdm import tqdm
+
+    bars = {}
+
+    def progress(stage, n, total):
+        if stage not in bars:
+            for old in bars.values():
+                old.close()
+            bars[stage] = tqdm(desc=f"{name} {stage}", total=total, unit=" paths",
+                               file=sys.stderr, disable=quiet)
+        bars[stage].update(n)
+
+    return bars, progress
+
+
 def _anchors_build(args):
     from pathlib import Path
-
-    from tqdm import tqdm
 
     from . import anchors
     from .anchor_build import BuildOptions, build_anchor_set
@@ -382,16 +398,7 @@ def _anchors_build(args):
                               "path": str(path)}), flush=True)
             continue
         partial = out / f"{name}.partial.npz"  # an interrupted build resumes from it
-        bars = {}  # one bar per stage (connectivity, labels); progress gives increments
-
-        def progress(stage, n, total, bars=bars, name=name):
-            if stage not in bars:
-                for old in bars.values():
-                    old.close()
-                bars[stage] = tqdm(desc=f"{name} {stage}", total=total, unit=" paths",
-                                   file=sys.stderr, disable=args.quiet)
-            bars[stage].update(n)
-
+        bars, progress = _stage_bars(name, args.quiet)
         t0 = time.perf_counter()
         try:
             aset = build_anchor_set(name, options, partial=partial, progress=progress)
@@ -413,8 +420,6 @@ def _anchors_build(args):
 def _anchors_retrain(args):
     from pathlib import Path
 
-    from tqdm import tqdm
-
     from . import anchors
     from .anchor_build import retrain_selector
 
@@ -427,16 +432,7 @@ def _anchors_retrain(args):
             return 2
         before = aset.version
         partial = out / f"{name}.retrain.partial.npz"
-        bars = {}
-
-        def progress(stage, n, total, bars=bars, name=name):
-            if stage not in bars:
-                for old in bars.values():
-                    old.close()
-                bars[stage] = tqdm(desc=f"{name} {stage}", total=total, unit=" paths",
-                                   file=sys.stderr, disable=args.quiet)
-            bars[stage].update(n)
-
+        bars, progress = _stage_bars(name, args.quiet)
         try:
             aset = retrain_selector(aset, args.selector_train, args.threads, partial, progress)
         finally:

@@ -13,7 +13,10 @@ answer unless the time limit cuts it short):
    or junctions true) add junction tracks to the point tracks samples draw from: where
    two line tracks' image lines meet in all three views (solver_core.junctions), a
    point track if the two 3D lines meet, an outlier otherwise. Samples of 3PPP+1PPL from
-   them replace the line problems, whose anchor solvers succeed on < 2 % of samples:
+   them replace the line problems, whose anchor solvers succeed on 0.3-8 % of samples
+   with one try (their detour sets; < 1 % before), and with problems ["5LLL+1PLL"] and
+   no junctions the same 40-segment scenes came within 2° on 7 / 2 / 1 of 10 (object /
+   forward / sideways) against 7 / 4 / 2 with junctions (bench/estimate.py, 2026-12-25):
    measured on bench/estimate.py's line-heavy scenes (40 segments, 25 % wrong, 1 px),
    5-60 % of junction tracks (median 28 %) were consistent with the true cameras in
    forward and sideways scenes, 3-12 % in object scenes. A junction only proposes models: scores,
