@@ -110,6 +110,8 @@ def markdown(result):
         L.append(f"| {r['problem']} | {fam} | {r['anchors']} | {r['selector_scenes']} | "
                  f"{r['coverage']:.3f} | {r['anchors_per_scene']:.2f} | {g('mlp', 'top1')} | "
                  f"{g('mlp', 'top3')} | {g('vote', 'top1')} | {g('cover', 'top1')} |")
+    for note in result.get("notes", []):  # rows merged in from later runs say so here
+        L += ["", note]
     return "\n".join(L) + "\n"
 
 

@@ -25,6 +25,8 @@ PPL and PLP 3, PLL 2, LLL 4 rows. The data move along the straight line from the
 to the sample's; the rows are linear in the data (A's line points through f and d).
 """
 
+from functools import lru_cache
+
 import numpy as np
 from numba import njit
 
@@ -79,7 +81,8 @@ CHECK_OK = 0
 CHECK_CHEIRALITY = 4  # a point of a point view is not in front of its camera
 CHECK_NOT_REAL = 5  # a detour's endpoint is a complex solution
 # the detour (track_pose_detour): the imaginary offset of its midpoint, relative to the
-# rms of b − a. Measured on 1500 same-family pairs of 120 scenes with this tracker:
+# rms of b − a. Measured on 1500 same-family pairs of 120 scenes with a Python copy of
+# this loop (the same loose options; two runs: κ = 0.01 gave 5.8 % in the other):
 # 3PPP+1LLL reaches the target's truth on 5.5 / 6.2 / 6.4 / 5.0 / 4.1 % of paths at
 # κ = 0.001 / 0.003 / 0.01 / 0.03 / 0.1 (real paths: 2.3 %), 5LLL+1PLL 0.7 / 1.4 / 1.3 %
 # at 0.003 / 0.01 / 0.03 (real: 0.07 %)
@@ -334,6 +337,24 @@ def _tangent(kinds, offs, a, b, s, z, F, J, Hs, piv, ws, out):
 
 
 @njit(cache=True, nogil=True)
+def _work_arrays(like, nz):
+    """A path's work arrays in like's dtype (real, or complex on a detour): F, Hs, J,
+    evaluate's workspace, the predictor's stages k1-k4, zp, zt and the Newton step dz."""
+    dt = like.dtype
+    return (np.empty(nz, dt), np.empty(nz, dt), np.empty((nz, nz), dt), np.empty(WS_EVAL, dt),
+            np.empty(nz, dt), np.empty(nz, dt), np.empty(nz, dt), np.empty(nz, dt),
+            np.empty(nz, dt), np.empty(nz, dt), np.empty(nz, dt))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _regular_start(kinds, offs, a, b, z, F, J, Hs, piv, ws):
+    """Whether z is a regular start on a (s = 0 of the path to b): the LU's pivot ratio
+    is at least START_PIVOT_MIN."""
+    evaluate(kinds, offs, a, b, 0.0, z, F, J, Hs, ws)
+    return lu_factor(J, piv) >= START_PIVOT_MIN
+
+
+@njit(cache=True, nogil=True)
 def _loose_segment(kinds, offs, a, b, z, opts, F, J, Hs, piv, ws, k1, k2, k3, k4, zp, zt,
                    dz, info):
     """The loose tracker's steps (as depth_tracker.track_depths_loose) from z on data a
@@ -460,23 +481,12 @@ def track_pose_loose(kinds, a, b, z0, opts, z, info):
     nc = kinds.shape[0]
     offs = np.empty(nc, np.int64)
     nz = unknown_offsets(kinds, offs)
-    F = np.empty(nz)
-    Hs = np.empty(nz)
-    J = np.empty((nz, nz))
     piv = np.empty(nz, np.int64)
-    ws = np.empty(WS_EVAL)
-    k1 = np.empty(nz)
-    k2 = np.empty(nz)
-    k3 = np.empty(nz)
-    k4 = np.empty(nz)
-    zp = np.empty(nz)
-    zt = np.empty(nz)
-    dz = np.empty(nz)
+    F, Hs, J, ws, k1, k2, k3, k4, zp, zt, dz = _work_arrays(z, nz)
     for i in range(nz):
         z[i] = z0[i]
     info[:] = 0.0
-    evaluate(kinds, offs, a, b, 0.0, z, F, J, Hs, ws)
-    if lu_factor(J, piv) < START_PIVOT_MIN:
+    if not _regular_start(kinds, offs, a, b, z, F, J, Hs, piv, ws):
         return CODE_SINGULAR_START
     code = _loose_segment(kinds, offs, a, b, z, opts, F, J, Hs, piv, ws, k1, k2, k3, k4,
                           zp, zt, dz, info)
@@ -492,25 +502,15 @@ def track_pose_detour(kinds, a, b, z0, opts, kappa, r, z, info):
     """A complex path around the real folds: the loose tracker from z0 on a (s = 0) to
     the complex data m = (a + b)/2 + i·κ·rms(b − a)·r, then from m to b, then Newton
     at s = 1 (complex, then real on the real part). Returns a Code; z ← the real part
-    of the endpoint; info ← [steps, rejected, s reached on the second leg, final
+    of the endpoint; info ← [steps, rejected, s reached on the leg it stopped on, final
     relative residual, the endpoint's max |Im z| / max(1, max |z|)]: not a real solution
     (no configuration) above DETOUR_REAL_TOL."""
     nc = kinds.shape[0]
     offs = np.empty(nc, np.int64)
     nz = unknown_offsets(kinds, offs)
-    F = np.empty(nz, np.complex128)
-    Hs = np.empty(nz, np.complex128)
-    J = np.empty((nz, nz), np.complex128)
     piv = np.empty(nz, np.int64)
-    ws = np.empty(WS_EVAL, np.complex128)
-    k1 = np.empty(nz, np.complex128)
-    k2 = np.empty(nz, np.complex128)
-    k3 = np.empty(nz, np.complex128)
-    k4 = np.empty(nz, np.complex128)
-    zp = np.empty(nz, np.complex128)
-    zt = np.empty(nz, np.complex128)
-    dz = np.empty(nz, np.complex128)
     zc = np.empty(nz, np.complex128)
+    F, Hs, J, ws, k1, k2, k3, k4, zp, zt, dz = _work_arrays(zc, nz)
     ac = np.empty(a.shape, np.complex128)
     bc = np.empty(a.shape, np.complex128)
     mc = np.empty(a.shape, np.complex128)
@@ -532,8 +532,7 @@ def track_pose_detour(kinds, a, b, z0, opts, kappa, r, z, info):
         zc[i] = z0[i]
         z[i] = z0[i]
     info[:] = 0.0
-    evaluate(kinds, offs, ac, mc, 0.0, zc, F, J, Hs, ws)
-    if lu_factor(J, piv) < START_PIVOT_MIN:
+    if not _regular_start(kinds, offs, ac, mc, zc, F, J, Hs, piv, ws):
         return CODE_SINGULAR_START
     code = _loose_segment(kinds, offs, ac, mc, zc, opts, F, J, Hs, piv, ws, k1, k2, k3, k4,
                           zp, zt, dz, info)
@@ -555,11 +554,7 @@ def track_pose_detour(kinds, a, b, z0, opts, kappa, r, z, info):
     if res > opts[POLISH_TOL]:
         info[3] = res
         return CODE_ACCURACY_LIMIT
-    rF = np.empty(nz)
-    rHs = np.empty(nz)
-    rJ = np.empty((nz, nz))
-    rws = np.empty(WS_EVAL)
-    rdz = np.empty(nz)
+    rF, rHs, rJ, rws, _, _, _, _, _, _, rdz = _work_arrays(z, nz)
     info[3] = _newton_end(kinds, offs, b, b, z, 2, rF, rJ, rHs, piv, rws, rdz)
     return CODE_SUCCESS if info[3] <= opts[POLISH_TOL] else CODE_ACCURACY_LIMIT
 
@@ -688,9 +683,13 @@ def track_pairs_pose(kinds, targets, anchor_data, anchor_z, pairs, opts, kappa, 
         codes[p] = code
 
 
+@lru_cache(maxsize=None)
 def detour_direction(n_corr):
-    """r of track_pose_detour for n_corr tracks: seeded, the same for every path."""
-    return np.random.default_rng(DETOUR_SEED).normal(size=(n_corr, 3, 3))
+    """r of track_pose_detour for n_corr tracks: seeded, the same for every path (drawn
+    once per process; read-only)."""
+    r = np.random.default_rng(DETOUR_SEED).normal(size=(n_corr, 3, 3))
+    r.flags.writeable = False
+    return r
 
 
 def cayley_of(R):

@@ -268,8 +268,7 @@ def test_a_detour_set_from_another_detour_is_refused(tmp_path):
     with np.load(src) as f:
         arrays = {k: f[k] for k in f.files}
     meta = json.loads(str(arrays["meta"]))
-    if meta.get("formulation") != "detour":
-        pytest.skip("the packaged 1PPP+4LLL set is not a detour set")
+    assert meta["formulation"] == "detour" == an.formulation("1PPP+4LLL")
     meta["detour"] = {"kappa": meta["detour"]["kappa"] * 2, "seed": meta["detour"]["seed"]}
     arrays["meta"] = np.array(json.dumps(meta))
     np.savez(tmp_path / src.name, **arrays)
