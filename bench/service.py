@@ -350,7 +350,11 @@ def main():
             name = mode if fsync == "always" else f"{mode}/{fsync}"
             with Stack(work / f"one-{mode}-{fsync}", workers=1, appendfsync=fsync,
                        env={"TRIFOCAL_WORKER_MODE": mode}) as stack:
-                out["overhead"][name] = {"appendfsync": fsync, **overhead(stack, pay[:a])}
+                # a simple worker compiles the closed form in the background (~33 s
+                # with an empty numba cache): the first 1PPP+4PPL job would wait on it
+                warm_s = _wait_warm(stack) if mode == "simple" else None
+                out["overhead"][name] = {"appendfsync": fsync, "warm_wait_s": warm_s,
+                                         **overhead(stack, pay[:a])}
             print(name, json.dumps(out["overhead"][name]), file=sys.stderr)
     if "anchor_batch" in args.parts:
         anchor = anchor_instances(args.anchor_jobs, args.seed)

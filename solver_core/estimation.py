@@ -9,18 +9,20 @@ answer unless the time limit cuts it short):
    (round robin over options.problems, by default the first applicable of
    estimation_input.PREFERENCE: 3PPP+1PPL for points, 3PPP+1LLL with 3 points and a
    line, then 1PPP+4LLL, then 5LLL+1PLL). Tracks within a sample are distinct. Line-
-   heavy data (fewer than JUNCTION_POINTS_BELOW point tracks, options.junctions "auto";
-   or junctions true) add junction tracks to the point tracks samples draw from: where
-   two line tracks' image lines meet in all three views (solver_core.junctions), a
-   point track if the two 3D lines meet, an outlier otherwise. Samples of 3PPP+1PPL from
-   them replace the line problems, whose anchor solvers succeed on 0.3-8 % of samples
-   with one try (their detour sets; < 1 % before), and with problems ["5LLL+1PLL"] and
-   no junctions the same 40-segment scenes came within 2° on 7 / 2 / 1 of 10 (object /
-   forward / sideways) against 7 / 4 / 2 with junctions (bench/estimate.py, 2026-12-25):
-   measured on bench/estimate.py's line-heavy scenes (40 segments, 25 % wrong, 1 px),
-   5-60 % of junction tracks (median 28 %) were consistent with the true cameras in
-   forward and sideways scenes, 3-12 % in object scenes. A junction only proposes models: scores,
-   local optimisation and the refinement use the request's own tracks.
+   heavy data (estimation_input.uses_junctions: fewer than 10 point tracks and
+   options.junctions "auto", or junctions true) add junction tracks to the point
+   tracks samples draw from: where two line tracks' image lines meet in all three
+   views (solver_core.junctions), a point track if the two 3D lines meet, an outlier
+   otherwise. Samples of 3PPP+1PPL from them replace the line problems, whose anchor
+   solvers succeed on 0.3-8 % of samples with one try (their detour sets; < 1 %
+   before), and with problems ["5LLL+1PLL"] and no junctions the same 40-segment scenes
+   came within 2° on 7 / 2 / 1 of 10 (object / forward / sideways) against 7 / 4 / 2
+   with junctions (bench/estimate.py, 2026-12-25): measured on bench/estimate.py's
+   line-heavy scenes (40 segments, 25 % wrong, 1 px), 5-60 % of junction tracks (median
+   28 %) were consistent with the true cameras in forward and sideways scenes, 3-12 % in
+   object scenes. A junction only proposes models: scores, local optimisation and the
+   refinement use the request's own tracks. options.problems may name a point problem
+   that only junction tracks make applicable (3PPP+1PPL from segments alone).
 2. Minimal solves. solver "anchor" (and "auto"): one real path per anchor tried
    (options.anchor_tries, default 1: per correct solution the cheapest,
    results/anchor.md), all samples of a batch in one kernel call; a configuration is
@@ -97,6 +99,8 @@ from .estimation_input import (
     applicable_problems,
     parse_estimation,
     parse_estimation_json,
+    pooled_points,
+    uses_junctions,
 )
 from .refine import (
     Refinement,
@@ -130,9 +134,6 @@ REFINE_RESTARTS = 3
 # a model must be confirmed by this many tracks beyond its own sample's (a minimal
 # sample fits itself exactly: on random pixels the best model had 4 inliers, its own)
 MIN_SUPPORT = 5
-# junction tracks (solver_core.junctions) join the point tracks samples draw from when a
-# request has fewer point tracks than this (options.junctions "auto")
-JUNCTION_POINTS_BELOW = 10
 SUCCESS_PRIOR = (1.0, 4.0)  # Beta(a, b) pseudo counts of hits and misses: mean 0.2
 
 
@@ -356,18 +357,16 @@ class _PointPool:
 
 
 def _point_pool(data, opt):
-    """Own point tracks, plus junction tracks where options.junctions says so: true, or
-    "auto" with fewer than JUNCTION_POINTS_BELOW point tracks and no options.problems."""
+    """Own point tracks, plus junction tracks where options.junctions says so
+    (estimation_input.uses_junctions)."""
     from .junctions import junction_tracks
 
     N = len(data.x)
-    want = opt["junctions"] is True or (opt["junctions"] == "auto" and not opt["problems"]
-                                        and N < JUNCTION_POINTS_BELOW)
     own = _PointPool(data.x, data.px, N)
-    if not want or len(data.l) < 2:
+    if not uses_junctions(opt["junctions"], opt["problems"], N) or len(data.l) < 2:
         return own
     jpx, _ = junction_tracks(data.seg)
-    if not len(jpx) or len(jpx) + N < ESTIMATION_PROBLEMS["3PPP+1PPL"][0]:
+    if pooled_points(N, len(jpx)) == N:
         return own
     return _PointPool(np.ascontiguousarray(np.concatenate([data.x, _calibrated(data.K, jpx)])),
                       np.ascontiguousarray(np.concatenate([data.px, jpx])), N)

@@ -35,12 +35,15 @@ __all__ = [
     "DEFAULT_OPTIONS",
     "CLOSED_FORM",
     "ESTIMATION_PROBLEMS",
+    "JUNCTION_POINTS_BELOW",
     "MAX_FEATURES",
     "SOLVERS",
     "EstimationInput",
     "applicable_problems",
     "parse_estimation",
     "parse_estimation_json",
+    "pooled_points",
+    "uses_junctions",
 ]
 
 # the minimal problems RANSAC draws samples for: (point tracks, line tracks) per sample
@@ -81,6 +84,9 @@ DEFAULT_OPTIONS = {
     "junctions": "auto",  # junction tracks from line pairs as samples (estimation doc, 1)
 }
 JUNCTIONS = ("auto", True, False)
+# junction tracks (solver_core.junctions) join the point tracks samples draw from when a
+# request has fewer point tracks than this (options.junctions "auto"; uses_junctions)
+JUNCTION_POINTS_BELOW = 10
 _TOP_KEYS = ("points", "lines", "intrinsics", "options")
 
 
@@ -110,6 +116,26 @@ def applicable_problems(n_points: int, n_lines: int) -> list[str]:
     """The estimation problems a data mix can draw samples for, in PREFERENCE order."""
     return [p for p in PREFERENCE
             if n_points >= ESTIMATION_PROBLEMS[p][0] and n_lines >= ESTIMATION_PROBLEMS[p][1]]
+
+
+def uses_junctions(junctions, problems, n_points: int) -> bool:
+    """Whether samples also draw from junction tracks: options.junctions true, or "auto"
+    with fewer than JUNCTION_POINTS_BELOW point tracks when options.problems is unset or
+    names a problem that needs more point tracks than the request has of its own (3PPP+1PPL
+    from 40 segments and no points)."""
+    if junctions is True:
+        return True
+    if junctions != "auto" or n_points >= JUNCTION_POINTS_BELOW:
+        return False
+    return not problems or any(ESTIMATION_PROBLEMS[p][0] > n_points for p in problems)
+
+
+def pooled_points(n_points: int, n_junctions: int) -> int:
+    """How many point tracks samples draw from when junctions are used: junction tracks
+    join only when, with the request's own, they are enough for 3PPP+1PPL."""
+    joined = n_points + n_junctions
+    return joined if n_junctions and joined >= ESTIMATION_PROBLEMS["3PPP+1PPL"][0] \
+        else n_points
 
 
 # ----------------------------------------------------------------------------------
@@ -335,7 +361,9 @@ def _float_option(obj, key, lo, hi, errs, lo_open=True, hi_open=False):
     return x
 
 
-def _options(obj, errs, settings: Settings, n_points, n_lines):
+def _options(obj, errs, settings: Settings, n_points, n_lines, junction_count):
+    """junction_count(): how many junction tracks the request's segments give (computed
+    only when a named problem needs more point tracks than the request has)."""
     out = dict(DEFAULT_OPTIONS)
     out["time_limit_s"] = settings.time_limit_s
     if obj is None:
@@ -406,10 +434,19 @@ def _options(obj, errs, settings: Settings, n_points, n_lines):
                              + ", ".join(ESTIMATION_PROBLEMS))
                     continue
                 need_p, need_l = ESTIMATION_PROBLEMS[p]
-                if n_points < need_p or n_lines < need_l:
+                if n_lines < need_l or (n_points < need_p and not uses_junctions(
+                        out["junctions"], [p], n_points)):
                     errs.add(f"options.problems[{i}]",
                              f"{p} needs {need_p} point and {need_l} line tracks per sample; "
-                             f"the request has {n_points} and {n_lines}")
+                             f"the request has {n_points} and {n_lines}"
+                             + ("; options.junctions is false" if n_points < need_p
+                                and n_lines >= 2 and out["junctions"] is False else ""))
+                    continue
+                if n_points < need_p and pooled_points(n_points, junction_count()) < need_p:
+                    errs.add(f"options.problems[{i}]",
+                             f"{p} needs {need_p} point tracks per sample; the request has "
+                             f"{n_points} and its segments give {junction_count()} junction "
+                             "tracks (where two line tracks meet in all three views)")
                     continue
                 if p not in names:
                     names.append(p)
@@ -447,12 +484,26 @@ def parse_estimation(obj, settings: Settings | None = None) -> EstimationInput:
     K, calibrated = _intrinsics(obj.get("intrinsics"), errs)
     points = _points(obj.get("points"), errs)
     lines = _lines(obj.get("lines"), errs, K) if K is not None else None
-    options = _options(obj.get("options"), errs, settings, n_pts, n_lns)
-    if not errs and not applicable_problems(n_pts, n_lns):
+    counted = []
+
+    def junction_count():
+        if not counted:
+            from .junctions import junction_tracks
+
+            counted.append(len(junction_tracks(lines[0])[0]) if lines is not None else 0)
+        return counted[0]
+
+    options = _options(obj.get("options"), errs, settings, n_pts, n_lns, junction_count)
+    if not errs and not applicable_problems(n_pts, n_lns) and not (
+            uses_junctions(options["junctions"], None, n_pts)
+            and applicable_problems(pooled_points(n_pts, junction_count()), n_lns)):
         errs.add("points" if n_pts >= n_lns else "lines",
                  f"too few features for any minimal problem: {n_pts} point and {n_lns} line "
                  "tracks; a sample needs 4 points, or 3 points and 1 line, or 1 point and "
-                 "4 lines, or 6 lines")
+                 "4 lines, or 6 lines"
+                 + (f" (its segments give {junction_count()} junction tracks)"
+                    if n_lns >= 2 and uses_junctions(options["junctions"], None, n_pts)
+                    else ""))
     if errs:
         raise InputError(errs)
     segments, hom, is_seg = lines

@@ -100,7 +100,9 @@ REQUEST_SCHEMA = {
                               "description": "samples also from junction tracks (where "
                                              "two line tracks meet in all three views): "
                                              "auto when the request has fewer than 10 "
-                                             "point tracks and no options.problems"},
+                                             "point tracks, unless options.problems "
+                                             "names only problems its own points can "
+                                             "sample"},
             },
         },
     },

@@ -303,6 +303,49 @@ def test_line_heavy_estimation_samples_junctions():
     assert list(res.samples) == ["5LLL+1PLL"] and res.stats["junctions"]["used"] is False
 
 
+def test_problems_may_name_a_point_problem_that_junctions_make_applicable():
+    """Segments alone: options.problems ["3PPP+1PPL"] is accepted (junction tracks give
+    its point samples), recovers the cameras, and samples only 3PPP+1PPL; with junctions
+    off, or with segments that meet nowhere, it is a 422 naming options.problems[0] and
+    saying why."""
+    inst = robust_instance("forward", 2026, 0, 0, 40, 1.0, 0.25,
+                           options={"seed": 0, "threshold_px": 2.0,
+                                    "problems": ["3PPP+1PPL"]})
+    res = estimate_request(inst.request)
+    assert res.status == "ok" and res.samples == {"3PPP+1PPL": res.iterations}
+    assert res.stats["junctions"]["used"] and res.stats["junctions"]["tracks"] > 20
+    assert pose_errors_deg(res.cameras, inst.scene)["max"] < 2.0
+    off = json.loads(json.dumps(inst.request))
+    off["options"]["junctions"] = False
+    with pytest.raises(InputError) as ei:
+        parse_estimation(off)
+    msg = _locs(ei)["options.problems[0]"]
+    assert "needs 4 point" in msg and "options.junctions is false" in msg
+    # six horizontal segments per view: no two cross at ≥ 20°, so no junction tracks
+    flat = {"lines": [[[0.0, 10.0 * k, 100.0, 10.0 * k + 1.0]] * 3 for k in range(6)],
+            "options": {"problems": ["3PPP+1PPL"]}}
+    with pytest.raises(InputError) as ei:
+        parse_estimation(flat)
+    assert "give 0 junction tracks" in _locs(ei)["options.problems[0]"]
+
+
+def test_too_few_lines_for_any_problem_but_enough_junctions():
+    """Five segments and no points: too few for 5LLL+1PLL, but their junction tracks
+    make 3PPP+1PPL (and, as points, 1PPP+4LLL) applicable once they number ≥ 4: the
+    request is valid exactly then, and junctions are not off."""
+    from solver_core.junctions import junction_tracks
+
+    for i in range(6):
+        req = robust_instance("forward", 7, i, 0, 5, 0.5, 0.0).request
+        n_j = len(junction_tracks(np.asarray(req["lines"], float).reshape(5, 3, 2, 2))[0])
+        if n_j >= 4:
+            assert parse_estimation(req).n_lines == 5
+            req["options"] = {"junctions": False}
+        with pytest.raises(InputError) as ei:
+            parse_estimation(req)
+        assert "too few features" in _locs(ei)["lines"]
+
+
 @pytest.mark.parametrize("bad", ["yes", 1, [True]])
 def test_junctions_option_is_validated(small_request, bad):
     req = json.loads(json.dumps(small_request))
