@@ -44,8 +44,18 @@ class BuildOptions:
     # held-out scenes, the top-1 choice 20-29 % with 7200 training scenes, 27-33 % with
     # 25,200)
     selector_train: int = 0
+    # the MLP's hidden width and epochs (SelectorOptions). On 3PPP+1LLL's 155,400
+    # scenes 256 / 120 reached 16.4 % top-1 on 450 validation scenes against 14.0 %
+    # (256 / 60: 15.6 %, 128 / 120: 14.0 %), but on bench/anchor.py's held-out scenes
+    # 18.0 / 17.3 / 11.0 % (object / forward / sideways) against 21.3 / 18.7 / 12.7 %:
+    # no shape is better beyond the noise, and every packaged set has 128 / 60
+    selector_hidden: int = 128
+    selector_epochs: int = 60
     tol: float = 1e-6  # "reaches the true configuration": every entry within this
     threads: int = 2
+
+    def selector_options(self):
+        return SelectorOptions(hidden=self.selector_hidden, epochs=self.selector_epochs)
 
 
 def reach(problem, anchors, targets, pairs, threads=2, options=None, tol=1e-6,
@@ -217,7 +227,7 @@ def build_anchor_set(problem, options=BuildOptions(), partial=None, progress=Non
     extra = _selector_scenes(aset, o, state, save, progress)
     if progress:
         progress("selector", 0, 1)
-    train_selector(aset, extra=extra)
+    train_selector(aset, o.selector_options(), extra=extra)
     aset.meta["seconds"] = round(time.perf_counter() - t0, 1)
     return aset
 
@@ -249,18 +259,22 @@ def _selector_scenes(aset, o, state, save, progress):
     return an.selector_features(more.data, mask), Y
 
 
-def retrain_selector(aset, selector_train, threads=2, partial=None, progress=None):
+def retrain_selector(aset, selector_train, threads=2, partial=None, progress=None,
+                     hidden=None, epochs=None):
     """Train a built set's MLP selector again with selector_train labelled scenes per
     family beyond its training scenes (the build's last stage, on its stored anchors):
-    the set a build with that --selector-train gives, without tracking connectivity and
-    labels again. partial: a path to keep the tracked paths in (resumable)."""
+    the set a build with that --selector-train (and hidden, epochs: the MLP's, default
+    the set's own) gives, without tracking connectivity and labels again. partial: a
+    path to keep the tracked paths in (resumable)."""
     t0 = time.perf_counter()
     built = aset.version
     # a new set (the loaded one may be load_anchor_set's cached object), whose version
     # is computed once its selector is trained
     aset = replace(aset, meta=copy.deepcopy(aset.meta), selector=None, _tree=None)
-    o = BuildOptions(**{**aset.meta["build_options"], "selector_train": selector_train,
-                        "threads": threads})
+    given = {"selector_train": selector_train, "threads": threads,
+             "selector_hidden": hidden, "selector_epochs": epochs}
+    o = BuildOptions(**{**aset.meta["build_options"],
+                        **{k: v for k, v in given.items() if v is not None}})
     key = repr((built, selector_train, aset.formulation, an.detour_meta(
         aset.problem, aset.formulation)))
     state = {}
@@ -277,8 +291,10 @@ def retrain_selector(aset, selector_train, threads=2, partial=None, progress=Non
     extra = _selector_scenes(aset, o, state, save, progress)
     if progress:
         progress("selector", 0, 1)
-    train_selector(aset, extra=extra)
-    aset.meta["build_options"]["selector_train"] = selector_train
+    train_selector(aset, o.selector_options(), extra=extra)
+    aset.meta["build_options"].update(selector_train=selector_train,
+                                      selector_hidden=o.selector_hidden,
+                                      selector_epochs=o.selector_epochs)
     aset.meta["selector_retrained"] = {"seconds": round(time.perf_counter() - t0, 1),
                                        "code_version": commit()}
     return aset

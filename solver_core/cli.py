@@ -380,6 +380,13 @@ def _stage_bars(name, quiet):
     return bars, progress
 
 
+def _selector_shape_arguments(p, default):
+    p.add_argument("--selector-hidden", type=int, default=None,
+                   help=f"the MLP selector's hidden width (default: {default})")
+    p.add_argument("--selector-epochs", type=int, default=None,
+                   help=f"the MLP selector's training epochs (default: {default})")
+
+
 def _anchors_build(args):
     from pathlib import Path
 
@@ -388,7 +395,8 @@ def _anchors_build(args):
 
     out = Path(args.out) if args.out else anchors.ANCHOR_DIR
     given = {k: getattr(args, k) for k in ("seed", "candidates", "train", "threads",
-                                           "selector_train")
+                                           "selector_train", "selector_hidden",
+                                           "selector_epochs")
              if getattr(args, k) is not None}
     options = BuildOptions(**given)
     for name in args.problem or anchors.ANCHOR_PROBLEMS:
@@ -434,7 +442,8 @@ def _anchors_retrain(args):
         partial = out / f"{name}.retrain.partial.npz"
         bars, progress = _stage_bars(name, args.quiet)
         try:
-            aset = retrain_selector(aset, args.selector_train, args.threads, partial, progress)
+            aset = retrain_selector(aset, args.selector_train, args.threads, partial, progress,
+                                    args.selector_hidden, args.selector_epochs)
         finally:
             for bar in bars.values():
                 bar.close()
@@ -621,6 +630,7 @@ def build_parser():
     ab.add_argument("--selector-train", type=int, default=None,
                     help="more labelled scenes per family for the MLP selector only, not "
                          "stored (default: BuildOptions')")
+    _selector_shape_arguments(ab, "BuildOptions'")
     ab.add_argument("--out", default=None, help="directory (default: the packaged one)")
     ab.add_argument("--force", action="store_true", help="rebuild existing ones")
     ab.add_argument("--threads", type=int, default=None)
@@ -632,6 +642,7 @@ def build_parser():
     ar.add_argument("--problem", nargs="+", required=True, choices=ANCHOR_PROBLEMS)
     ar.add_argument("--selector-train", type=int, required=True,
                     help="labelled scenes per family for the MLP only, not stored")
+    _selector_shape_arguments(ar, "the set's own")
     ar.add_argument("--dir", default=None, help="where the set is (default: the packaged one)")
     ar.add_argument("--out", default=None, help="where to write it (default: --dir)")
     ar.add_argument("--threads", type=int, default=2)

@@ -250,6 +250,16 @@ def test_selector_training_scenes_train_the_mlp_and_are_not_stored(tmp_path):
     assert an.load_anchor_set("3PPP+1PPL", tmp_path / "plain").version == stored.version
     assert again.meta["selector_scenes"] == more.meta["selector_scenes"]
     assert again.meta["build_options"] == more.meta["build_options"]
+    # another MLP shape: recorded in the set, and what a later retrain keeps by default
+    narrow = ab.retrain_selector(stored, 30, threads=1, partial=tmp_path / "r.npz",
+                                 hidden=16, epochs=5)
+    assert narrow.selector["w0"].shape[1] == 16 and narrow.version != again.version
+    assert narrow.meta["selector_training"]["hidden"] == 16
+    assert narrow.meta["build_options"]["selector_hidden"] == 16
+    narrow.save(tmp_path / "narrow")
+    kept = ab.retrain_selector(an.load_anchor_set("3PPP+1PPL", tmp_path / "narrow"), 30,
+                               threads=1, partial=tmp_path / "r.npz")
+    assert kept.version == narrow.version
 
 
 def test_constraint_rows_kernel_matches_geometry():
