@@ -122,7 +122,8 @@ class Stack:
         raise RuntimeError(f"{path} not ready after {timeout_s} s")
 
     def client(self, **kw) -> httpx.Client:
-        return httpx.Client(base_url=self.url, timeout=30, **kw)
+        """An httpx client of the API (timeout 30 s unless kw names another)."""
+        return httpx.Client(base_url=self.url, **{"timeout": 30, **kw})
 
     def close(self):
         for w in self.workers:
