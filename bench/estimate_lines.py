@@ -2,15 +2,15 @@
 classified, and the junction samples' minimal models measured.
 
 Per scene (robust_instance(family, --seed, i, 0, --lines, --noise, --outliers), RANSAC
-seed i, as bench/estimate.py's line-only cells), the estimator's answer and the noise
-floor: the optimum next to the true cameras on the same data. A scene is
+seed i, as bench/estimate.py's line-only cells), the estimator's answer against
+bench/estimate.py's noise floor (truth_reference: the estimator's refinement from the
+true cameras over the true inlier tracks). A scene is
 - ok: the answer is within 2° (pose error max(rotation, translation direction));
-- floor: the truth's own optimum is ≥ 2° off (the data cannot give 2°). That optimum:
-  the best-scoring (MSAC at threshold_px) of the true cameras, their local
-  optimisation, and a long robust refinement over their inliers;
-- objective: the answer scores no worse than the truth's optimum (MSAC at
-  threshold_px): the data prefer the wrong model, and no search can fix it;
-- search: the truth's optimum scores better, and the estimator never reached it.
+- floor: the floor itself is ≥ 2° off (the data cannot give 2°);
+- search: the floor's cameras score lower than the answer (MSAC at threshold_px:
+  bench/estimate.py's "missed"), so the estimator never reached the true pose's basin;
+- objective: otherwise: the wrong answer scores no worse than the floor, and no
+  search can fix it.
 
 Junction samples, per scene: the junction tracks (solver_core.junctions) within the
 sampling threshold of the true cameras are drawn 4 at a time (--samples all-inlier
@@ -37,9 +37,12 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from common import emit, parser  # noqa: E402
+from estimate import GOOD_DEG, truth_reference  # noqa: E402
 
 from solver_core.anchors import load_anchor_set  # noqa: E402
 from solver_core.estimation import (  # noqa: E402
+    LO_NFEV,
+    LO_ROUNDS,
     SAMPLE_THRESHOLD_FACTOR,
     _anchor_models,
     _calibrated,
@@ -49,43 +52,15 @@ from solver_core.estimation import (  # noqa: E402
 )
 from solver_core.estimation_input import parse_estimation  # noqa: E402
 from solver_core.junctions import junction_tracks  # noqa: E402
-from solver_core.refine import Tracks, refine  # noqa: E402
+from solver_core.refine import Tracks, normal_form  # noqa: E402
 from solver_core.scenes import pose_errors_deg, robust_instance  # noqa: E402
 from solver_core.scoring import errors as track_errors  # noqa: E402
 
 FAMILIES = ("object", "forward", "sideways")
-LO_NFEV, LO_ROUNDS = 200, 3  # the floor's local optimisation: generous, from the truth
-MODEL_LO_NFEV, MODEL_LO_ROUNDS = 20, 2  # estimation's LO_NFEV, LO_ROUNDS
-FLOOR_REFINE_NFEV = 400
-
-
-def _true_cams(scene):
-    P = np.array(scene.cams)
-    P[:, :, 3] /= np.linalg.norm(P[1][:, 3])  # |t_B| = 1, as the estimator's
-    return P
-
-
-def _score(cams, data, tau):
-    E = track_errors(np.asarray(cams)[None], data.K, data.x, data.px, data.l, data.seg)[0]
-    return float(np.minimum(E, tau * tau).sum()), int((E < tau * tau).sum())
 
 
 def _err(cams, scene):
     return float(pose_errors_deg(cams, scene)["max"])
-
-
-def _floor(P, data, tau_s, tau):
-    """The best-scoring model (MSAC at tau) near the truth: the truth itself, its local
-    optimisation, and a long robust refinement over its inliers at tau_s."""
-    E = track_errors(P[None], data.K, data.x, data.px, data.l, data.seg)[0]
-    N = len(data.x)
-    inl = E < tau_s * tau_s
-    cands = [P, _local_optimisation(P.copy(), data, tau_s, "cauchy", LO_NFEV, LO_ROUNDS,
-                                    tau)[0]]
-    if inl.sum() >= 6:
-        cands.append(refine(P, data.subset(inl[:N], inl[N:]), "cauchy", tau,
-                            FLOOR_REFINE_NFEV).cams)
-    return min(cands, key=lambda c: _score(c, data, tau)[0])
 
 
 def junction_models(aset, data, scene, P, tau_s, tau, n_samples, seed):
@@ -109,10 +84,10 @@ def junction_models(aset, data, scene, P, tau_s, tau, n_samples, seed):
     near = np.flatnonzero(errs < 10)[:40]
     aug = Tracks(data.K, np.ascontiguousarray(np.concatenate([data.px, jpx[inl]])),
                  np.ascontiguousarray(np.concatenate([data.x, jx[inl]])), data.seg, data.l)
-    own = sum(_err(_local_optimisation(cams[k].copy(), data, tau_s, "cauchy", MODEL_LO_NFEV,
-                                       MODEL_LO_ROUNDS, tau)[0], scene) < 2 for k in near)
-    withj = sum(_err(_local_optimisation(cams[k].copy(), aug, tau_s, "cauchy", MODEL_LO_NFEV,
-                                         MODEL_LO_ROUNDS, tau)[0], scene) < 2 for k in near)
+    own = sum(_err(_local_optimisation(cams[k].copy(), data, tau_s, "cauchy", LO_NFEV,
+                                       LO_ROUNDS, tau)[0], scene) < 2 for k in near)
+    withj = sum(_err(_local_optimisation(cams[k].copy(), aug, tau_s, "cauchy", LO_NFEV,
+                                         LO_ROUNDS, tau)[0], scene) < 2 for k in near)
     out.update({"near_models": int(len(near)), "lo_to_2deg_own_tracks": int(own),
                 "lo_to_2deg_with_junctions": int(withj)})
     return out
@@ -124,30 +99,27 @@ def scene_row(aset, family, seed, i, a):
     t0 = time.perf_counter()
     res = estimate_request(inst.request)
     secs = time.perf_counter() - t0
-    data = tracks_of(parse_estimation(inst.request))
-    tau = a.threshold
-    tau_s = SAMPLE_THRESHOLD_FACTOR * tau
-    P = _true_cams(inst.scene)
-    floor = _floor(P, data, tau_s, tau)
+    floor = truth_reference(inst, a.threshold, res)
     err = _err(res.cameras, inst.scene) if res.cameras is not None else float("inf")
-    err_floor = _err(floor, inst.scene)
-    s_ans = _score(res.cameras, data, tau)[0] if res.cameras is not None else float("inf")
-    s_floor = _score(floor, data, tau)[0]
-    if err < 2:
+    if err < GOOD_DEG:
         verdict = "ok"
-    elif err_floor >= 2:
+    elif floor["pose"] >= GOOD_DEG:
         verdict = "floor"
-    elif s_ans <= s_floor:
-        verdict = "objective"
-    else:
+    elif floor["missed"]:
         verdict = "search"
+    else:
+        verdict = "objective"
     row = {"family": family, "scene": i, "verdict": verdict, "error_deg": round(err, 3),
-           "floor_error_deg": round(err_floor, 3), "score": round(s_ans, 2),
-           "floor_score": round(s_floor, 2), "iterations": res.iterations,
+           "floor_error_deg": round(floor["pose"], 3),
+           "score": None if res.score is None else round(res.score, 2),
+           "floor_score": round(floor["score"], 2), "iterations": res.iterations,
            "stopped": res.stopped, "seconds": round(secs, 3),
            "junctions_used": res.stats["junctions"]}
-    row["junction_samples"] = junction_models(aset, data, inst.scene, P, tau_s, tau,
-                                              a.samples, 1000 + i)
+    data = tracks_of(parse_estimation(inst.request))
+    tau = a.threshold
+    row["junction_samples"] = junction_models(
+        aset, data, inst.scene, normal_form(np.stack(inst.scene.cams)),
+        SAMPLE_THRESHOLD_FACTOR * tau, tau, a.samples, 1000 + i)
     return row
 
 

@@ -361,9 +361,11 @@ def _float_option(obj, key, lo, hi, errs, lo_open=True, hi_open=False):
     return x
 
 
-def _options(obj, errs, settings: Settings, n_points, n_lines, junction_count):
+def _options(obj, errs, settings: Settings, n_points, n_lines, junction_count,
+             lines_valid):
     """junction_count(): how many junction tracks the request's segments give (computed
-    only when a named problem needs more point tracks than the request has)."""
+    only when a named problem needs more point tracks than the request has, and only
+    for valid lines: invalid ones have their own errors)."""
     out = dict(DEFAULT_OPTIONS)
     out["time_limit_s"] = settings.time_limit_s
     if obj is None:
@@ -442,7 +444,8 @@ def _options(obj, errs, settings: Settings, n_points, n_lines, junction_count):
                              + ("; options.junctions is false" if n_points < need_p
                                 and n_lines >= 2 and out["junctions"] is False else ""))
                     continue
-                if n_points < need_p and pooled_points(n_points, junction_count()) < need_p:
+                if n_points < need_p and lines_valid and \
+                        pooled_points(n_points, junction_count()) < need_p:
                     errs.add(f"options.problems[{i}]",
                              f"{p} needs {need_p} point tracks per sample; the request has "
                              f"{n_points} and its segments give {junction_count()} junction "
@@ -490,20 +493,23 @@ def parse_estimation(obj, settings: Settings | None = None) -> EstimationInput:
         if not counted:
             from .junctions import junction_tracks
 
-            counted.append(len(junction_tracks(lines[0])[0]) if lines is not None else 0)
+            counted.append(len(junction_tracks(lines[0])[0]))
         return counted[0]
 
-    options = _options(obj.get("options"), errs, settings, n_pts, n_lns, junction_count)
-    if not errs and not applicable_problems(n_pts, n_lns) and not (
-            uses_junctions(options["junctions"], None, n_pts)
-            and applicable_problems(pooled_points(n_pts, junction_count()), n_lns)):
-        errs.add("points" if n_pts >= n_lns else "lines",
-                 f"too few features for any minimal problem: {n_pts} point and {n_lns} line "
-                 "tracks; a sample needs 4 points, or 3 points and 1 line, or 1 point and "
-                 "4 lines, or 6 lines"
-                 + (f" (its segments give {junction_count()} junction tracks)"
-                    if n_lns >= 2 and uses_junctions(options["junctions"], None, n_pts)
-                    else ""))
+    options = _options(obj.get("options"), errs, settings, n_pts, n_lns, junction_count,
+                       lines is not None)
+    if not errs and not applicable_problems(n_pts, n_lns):
+        # the sampler's rule (estimation._point_pool): junction tracks may make one so
+        juncs = n_lns >= 2 and uses_junctions(options["junctions"], options["problems"],
+                                              n_pts)
+        if not (juncs and applicable_problems(pooled_points(n_pts, junction_count()),
+                                              n_lns)):
+            errs.add("points" if n_pts >= n_lns else "lines",
+                     f"too few features for any minimal problem: {n_pts} point and {n_lns} "
+                     "line tracks; a sample needs 4 points, or 3 points and 1 line, or 1 "
+                     "point and 4 lines, or 6 lines"
+                     + (f" (its segments give {junction_count()} junction tracks)"
+                        if juncs else ""))
     if errs:
         raise InputError(errs)
     segments, hom, is_seg = lines

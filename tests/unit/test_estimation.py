@@ -335,15 +335,18 @@ def test_too_few_lines_for_any_problem_but_enough_junctions():
     request is valid exactly then, and junctions are not off."""
     from solver_core.junctions import junction_tracks
 
+    valid = 0
     for i in range(6):
         req = robust_instance("forward", 7, i, 0, 5, 0.5, 0.0).request
         n_j = len(junction_tracks(np.asarray(req["lines"], float).reshape(5, 3, 2, 2))[0])
         if n_j >= 4:
             assert parse_estimation(req).n_lines == 5
+            valid += 1
             req["options"] = {"junctions": False}
         with pytest.raises(InputError) as ei:
             parse_estimation(req)
         assert "too few features" in _locs(ei)["lines"]
+    assert 0 < valid < 6  # both sides of the rule were exercised
 
 
 @pytest.mark.parametrize("bad", ["yes", 1, [True]])
