@@ -1296,7 +1296,12 @@ def tight_within(kinds, data, cams, tol):
 @njit(cache=True, nogil=True)
 def _tight(kinds, data, cams, tol):
     """tight_residual (tol < 0) or, for tol ≥ 0, a number ≤ tol exactly when it is
-    (bounds for the matrices that pass by a margin; returns at the first over tol)."""
+    (bounds for the matrices that pass by a margin; returns at the first over tol).
+    A configuration with a non-finite entry (a polish that diverged) is no answer: inf
+    (the SVD would raise on it, and take the whole batch of samples with it)."""
+    for i in range(24):
+        if not np.isfinite(cams[i]):
+            return np.inf
     P = np.zeros((3, 3, 4))
     for i in range(3):
         P[0, i, i] = 1.0

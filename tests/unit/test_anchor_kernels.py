@@ -63,6 +63,23 @@ def test_tight_within_decides_as_the_tight_residual():
     assert decided[True] >= 60 and decided[False] >= 60  # both outcomes exercised
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_non_finite_configuration_fails_the_tight_check_without_raising(bad):
+    """A polish that diverged leaves non-finite cameras: the tight check refuses them
+    (the SVD inside raised LinAlgError, which took a whole batch of samples with it:
+    1PPP+4PPL, 1 in 1000 forward scenes)."""
+    S = an.scene_samples("1PPP+4PPL", ("forward",), 2, seed=17)
+    kinds = an.kind_codes("1PPP+4PPL")
+    data = np.ascontiguousarray(S.data[0])
+    cams = an.cams_join(*S.truth_frame)[0].copy()
+    assert tight_within(kinds, data, cams, TIGHT_TOL)
+    for i in (0, 10, 23):
+        c = cams.copy()
+        c[i] = bad
+        assert not tight_within(kinds, data, c, TIGHT_TOL)
+        assert tight_residual(kinds, data, c) == np.inf
+
+
 def test_block_elimination_solves_the_dense_system():
     """eliminate_neg (the tracker's block solve) gives −H_z⁻¹·rhs as a dense solve of
     evaluate_depths' 12 × 12 Jacobian does, along paths between anchors."""
