@@ -13,7 +13,8 @@ Also measured: one real step (evaluate + 11×11 LU + solve) against one complex 
 the complete solvers' kernel, and, with --reference DIR, the learned 4p3v solver of
 Hruby et al. on the same scenes in the same run (bench/reference_4p3v.py). --predictor
 rk4 | midpoint | euler tracks every problem with that predictor of the loose trackers
-(default: each problem's own, anchors.tracker_options).
+(default: each problem's own, anchors.tracker_options); --tracker KEY=VALUE,... sets any
+other of their options (e.g. reuse_jacobian=0: the pose tracker as it was).
 
   python bench/anchor.py --out results/anchor.json --markdown results/anchor.md
 """
@@ -186,22 +187,28 @@ def step_costs(repeats=200000):
     return out
 
 
-def tracker_options(problem, predictor="", form=None):
+def tracker_options(problem, predictor="", form=None, overrides=""):
     """The tracker options of a formulation (default: the problem's), with another
-    predictor when one is named."""
+    predictor when one is named and the KEY=VALUE,... overrides (each cast to its
+    field's type)."""
     o = an.tracker_options(problem, form)
-    return dataclasses.replace(o, predictor=predictor) if predictor else o
+    if predictor:
+        o = dataclasses.replace(o, predictor=predictor)
+    for item in filter(None, overrides.split(",")):
+        key, _, value = item.partition("=")
+        o = dataclasses.replace(o, **{key: type(getattr(o, key))(float(value))})
+    return o
 
 
 def run(problems, families, count, seed, noise, tries_list, repeats, n_optimal,
-        directory=an.ANCHOR_DIR, predictor=""):
+        directory=an.ANCHOR_DIR, predictor="", overrides=""):
     rows = []
     for problem in problems:
         aset = an.load_anchor_set(problem, directory)
         if aset is None:
             print(f"{problem}: no anchor set (trifocal anchors build)", file=sys.stderr)
             continue
-        options = tracker_options(problem, predictor, aset.formulation)
+        options = tracker_options(problem, predictor, aset.formulation, overrides)
         built_for = set(aset.meta.get("families", FAMILIES))
         for fam in families:
             opt_s = None
@@ -293,7 +300,7 @@ def main():
     ap = parser(__doc__, count=300, seed=8128, noise=1.0, repeats=3, optimal=5,
                 tries="1,3", problems=",".join(an.ANCHOR_PROBLEMS),
                 families=",".join(FAMILIES + SHIFTED_FAMILIES), markdown="", reference="",
-                anchor_dir=str(an.ANCHOR_DIR), predictor="")
+                anchor_dir=str(an.ANCHOR_DIR), predictor="", tracker="")
     a = ap.parse_args()
     problems = [p for p in a.problems.split(",") if p]
     families = [f for f in a.families.split(",") if f]
@@ -301,10 +308,11 @@ def main():
     result = {"seed": a.seed, "count_per_family": a.count, "repeats": a.repeats,
               "tries": tries,
               "tracker_options": {p: dataclasses.asdict(tracker_options(
-                  p, a.predictor, _set_formulation(p, a.anchor_dir))) for p in problems},
+                  p, a.predictor, _set_formulation(p, a.anchor_dir), a.tracker))
+                  for p in problems},
               "step_costs": step_costs()}
     result["rows"] = run(problems, families, a.count, a.seed, a.noise, tries, a.repeats,
-                         a.optimal, a.anchor_dir, a.predictor)
+                         a.optimal, a.anchor_dir, a.predictor, a.tracker)
     if a.reference:
         cmd = [sys.executable, os.path.join(os.path.dirname(__file__), "reference_4p3v.py"),
                "--source", a.reference, "--n", str(a.count), "--seed", str(a.seed)]

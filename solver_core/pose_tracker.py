@@ -25,6 +25,7 @@ PPL and PLP 3, PLL 2, LLL 4 rows. The data move along the straight line from the
 to the sample's; the rows are linear in the data (A's line points through f and d).
 """
 
+from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
@@ -62,6 +63,7 @@ from .real_tracker import (
     PREDICTOR_EULER,
     PREDICTOR_MIDPOINT,
     REJECT_FACTOR,
+    REUSE_JACOBIAN,
     START_PIVOT_MIN,
     X_MAX,
     aligned,
@@ -89,8 +91,16 @@ CHECK_NOT_REAL = 5  # a detour's endpoint is a complex solution
 DETOUR_KAPPA = 0.01
 DETOUR_SEED = 20261225  # the direction r of the imaginary offset: a fixed normal draw
 DETOUR_REAL_TOL = 1e-8  # an endpoint with max |Im z| / max(1, |z|) above this is complex
-# the loose tracker (options, step rule, end zone, polish) is depth_tracker's, unchanged
-LOOSE = DEPTH_LOOSE
+# the loose tracker (options, step rule, end zone, polish) is depth_tracker's, with the
+# next tangent solved from the accepted corrector's last factorisation (reuse_jacobian:
+# 2.3 corrector updates a step measured, so 3.3 → 2.3 factorisations). On 1000 held-out
+# scenes a family (seed 8128, 1 try, sets labelled without it): 3PPP+1LLL 17.9 / 16.1 /
+# 12.5 % → 16.2 / 15.6 / 13.5 % (object / forward / sideways; 3 tries 26.7 / 27.0 / 23.0 →
+# 25.2 / 26.9 / 23.4 %), 1PPP+4PPL object 23.2 → 23.9 %, at 0.82-0.84× the time a sample.
+# Tried and not adopted: a chord corrector (one factorisation a step: 3PPP+1LLL success
+# 21 → 13 % on 300 scenes), an Adams–Bashforth-2 predictor from the last tangent (≤ 3 %
+# faster), h_min 1e-3 (1PPP+4PPL 18 % faster at equal success, 3PPP+1LLL 21 → 18 %)
+LOOSE = replace(DEPTH_LOOSE, reuse_jacobian=1)
 
 
 @njit(cache=True, nogil=True)
@@ -359,6 +369,8 @@ def _loose_segment(kinds, offs, a, b, z, opts, F, J, Hs, piv, ws, k1, k2, k3, k4
                    dz, info):
     """The loose tracker's steps (as depth_tracker.track_depths_loose) from z on data a
     (s = 0) to b (s = 1): real, or complex on a detour, every array of one dtype.
+    With opts[REUSE_JACOBIAN] (Euler only) an accepted step leaves J factored at its last
+    corrector point, and the next tangent is solved from it.
     Returns a Code (SUCCESS: s = 1 reached, before any Newton there); info[0], info[1]
     += steps, rejected; info[2] ← s reached."""
     nz = z.shape[0]
@@ -371,6 +383,7 @@ def _loose_segment(kinds, offs, a, b, z, opts, F, J, Hs, piv, ws, k1, k2, k3, k4
     max_contr2 = opts[MAX_CONTR] ** 2
     corr_iters = int(opts[CORR_ITERS])
     pred = int(opts[PREDICTOR])
+    reuse = opts[REUSE_JACOBIAN] != 0.0 and pred == PREDICTOR_EULER
     have_k1 = False  # k1 is the tangent at (s, z): kept over a rejected step
     code = CODE_TRACKING
     while code == CODE_TRACKING:
@@ -434,6 +447,9 @@ def _loose_segment(kinds, offs, a, b, z, opts, F, J, Hs, piv, ws, k1, k2, k3, k4
                 z[i] = zp[i]
             s = s + hh
             have_k1 = False
+            if reuse:  # J holds the LU of the last corrector update's Jacobian
+                lu_solve_neg(J, piv, Hs, k1)
+                have_k1 = True
             successes += 1
             if successes >= SUCCESSES_BEFORE_INCREASE:
                 successes = 0

@@ -90,6 +90,10 @@ class RealTrackerOptions:
     # the predictor's order buys little: see the measurements at LOOSE_REAL and
     # depth_tracker.LOOSE
     predictor: str = "rk4"
+    # 1: the loose trackers take the next step's tangent from the accepted corrector's
+    # last Jacobian and ∂/∂s (evaluated and factored there already): one evaluation and
+    # factorisation fewer per step, the tangent taken within newton_tol of the new point
+    reuse_jacobian: int = 0
 
     def vector(self):
         d = asdict(self)
@@ -115,7 +119,7 @@ def axpy(out, x, a, k):
 DEFAULT_REAL = RealTrackerOptions()
 (H_INIT, H_MIN, MAX_STEPS, PRED_TOL, MAX_UPD1, MAX_CONTR, NEWTON_TOL, CORR_ITERS, X_MAX,
  POLISH_ITERS, POLISH_TOL, MAX_FACTOR, MIN_FACTOR, REJECT_FACTOR, MAX_LEAPS, LEAP_H,
- GENUINE_TOL, LOOSE_MODE, PREDICTOR) = range(19)
+ GENUINE_TOL, LOOSE_MODE, PREDICTOR, REUSE_JACOBIAN) = range(20)
 
 
 # ----------------------------------------------------------------------------------
