@@ -1047,7 +1047,7 @@ def solve_samples(R, kinds, targets, anchor_data, anchor_x, anchor_chart, order,
                 continue
             res = rows_residual(rows, x, phi, R2, R3)
             info[n, 5] = res
-            if res > row_tol:
+            if not res <= row_tol:  # NaN too: the SVDs of the checks below would raise
                 info[n, 3] = CHECK_ROWS
                 continue
             cameras_of(x, R2, R3, t2, t3)
