@@ -3,6 +3,9 @@
 On a live loopback stack (own redis-server, the API under uvicorn, real workers):
   1. overhead: --overhead-jobs sequential POST /v1/solve of distinct 1PPP+4PPL
      instances on 1 worker; overhead = client wall time − the solver's own seconds.
+     --overhead-method anchor: distinct 3PPP+1PPL anchor-method instances instead (the
+     small jobs: ~0.1 ms of solving and a result of at most one configuration, where a
+     complete 1PPP+4PPL answer carries 160).
      Redis fsyncs its append-only file per write (--overhead-fsync always, the default
      and the condition of the earlier figures) or once a second (everysec: what
      `trifocal serve` and docker-compose.yml run).
@@ -327,6 +330,9 @@ def main():
                     choices=["always", "everysec"],
                     help="Redis appendfsync of the overhead stacks (one run per value; "
                          "results keyed mode, or mode/everysec)")
+    ap.add_argument("--overhead-method", default="complete", choices=["complete", "anchor"],
+                    help="the overhead part's jobs: complete 1PPP+4PPL solves, or "
+                         "3PPP+1PPL anchor-method instances (results keyed mode/anchor)")
     ap.add_argument("--throughput-mode", default="fork")
     ap.add_argument("--parts", nargs="*", default=["overhead", "throughput", "anchor_batch"],
                     choices=["overhead", "throughput", "anchor_batch"],
@@ -345,16 +351,21 @@ def main():
     pay = instances(args.overhead_jobs + args.jobs + args.submit_jobs, args.seed)
     a, b = args.overhead_jobs, args.overhead_jobs + args.jobs
     out["overhead"] = {}
+    small = args.overhead_method == "anchor"
+    over_pay = anchor_instances(a, args.seed + 2 * 10**6) if small and "overhead" in \
+        args.parts else pay[:a]
     for mode in args.overhead_modes if "overhead" in args.parts else ():
         for fsync in args.overhead_fsync:
             name = mode if fsync == "always" else f"{mode}/{fsync}"
+            name += "/anchor" if small else ""
             with Stack(work / f"one-{mode}-{fsync}", workers=1, appendfsync=fsync,
                        env={"TRIFOCAL_WORKER_MODE": mode}) as stack:
                 # a simple worker compiles the closed form in the background (~33 s
                 # with an empty numba cache): the first 1PPP+4PPL job would wait on it
                 warm_s = _wait_warm(stack) if mode == "simple" else None
                 out["overhead"][name] = {"appendfsync": fsync, "warm_wait_s": warm_s,
-                                         **overhead(stack, pay[:a])}
+                                         "method": args.overhead_method,
+                                         **overhead(stack, over_pay)}
             print(name, json.dumps(out["overhead"][name]), file=sys.stderr)
     if "anchor_batch" in args.parts:
         anchor = anchor_instances(args.anchor_jobs, args.seed)
