@@ -528,6 +528,10 @@ def markdown(result):
          "recall curve up to 5/10/20°, a failure counting as ∞. Seconds: wall clock of "
          "estimate_request on a shared 2-core machine (noisy: read medians).",
          ""]
+    heavy = result.get("heavy_cells_provenance")
+    if heavy:  # the line-heavy cells from a later run (--count 0) merged into this one
+        L += [f"Line-heavy cells from a later run: commit {heavy.get('commit')}, "
+              f"`{heavy.get('command')}`, {heavy.get('date')}: {heavy.get('note', '')}.", ""]
     if result["poselib_version"] is None:
         L += [f"**PoseLib baseline skipped**: {result['poselib_note']}", ""]
     else:

@@ -67,7 +67,12 @@ answer unless the time limit cuts it short):
    at least HIT_SHARE of its inliers, with a Beta prior of mean 0.2 (SUCCESS_PRIOR).
    (Measured as above: a model with ≥ 30 % of the best model's inliers became the
    true pose under local optimisation in 65-86 % of cases, and these hits were as
-   frequent as the samples that did: 34 / 24 %, 10.5 / 11 %, 11 / 15 %.)
+   frequent as the samples that did: 34 / 24 %, 10.5 / 11 %, 11 / 15 %.) Where the
+   point samples draw from junction tracks, ŝ of a point problem is fixed at
+   JUNCTION_SOLVER_SUCCESS instead: a wrong model fits many junctions, and the running
+   estimate let the rule stop at its minimum on wrong answers (bench/estimate.py's
+   line-heavy cells, 120 scenes: 67 → 72 within 2°, the forward and sideways cells'
+   median time 0.24-0.42 s → 1.6-2.7 s; the object cells ran to max_iterations before).
 6. Final refinement: robust least squares (loss scale τ, REFINE_NFEV evaluations,
    restarted from where it stopped while that lowers the cost, at most
    REFINE_RESTARTS times) over the best model's inliers at τ_s, a fixed set, so that
@@ -135,6 +140,15 @@ REFINE_RESTARTS = 3
 # sample fits itself exactly: on random pixels the best model had 4 inliers, its own)
 MIN_SUPPORT = 5
 SUCCESS_PRIOR = (1.0, 4.0)  # Beta(a, b) pseudo counts of hits and misses: mean 0.2
+# ŝ of a point problem whose samples draw from junction tracks (module doc, 5): fixed,
+# not estimated as it runs. A wrong model fits many junctions (lines constrain little),
+# and the samples all-inlier to it keep giving models with ≥ HIT_SHARE of its inliers:
+# the running estimate was ~0.24 at the wrong answers of bench/estimate_lines.py's
+# 100-segment scenes, which stopped after 512-1536 samples. Measured there and at 40
+# segments: an all-inlier junction sample gives a model within 10° in 1.3-6.7 % of
+# samples (medians a family), and local optimisation takes 15-72 % of those within 2°:
+# 0.2-2 % a sample; this is the top of that range
+JUNCTION_SOLVER_SUCCESS = 0.02
 
 
 @dataclass
@@ -430,8 +444,10 @@ def _bundle(cams, tracks, scale):
     return Refinement(out, c0, c1, int(steps), 0, "bundle adjustment")
 
 
-def _iterations_needed(best, pool_in, data, problems, success, prob):
-    """pool_in: the best model's inliers among the point tracks samples draw from."""
+def _iterations_needed(best, pool_in, data, problems, success, prob, junctions=False):
+    """pool_in: the best model's inliers among the point tracks samples draw from;
+    junctions: that pool holds junction tracks (ŝ of a point problem is then
+    JUNCTION_SOLVER_SUCCESS)."""
     N = len(data.x)
     if best.cams is None:
         return math.inf
@@ -442,6 +458,8 @@ def _iterations_needed(best, pool_in, data, problems, success, prob):
         mp, ml = ESTIMATION_PROBLEMS[p]
         hits, trials = success[p]
         s = (hits + SUCCESS_PRIOR[0]) / (trials + SUCCESS_PRIOR[0] + SUCCESS_PRIOR[1])
+        if junctions and mp:
+            s = JUNCTION_SOLVER_SUCCESS
         q += s * eps_p ** mp * eps_l ** ml
     q /= len(problems)
     if q <= 0:
@@ -568,7 +586,7 @@ def _run_ransac(inp: EstimationInput, progress=None) -> EstimationResult:
                 all_in = pool_in[ip].all(axis=1) & best.inliers[N + il].all(axis=1)
                 success[p][1] += int(np.sum(all_in))
         k_needed = _iterations_needed(best, pool_in, data, problems, success,
-                                      opt["success_prob"])
+                                      opt["success_prob"], pool.used)
         if progress is not None:
             progress(it, min(max(k_needed, min_it), max_it), int(best.inliers.sum()))
     if it >= max_it and it >= min_it and it >= k_needed:

@@ -303,6 +303,38 @@ def test_line_heavy_estimation_samples_junctions():
     assert list(res.samples) == ["5LLL+1PLL"] and res.stats["junctions"]["used"] is False
 
 
+def test_junction_samples_do_not_learn_an_optimistic_solver_success():
+    """Where point samples draw from junction tracks, the stopping rule takes the
+    minimal solver's success as JUNCTION_SOLVER_SUCCESS whatever the running count says
+    (a wrong model fits many junctions and its all-inlier samples reproduce it); own
+    points keep the running estimate."""
+    from types import SimpleNamespace
+
+    from solver_core.estimation import JUNCTION_SOLVER_SUCCESS, _iterations_needed
+
+    best = SimpleNamespace(cams=np.eye(3), inliers=np.ones(10, bool))
+    data = SimpleNamespace(x=np.zeros((0, 3, 3)), l=np.zeros((10, 3, 3)))
+    pool_in = np.arange(40) % 2 == 0  # half the pool fits the best model
+    success = {"3PPP+1PPL": [90, 100]}  # the running estimate: ~0.87
+    own = _iterations_needed(best, pool_in, data, ["3PPP+1PPL"], success, 0.9999)
+    junc = _iterations_needed(best, pool_in, data, ["3PPP+1PPL"], success, 0.9999,
+                              junctions=True)
+    assert junc == pytest.approx(np.log(1e-4) / np.log1p(-JUNCTION_SOLVER_SUCCESS / 16))
+    assert own < 200 and junc > 7000
+
+
+def test_line_heavy_search_runs_long_enough_to_find_the_cameras():
+    """100 segments, 25 % wrong, 1 px, forward: with the running success estimate the
+    rule stopped after 1536 samples on a model 74° off (scoring 179.5 against the true
+    cameras' 143.4); with junction samples' fixed success it goes on and finds them."""
+    inst = robust_instance("forward", 2026, 0, 0, 100, 1.0, 0.25,
+                           options={"seed": 0, "threshold_px": 2.0})
+    res = estimate_request(inst.request)
+    assert res.status == "ok" and res.stats["junctions"]["used"]
+    assert res.iterations > 5000
+    assert pose_errors_deg(res.cameras, inst.scene)["max"] < 2.0
+
+
 def test_problems_may_name_a_point_problem_that_junctions_make_applicable():
     """Segments alone: options.problems ["3PPP+1PPL"] is accepted (junction tracks give
     its point samples), recovers the cameras, and samples only 3PPP+1PPL; with junctions
