@@ -23,6 +23,7 @@ stops early: short budgets are the point, another anchor is cheaper than a long 
 """
 
 from dataclasses import asdict, dataclass
+from functools import lru_cache
 
 import numpy as np
 from numba import njit
@@ -96,12 +97,20 @@ class RealTrackerOptions:
     reuse_jacobian: int = 0
 
     def vector(self):
-        d = asdict(self)
-        if d["predictor"] not in PREDICTORS:
-            raise ValueError(f"predictor: {d['predictor']!r}; expected one of "
-                             f"{', '.join(PREDICTORS)}")
-        d["predictor"] = PREDICTORS[d["predictor"]]
-        return np.array(list(d.values()), np.float64)
+        """The options as the kernels read them (a new array each call)."""
+        return _options_vector(self).copy()
+
+
+@lru_cache(maxsize=64)
+def _options_vector(o):
+    """RealTrackerOptions.vector's array, built once per options value (asdict cost
+    0.14 ms, a twentieth of one anchor-method solve())."""
+    d = asdict(o)
+    if d["predictor"] not in PREDICTORS:
+        raise ValueError(f"predictor: {d['predictor']!r}; expected one of "
+                         f"{', '.join(PREDICTORS)}")
+    d["predictor"] = PREDICTORS[d["predictor"]]
+    return np.array(list(d.values()), np.float64)
 
 
 # the loose trackers' predictors: tangent evaluations per step 4, 2, 1
