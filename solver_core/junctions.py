@@ -18,6 +18,11 @@ Measured on the line-heavy scenes of bench/estimate.py (40 segments, 25 % wrong
 matches, 1 px noise): 25-260 junction tracks a scene, of which 5-60 % (median 28 %, 24
 scenes) are consistent with the true cameras within 2 px in forward and sideways scenes
 (facades, road), and 3-12 % (12 scenes) in object scenes (segments in free space).
+Junctions on both segments in every view are genuine more often (100 segments: 61-81 %
+against 40-48 % beyond 1.25 half-lengths in forward and sideways scenes, 25-39 % against
+11-21 % in object scenes), but a pool of those alone (REACH 0) found fewer poses: 22 and
+11 of 30 scenes a size within 2° against 24 and 13 (100 and 40 segments, 25 % wrong,
+1 px, the junction stopping rule of solver_core.estimation); REACH 0.5: 21 and 14.
 
 The lines considered are at most MAX_LINES (the longest), so that the pairs stay
 O(MAX_LINES²). Pure numpy; no numba.
