@@ -4,8 +4,8 @@ On a live loopback stack (own redis-server, the API under uvicorn, real workers)
   1. overhead: --overhead-jobs sequential POST /v1/solve of distinct 1PPP+4PPL
      instances on 1 worker; overhead = client wall time − the solver's own seconds.
      --overhead-method anchor: distinct 3PPP+1PPL anchor-method instances instead (the
-     small jobs: ~0.1 ms of solving and a result of at most one configuration, where a
-     complete 1PPP+4PPL answer carries 160).
+     small jobs: a kernel of ~0.1 ms, 4.5-5 ms of solve() in all, and a result of at most
+     one configuration, where a complete 1PPP+4PPL answer carries 160).
      Redis fsyncs its append-only file per write (--overhead-fsync always, the default
      and the condition of the earlier figures) or once a second (everysec: what
      `trifocal serve` and docker-compose.yml run).

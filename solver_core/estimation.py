@@ -143,7 +143,7 @@ SUCCESS_PRIOR = (1.0, 4.0)  # Beta(a, b) pseudo counts of hits and misses: mean 
 # ŝ of a point problem whose samples draw from junction tracks (module doc, 5): fixed,
 # not estimated as it runs. A wrong model fits many junctions (lines constrain little),
 # and the samples all-inlier to it keep giving models with ≥ HIT_SHARE of its inliers:
-# the running estimate was ~0.24 at the wrong answers of bench/estimate_lines.py's
+# the running estimate was 0.24-0.43 at three wrong answers of bench/estimate_lines.py's
 # 100-segment scenes, which stopped after 512-1536 samples. Measured there and at 40
 # segments: an all-inlier junction sample gives a model within 10° in 1.3-6.7 % of
 # samples (medians a family), and local optimisation takes 15-72 % of those within 2°:

@@ -98,8 +98,8 @@ DETOUR_REAL_TOL = 1e-8  # an endpoint with max |Im z| / max(1, |z|) above this i
 # 12.5 % → 16.2 / 15.6 / 13.5 % (object / forward / sideways; 3 tries 26.7 / 27.0 / 23.0 →
 # 25.2 / 26.9 / 23.4 %), 1PPP+4PPL object 23.2 → 23.9 %, at 0.82-0.84× the time a sample.
 # Tried and not adopted: a chord corrector (one factorisation a step: 3PPP+1LLL success
-# 21 → 13 % on 300 scenes), an Adams–Bashforth-2 predictor from the last tangent (≤ 3 %
-# faster), h_min 1e-3 (1PPP+4PPL 18 % faster at equal success, 3PPP+1LLL 21 → 18 %)
+# 21 → 13 % on 300 scenes), an Adams–Bashforth-2 predictor from the last tangent (≤ 4 %
+# faster), h_min 1e-3 (1PPP+4PPL 13-18 % faster at equal success, 3PPP+1LLL 21 → 18 %)
 LOOSE = replace(DEPTH_LOOSE, reuse_jacobian=1)
 
 

@@ -91,9 +91,11 @@ class RealTrackerOptions:
     # the predictor's order buys little: see the measurements at LOOSE_REAL and
     # depth_tracker.LOOSE
     predictor: str = "rk4"
-    # 1: the loose trackers take the next step's tangent from the accepted corrector's
-    # last Jacobian and ∂/∂s (evaluated and factored there already): one evaluation and
-    # factorisation fewer per step, the tangent taken within newton_tol of the new point
+    # 1: the pose tracker's loose loop (pose_tracker._loose_segment, Euler only) takes
+    # the next step's tangent from the accepted corrector's last Jacobian and ∂/∂s
+    # (evaluated and factored there already): one evaluation and factorisation fewer per
+    # step, the tangent taken within newton_tol of the new point. The depth and tensor
+    # trackers do not read it (their block solve factors and solves in one pass)
     reuse_jacobian: int = 0
 
     def vector(self):
