@@ -23,6 +23,7 @@ Building (connectivity, greedy cover, labels) is solver_core.anchor_build.
 """
 
 import json
+import os
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
 from pathlib import Path
@@ -714,10 +715,12 @@ def anchor_path(problem, directory=ANCHOR_DIR):
 
 def load_anchor_set(problem, directory=ANCHOR_DIR):
     """The stored AnchorSet of a problem, or None if not built."""
-    path = anchor_path(problem, directory)
-    if not path.exists():
+    path = os.path.abspath(anchor_path(problem, directory))
+    try:  # one stat a call (resolve() and exists() cost ~0.1 ms on every solve)
+        mtime = os.stat(path).st_mtime_ns
+    except FileNotFoundError:
         return None
-    return _load_cached(str(path.resolve()), path.stat().st_mtime_ns)
+    return _load_cached(path, mtime)
 
 
 @lru_cache(maxsize=None)

@@ -9,6 +9,7 @@ C = [R3 | t3], as the filters need them for thousands of endpoints.
 
 import numpy as np
 
+from . import real_checks
 from .geometry import quaternion_to_rotation
 from .tolerances import AT_INFINITY_W_TOL, EPIPOLE_TOL, ISOTROPIC_T_TOL, REAL_TOL
 
@@ -64,8 +65,14 @@ def tight_residuals(corr, R2, R3, t):
     data and cameras, σ_{r+1}/σ_1 of the Theorem 8 matrices; PLL: the trilinear form).
     A view's data is one (3,) vector for all N, or (N, 3): one instance per row (the
     anchor method's batches). Real configurations and data are checked in real
-    arithmetic."""
+    arithmetic (real_checks' kernel, where every array is real)."""
     N = len(R2)
+    if real_checks.is_real(R2, R3, t, *(v for _, vs in corr for v in vs)):
+        out = np.empty(N)
+        real_checks.tight_residuals_into(
+            real_checks.kind_codes_of(corr), real_checks.data_array(corr, N),
+            real_checks.camera_array(R2, t[:, :3], R3, t[:, 3:]), out)
+        return out
     dt = np.result_type(R2, R3, t, *(v for _, vs in corr for v in vs), float)
     A = reference_camera(N, dt)
     B = np.concatenate([R2, t[:, :3, None]], axis=2)
@@ -155,8 +162,16 @@ def cheirality_many(A, B, C, correspondences):
     """cheirality for N real configurations (A, B, C: (N, 3, 4)) at once: arrays
     (n_in_front, n_behind, n_points) of shape (N,). A view's data is (3,) for all N or
     (N, 3), as in tight_residuals. Each point is triangulated as triangulate does (DLT
-    from its point views; the SVD's sign of X does not change a depth, a ratio)."""
+    from its point views; the SVD's sign of X does not change a depth, a ratio). Real
+    cameras: real_checks' kernel."""
     N = len(A)
+    if real_checks.is_real(A, B, C):
+        cams = np.stack([np.broadcast_to(A, (N, 3, 4)), B, C], axis=1).astype(float)
+        out = np.zeros((N, 3), np.int64)
+        real_checks.cheirality_counts_into(real_checks.kind_codes_of(correspondences),
+                                           real_checks.data_array(correspondences, N),
+                                           cams, out)
+        return out[:, 0], out[:, 1], out[:, 2]
     cams = (A, B, C)
     front, back, total = (np.zeros(N, int) for _ in range(3))
     for kind, views in correspondences:
@@ -193,6 +208,8 @@ def centres(R2, R3, t):
 
 def centre_ratios(R2, R3, t):
     """σ3/σ1 of the three unit centres: near 0 when they are nearly collinear."""
+    if real_checks.is_real(R2, R3, t):
+        return real_warning_tests(R2, R3, t, [])[0]
     Z = centres(R2, R3, t)
     Z /= np.linalg.norm(Z, axis=2, keepdims=True)
     sv = np.linalg.svd(Z, compute_uv=False)
@@ -204,11 +221,18 @@ def epipole_warnings(R2, R3, t, correspondences):
     list of warnings for points at an epipole and lines through one. A view's data is
     (3,) for all N or (N, 3), as in tight_residuals."""
     N = len(R2)
+    kinds = [k for k, _ in correspondences]
+    if real_checks.is_real(R2, R3, t, *(v for _, vs in correspondences for v in vs)):
+        close = real_warning_tests(R2, R3, t, correspondences)[1]
+        out = [[] for _ in range(N)]
+        # in the order of the correspondences, then views, as the numpy form sorts them
+        for n, ci, v, w in zip(*np.nonzero(close)):
+            out[n].append(_epipole_warning(kinds, ci, v, w))
+        return out
     cams = [reference_camera(N),
             np.concatenate([R2, t[:, :3, None]], axis=2),
             np.concatenate([R3, t[:, 3:, None]], axis=2)]
     Z = centres(R2, R3, t)
-    kinds = [k for k, _ in correspondences]
     out = [[] for _ in range(N)]
     for v in range(3):
         # every correspondence's feature in view v at once: (N, C, 3) unit vectors
@@ -224,11 +248,28 @@ def epipole_warnings(R2, R3, t, correspondences):
             at = np.linalg.norm(np.cross(e[:, None, :], feats), axis=2) / ne
             close = np.where(is_line[None], through, at) < EPIPOLE_TOL  # (N, C)
             for n, ci in zip(*np.nonzero(close)):
-                what = "a line through" if is_line[ci] else "a point at"
-                out[n].append(f"correspondence {ci} ({kinds[ci]}): {what} the epipole "
-                              f"of view {w} in view {v} (Lemma 10's converse may not "
-                              "apply)")
+                out[n].append(_epipole_warning(kinds, ci, v, w))
     # in the order of the correspondences, as they are read
     for n in range(N):
         out[n].sort(key=lambda m: int(m.split(" ", 2)[1]))
     return out
+
+
+def _epipole_warning(kinds, ci, v, w):
+    what = "a line through" if kinds[ci][v] == "L" else "a point at"
+    return (f"correspondence {ci} ({kinds[ci]}): {what} the epipole of view {w} in view "
+            f"{v} (Lemma 10's converse may not apply)")
+
+
+def real_warning_tests(R2, R3, t, correspondences):
+    """(centre ratios (N,), epipole flags (N, C, 3, 3): [n, c, v, w] feature c of view v
+    at / through the epipole of view w) of N real configurations (real_checks)."""
+    N = len(R2)
+    C = len(correspondences)
+    ratios, close = np.empty(N), np.zeros((N, C, 3, 3), bool)
+    data = (real_checks.data_array(correspondences, N) if C
+            else np.zeros((N, 0, 3, 3)))
+    codes = real_checks.kind_codes_of(correspondences) if C else np.zeros(0, np.int64)
+    real_checks.warning_tests_into(codes, data, real_checks.camera_array(
+        np.real(R2), np.real(t[:, :3]), np.real(R3), np.real(t[:, 3:])), ratios, close)
+    return ratios, close
