@@ -21,6 +21,13 @@ On a live loopback stack (own redis-server, the API under uvicorn, real workers)
      processes give the raw throughput (anchor_ratio), and through solve_many in the
      worker's windows, as a chunk runs them (anchor_ratio_batched); the target is
      ≥ 0.8.
+  5. overhead_paired (--overhead-baseline DIR): the overhead part's jobs on two stacks
+     up at once, one running this checkout and one running DIR (another checkout of
+     the project, e.g. `git worktree add /tmp/base HEAD~1`; the same virtualenv),
+     sequential POST /v1/solve alternating between them in ABBA order: both see the
+     same machine state, which on these shared 2-core machines moves the overhead
+     by 2× within minutes (separate runs cannot resolve a 1 ms change). Reports each
+     side's median / p95 and the median of the paired differences (baseline − this).
 Prints one JSON object (and writes it to --out).
 
   python bench/service.py --jobs 1000 --out results/service.json
@@ -28,6 +35,7 @@ Prints one JSON object (and writes it to --out).
 
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -89,6 +97,46 @@ def overhead(stack, payloads):
                                  for i, n in enumerate(names)},
             "solve_s_median": _pct([s for _, s in rows], 50),
             "wall_s_median": _pct([w for w, _ in rows], 50)}
+
+
+class _TreeStack(Stack):
+    """A Stack whose processes run the checkout at `root` (its service/, worker/ and
+    solver_core/ first on the path), not this one."""
+
+    def __init__(self, root, *args, **kw):
+        super().__init__(*args, **kw)
+        self.root = str(root)
+        self.env["PYTHONPATH"] = self.root
+
+    def _popen(self, args, log):
+        out = open(self.dir / log, "ab")
+        return subprocess.Popen(args, cwd=self.root, env=self.env, stdin=subprocess.DEVNULL,
+                                stdout=out, stderr=subprocess.STDOUT)
+
+
+def overhead_paired(stack, base, payloads, warmup=20):
+    """Sequential POST /v1/solve alternating between stack (this checkout) and base in
+    ABBA order after `warmup` untimed jobs each: per side the overhead's median and p95,
+    and the median of (base − this) over the pairs."""
+    rows = {"this": [], "baseline": []}
+    with stack.client() as c_this, base.client() as c_base:
+        clients = {"this": c_this, "baseline": c_base}
+        for i, p in enumerate(payloads[:2 * warmup]):
+            clients[("this", "baseline")[i % 2]].post("/v1/solve", json=p,
+                                                      params={"wait_s": 60})
+        for i, p in enumerate(payloads[2 * warmup:]):
+            side = ("this", "baseline")[(i + i // 2) % 2]
+            t0 = time.time()
+            r = clients[side].post("/v1/solve", json=p, params={"wait_s": 60})
+            wall = time.time() - t0
+            j = r.json()
+            assert r.status_code == 200 and j["status"] == "finished", j
+            rows[side].append(1e3 * (wall - j["result"]["stats"]["seconds"]))
+    n = min(len(v) for v in rows.values())
+    return {**{side: {"jobs": len(v), "overhead_ms_median": _pct(v, 50),
+                      "overhead_ms_p95": _pct(v, 95)} for side, v in rows.items()},
+            "paired_baseline_minus_this_ms_median": _pct(
+                [b - a for a, b in zip(rows["this"][:n], rows["baseline"][:n])], 50)}
 
 
 def throughput(stack, payloads, batch_size):
@@ -333,6 +381,9 @@ def main():
     ap.add_argument("--overhead-method", default="complete", choices=["complete", "anchor"],
                     help="the overhead part's jobs: complete 1PPP+4PPL solves, or "
                          "3PPP+1PPL anchor-method instances (results keyed mode/anchor)")
+    ap.add_argument("--overhead-baseline", default=None, metavar="DIR",
+                    help="also run the overhead part paired against the checkout DIR "
+                         "(results key overhead_paired; simple workers, everysec)")
     ap.add_argument("--throughput-mode", default="fork")
     ap.add_argument("--parts", nargs="*", default=["overhead", "throughput", "anchor_batch"],
                     choices=["overhead", "throughput", "anchor_batch"],
@@ -367,6 +418,20 @@ def main():
                                          "method": args.overhead_method,
                                          **overhead(stack, over_pay)}
             print(name, json.dumps(out["overhead"][name]), file=sys.stderr)
+    if args.overhead_baseline and "overhead" in args.parts:
+        env = {"TRIFOCAL_WORKER_MODE": "simple"}
+        with Stack(work / "paired-this", workers=1, appendfsync="everysec", env=env) as a, \
+                _TreeStack(Path(args.overhead_baseline).resolve(), work / "paired-base",
+                           workers=1, appendfsync="everysec", env=env) as b:
+            _wait_warm(a)
+            _wait_warm(b)
+            n = len(over_pay)
+            extra = (anchor_instances(n + 40, args.seed + 3 * 10**6) if small
+                     else instances(n + 40, args.seed + 3 * 10**6))
+            out["overhead_paired"] = {"baseline_dir": str(Path(args.overhead_baseline).resolve()),
+                                      "method": args.overhead_method,
+                                      **overhead_paired(a, b, over_pay + extra)}
+        print("paired", json.dumps(out["overhead_paired"]), file=sys.stderr)
     if "anchor_batch" in args.parts:
         anchor = anchor_instances(args.anchor_jobs, args.seed)
         warmup = anchor_instances(args.anchor_warmup, args.seed + 10**6) \

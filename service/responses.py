@@ -4,7 +4,6 @@ stored results sent as they are."""
 from __future__ import annotations
 
 import json
-import re
 import secrets
 
 from fastapi import Response
@@ -59,7 +58,13 @@ def raw_json(content, status_code=200, headers=None) -> Response:
 
     body = json.dumps(content, separators=(",", ":"), default=placeholder).encode()
     if raws:
-        parts = re.split(rb'"' + nonce.encode() + rb':(\d+)"', body)
-        # split keeps each captured index between the text around it
-        body = b"".join(raws[int(p)] if i % 2 else p for i, p in enumerate(parts))
+        # each placeholder is "<nonce>:<index>": split at its opening, then the index
+        # ends at the next quote (bytes.split: a regex of the fresh nonce was compiled
+        # anew per response, ~0.1 ms)
+        first, *rest = body.split(b'"' + nonce.encode() + b":")
+        out = [first]
+        for part in rest:
+            index, tail = part.split(b'"', 1)
+            out += (raws[int(index)], tail)
+        body = b"".join(out)
     return Response(body, status_code, headers, media_type="application/json")

@@ -279,6 +279,60 @@ class _EndInOneTransaction:
         log.info("job %s finished in %ss", job.id, job.ended_at - job.started_at)
 
 
+class _SentTransaction:
+    """A transaction pipeline sent now, its replies read later (read): what redis-py's
+    Pipeline.execute does, in two halves, on a connection held in between."""
+
+    def __init__(self, pipe):
+        from redis.client import EMPTY_RESPONSE
+
+        self._pool = pipe.connection_pool
+        self._conn = self._pool.get_connection()
+        cmds = [args for args, options in pipe.command_stack if EMPTY_RESPONSE not in options]
+        self._n = len(cmds)
+        try:
+            self._conn.send_packed_command(
+                self._conn.pack_commands([("MULTI",), *cmds, ("EXEC",)]))
+        except BaseException:
+            self._release(broken=True)
+            raise
+        pipe.reset()
+
+    def _release(self, broken=False):
+        conn, self._conn = self._conn, None
+        if conn is not None:
+            if broken:
+                conn.disconnect()
+            self._pool.release(conn)
+
+    def read(self):
+        from redis.exceptions import ExecAbortError, ResponseError
+
+        conn, broken = self._conn, True
+        if conn is None:
+            return
+        try:
+            errors = []
+            for _ in range(self._n + 1):  # MULTI's +OK, then a +QUEUED per command
+                try:
+                    conn.read_response()
+                except ResponseError as e:
+                    errors.append(e)
+            try:
+                replies = conn.read_response()  # EXEC
+            except ExecAbortError:
+                broken = False
+                if errors:
+                    raise errors[0] from None
+                raise
+            broken = False
+            for r in [*errors, *(replies or ())]:
+                if isinstance(r, Exception):
+                    raise r
+        finally:
+            self._release(broken)
+
+
 # A heartbeat written less than this long ago (with the same TTL) is not written again
 # by a simple worker's loop (_OneTripPerStep): rq's loop beats 2-4 times between jobs.
 _FRESH_BEAT_S = 1.0
@@ -296,12 +350,19 @@ class _OneTripPerStep:
         pipeline (rq: the state twice, the heartbeat 4 times, the check), then the
         blocking dequeue.
     What is written, and in what order within each step, is rq's own; only the round
-    trips are fewer."""
+    trips are fewer. The start's transaction is sent before the job function runs and
+    its reply read when the function has returned or raised (_SentTransaction): its
+    round trip (0.6-0.9 ms of a small job, traced) overlaps the solve instead of
+    preceding it. Redis applies it as soon as it reads it, whether or not this process
+    lives to read the reply, so a worker killed mid-solve has still counted the attempt
+    and marked the job started; every later write of the job on other connections
+    (progress, the end) is sent after it."""
 
     _after_job = False     # the loop's next step (check_for_suspension) writes idle
     _beat_at = None        # monotonic time of the last default-TTL heartbeat written
     _idle_at = None        # ... of the last write of the idle state
     _prepared = None       # id of the job whose start prepare_execution wrote
+    _start_sent = None     # its transaction, sent, the reply not read yet
 
     def _lean(self):
         # rq ≥ 3's bookkeeping (an execution per job, worker.executions); else rq's own
@@ -373,9 +434,15 @@ class _OneTripPerStep:
                           1, job.id)
             if start_meta(job):
                 pipe.hset(job.key, "meta", job.serializer.dumps(job.meta))
-            pipe.execute()
+            self._start_sent = _SentTransaction(pipe)
         self._prepared = job.id
         return execution
+
+    def _read_start(self):
+        """The start transaction's reply (raises what it failed with); once per job."""
+        sent, self._start_sent = self._start_sent, None
+        if sent is not None:
+            sent.read()
 
     def prepare_job_execution(self, job, remove_from_intermediate_queue=False):
         if self._prepared == job.id:  # written with the execution (prepare_execution)
@@ -384,9 +451,22 @@ class _OneTripPerStep:
         return super().prepare_job_execution(job, remove_from_intermediate_queue)
 
     def perform_job(self, job, queue, execution):
+        if self._start_sent is not None:
+            # the reply is read as the job function ends, before rq's handling of the
+            # end (success, failure, a stop) writes anything
+            perform = job.perform
+
+            def perform_then_read_start():
+                try:
+                    return perform()
+                finally:
+                    self._read_start()
+
+            job.perform = perform_then_read_start
         try:
             return super().perform_job(job, queue, execution)
         finally:
+            self._read_start()  # perform never ran (rq failed the job before it)
             self._after_job = True
 
 
