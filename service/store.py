@@ -226,6 +226,13 @@ class _PushClaims:
                                expected, job_id, ttl, max_queue, command)
 
 
+@dataclass(frozen=True)
+class _Held:
+    """The claim found the dedup key held by this job id ("" when gone)."""
+
+    holder: str
+
+
 class QueueFull(Exception):
     """More than Settings.max_queue jobs are waiting."""
 
@@ -712,31 +719,76 @@ class Store:
         one transaction (_CLAIM_PUSH). Returns (JobView, deduplicated): a new job's view
         as queued (no read back), or the queued, running or finished job that holds the
         key; None when the key kept changing hands (the caller may retry)."""
-        key = dedup_key(instance)
-        dkey = self.keys.dedup(scope, key)
         expected = ""
         for _ in range(3):
-            jid = new_id()
-            data = self._job_data(jid, payload, instance, scope, key, None)
-            with self.redis.pipeline() as pipe:
-                claims = _PushClaims(pipe, dkey, expected, self.settings.result_ttl_s,
-                                     self.settings.max_queue)
-                [job] = self.queue.enqueue_many([data], pipeline=claims)
-                if not claims.pushed:
-                    raise RuntimeError("rq's enqueue pushed no job id: the claim did not run")
-                kind, *rest = [x.decode() for x in pipe.execute()[-1]]
-            if kind == "claimed":
-                return JobView(job.id, "queued", job.meta, _iso(job.created_at), None, None,
-                               job.retries_left, None, job, 0), False
-            if kind == "full":
-                raise QueueFull()
-            holder = rest[0]
-            if holder:
-                [v] = self._reusable([holder], scope)
-                if v is not None:
-                    return v, True
-            expected = holder  # failed, cancelled or gone: replace it
+            pipe, job = self._claim_push(payload, instance, scope, expected)
+            with pipe:
+                got = self._claimed(job, pipe.execute()[-1], scope)
+            if not isinstance(got, str):
+                return got
+            expected = got
         return None
+
+    async def asubmit_one(self, payload, instance, scope: str
+                          ) -> tuple[JobView, bool] | None:
+        """submit_one on the event loop: rq builds the transaction on a pipeline of the
+        blocking client, which sends nothing, and redis.asyncio sends its commands as
+        they are (a trip through the thread pool cost ~0.2 ms of every POST /v1/solve,
+        traced). The rare path, a key held by another job, reads it in a thread."""
+        expected = ""
+        for _ in range(3):
+            pipe, job = self._claim_push(payload, instance, scope, expected)
+            with pipe:
+                apipe = self.aredis.pipeline(transaction=True)
+                for args, options in pipe.command_stack:
+                    apipe.execute_command(*args, **options)
+            reply = (await apipe.execute())[-1]
+            got = self._claimed(job, reply, scope, check_holder=False)
+            if isinstance(got, _Held):
+                if got.holder:
+                    [v] = await asyncio.to_thread(self._reusable, [got.holder], scope)
+                    if v is not None:
+                        return v, True
+                got = got.holder
+            if not isinstance(got, str):
+                return got
+            expected = got
+        return None
+
+    def _claim_push(self, payload, instance, scope, expected):
+        """A transaction pipeline (not sent) with rq's enqueue of a new job for instance,
+        its push replaced by the claim of the dedup key (expected: its holder that may
+        be replaced, "" for none), and the job."""
+        key = dedup_key(instance)
+        data = self._job_data(new_id(), payload, instance, scope, key, None)
+        pipe = self.redis.pipeline()
+        claims = _PushClaims(pipe, self.keys.dedup(scope, key), expected,
+                             self.settings.result_ttl_s, self.settings.max_queue)
+        [job] = self.queue.enqueue_many([data], pipeline=claims)
+        if not claims.pushed:
+            pipe.reset()
+            raise RuntimeError("rq's enqueue pushed no job id: the claim did not run")
+        return pipe, job
+
+    def _claimed(self, job, reply, scope, check_holder=True):
+        """What the claim's reply means: (JobView, False) for the job just queued, the
+        holder's (JobView, True) when it may be returned again, else the holder's id to
+        replace on the next try (str); QueueFull when the queue is full. Without
+        check_holder, a holder comes back as _Held for the caller to look at."""
+        kind, *rest = [x.decode() for x in reply]
+        if kind == "claimed":
+            return JobView(job.id, "queued", job.meta, _iso(job.created_at), None, None,
+                           job.retries_left, None, job, 0), False
+        if kind == "full":
+            raise QueueFull()
+        holder = rest[0]
+        if not check_holder:
+            return _Held(holder)
+        if holder:
+            [v] = self._reusable([holder], scope)
+            if v is not None:
+                return v, True
+        return holder  # failed, cancelled or gone: replace it
 
     def _enqueue(self, new, first, scope, batch_id):
         """Queue the new jobs [(dedup key, job id)]: a batch's small items in chunk jobs

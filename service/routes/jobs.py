@@ -21,7 +21,7 @@ async def submit_one(store: Store, payload, inst, scope) -> tuple[JobView, bool]
     """(JobView, deduplicated): Store.submit_one, once more if the job's dedup key kept
     changing hands (concurrent identical submissions)."""
     for _ in range(2):
-        got = await run_in_threadpool(store.submit_one, payload, inst, scope)
+        got = await store.asubmit_one(payload, inst, scope)
         if got is not None:
             return got
     raise ApiError(503, "could not queue the job; retry", headers={"Retry-After": "1"})
