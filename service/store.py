@@ -18,7 +18,7 @@ service adds, under its key prefix (Keys names every one of them):
 
 Waits (Store.wait, Store.wait_view) run on redis.asyncio, so a waiting request holds no
 thread; everything else is rq's, on the synchronous client. A single submission
-(Store.submit_one) claims its dedup key and queues its job in one transaction.
+(Store.asubmit_one) claims its dedup key and queues its job in one transaction.
 """
 
 from __future__ import annotations
@@ -174,7 +174,7 @@ CLAIMS_PER_CALL = 1000  # keys per _CLAIM_MANY call: Redis blocks while a script
 
 
 # Claim a dedup key and queue the job that then holds it, in one step: the last command
-# of the transaction that writes the job's hash (Store.submit_one, _PushClaims). KEYS:
+# of the transaction that writes the job's hash (Store.asubmit_one, _PushClaims). KEYS:
 # the dedup key, the queue, the job's hash; ARGV: the id expected to hold the key ('':
 # none), the job's id, the key's TTL, the queue's limit, RPUSH or LPUSH. The key is
 # claimed as _CLAIM_MANY does and the id pushed, unless the queue is full or another job
@@ -713,28 +713,17 @@ class Store:
             seen.add(k)
         return out
 
-    def submit_one(self, payload, instance, scope: str) -> tuple[JobView, bool] | None:
+    async def asubmit_one(self, payload, instance, scope: str
+                          ) -> tuple[JobView, bool] | None:
         """Queue one (payload, Instance) as submit_many does, in one round trip when no
         job holds its dedup key: the job's hash, the claim of the key and the push in
         one transaction (_CLAIM_PUSH). Returns (JobView, deduplicated): a new job's view
         as queued (no read back), or the queued, running or finished job that holds the
-        key; None when the key kept changing hands (the caller may retry)."""
-        expected = ""
-        for _ in range(3):
-            pipe, job = self._claim_push(payload, instance, scope, expected)
-            with pipe:
-                got = self._claimed(job, pipe.execute()[-1], scope)
-            if not isinstance(got, str):
-                return got
-            expected = got
-        return None
-
-    async def asubmit_one(self, payload, instance, scope: str
-                          ) -> tuple[JobView, bool] | None:
-        """submit_one on the event loop: rq builds the transaction on a pipeline of the
-        blocking client, which sends nothing, and redis.asyncio sends its commands as
-        they are (a trip through the thread pool cost ~0.2 ms of every POST /v1/solve,
-        traced). The rare path, a key held by another job, reads it in a thread."""
+        key; None when the key kept changing hands (the caller may retry).
+        On the event loop: rq builds the transaction on a pipeline of the blocking
+        client, which sends nothing, and redis.asyncio sends its commands as they are
+        (a trip through the thread pool cost ~0.2 ms of every POST /v1/solve, traced).
+        The rare path, a key held by another job, reads that job in a thread."""
         expected = ""
         for _ in range(3):
             pipe, job = self._claim_push(payload, instance, scope, expected)
@@ -743,16 +732,14 @@ class Store:
                 for args, options in pipe.command_stack:
                     apipe.execute_command(*args, **options)
             reply = (await apipe.execute())[-1]
-            got = self._claimed(job, reply, scope, check_holder=False)
-            if isinstance(got, _Held):
-                if got.holder:
-                    [v] = await asyncio.to_thread(self._reusable, [got.holder], scope)
-                    if v is not None:
-                        return v, True
-                got = got.holder
-            if not isinstance(got, str):
+            got = self._claimed(job, reply)
+            if not isinstance(got, _Held):
                 return got
-            expected = got
+            if got.holder:
+                [v] = await asyncio.to_thread(self._reusable, [got.holder], scope)
+                if v is not None:
+                    return v, True
+            expected = got.holder  # failed, cancelled or gone: replace it
         return None
 
     def _claim_push(self, payload, instance, scope, expected):
@@ -770,25 +757,17 @@ class Store:
             raise RuntimeError("rq's enqueue pushed no job id: the claim did not run")
         return pipe, job
 
-    def _claimed(self, job, reply, scope, check_holder=True):
-        """What the claim's reply means: (JobView, False) for the job just queued, the
-        holder's (JobView, True) when it may be returned again, else the holder's id to
-        replace on the next try (str); QueueFull when the queue is full. Without
-        check_holder, a holder comes back as _Held for the caller to look at."""
+    def _claimed(self, job, reply):
+        """What the claim's reply means: (JobView, False) for the job just queued, or
+        _Held (the job id that holds the key, "" when gone); QueueFull when the queue is
+        full."""
         kind, *rest = [x.decode() for x in reply]
         if kind == "claimed":
             return JobView(job.id, "queued", job.meta, _iso(job.created_at), None, None,
                            job.retries_left, None, job, 0), False
         if kind == "full":
             raise QueueFull()
-        holder = rest[0]
-        if not check_holder:
-            return _Held(holder)
-        if holder:
-            [v] = self._reusable([holder], scope)
-            if v is not None:
-                return v, True
-        return holder  # failed, cancelled or gone: replace it
+        return _Held(rest[0])
 
     def _enqueue(self, new, first, scope, batch_id):
         """Queue the new jobs [(dedup key, job id)]: a batch's small items in chunk jobs

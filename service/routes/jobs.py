@@ -13,12 +13,13 @@ from ..store import JobView, Store
 
 router = APIRouter(tags=["jobs"], route_class=ValidatedJsonRoute)
 
-# The operations that wait (create, cancel, solve) are async: a wait runs on
-# redis.asyncio and holds no thread; their short rq calls go to the thread pool.
+# The operations that wait or submit (create, cancel, solve) are async: a wait and a
+# submit run on redis.asyncio and hold no thread; their other rq calls go to the
+# thread pool.
 
 
 async def submit_one(store: Store, payload, inst, scope) -> tuple[JobView, bool]:
-    """(JobView, deduplicated): Store.submit_one, once more if the job's dedup key kept
+    """(JobView, deduplicated): Store.asubmit_one, once more if the job's dedup key kept
     changing hands (concurrent identical submissions)."""
     for _ in range(2):
         got = await store.asubmit_one(payload, inst, scope)
