@@ -107,6 +107,7 @@ from .estimation_input import (
     pooled_points,
     uses_junctions,
 )
+from .real_checks import camera_array
 from .refine import (
     Refinement,
     Tracks,
@@ -227,15 +228,6 @@ def _draw(rng, n, m, count):
         idx[dup] = rng.integers(0, n, (int(dup.sum()), m))
 
 
-def _cams_from(R2, t2, R3, t3):
-    H = len(R2)
-    P = np.zeros((H, 3, 3, 4))
-    P[:, 0, :, :3] = np.eye(3)
-    P[:, 1, :, :3], P[:, 1, :, 3] = R2, t2
-    P[:, 2, :, :3], P[:, 2, :, 3] = R3, t3
-    return P
-
-
 # ----------------------------------------------------------------------------------
 # minimal solvers on samples
 
@@ -251,7 +243,7 @@ def _anchor_models(aset, x, l, ip, il, tries):
     nd, Q, perm = normalise(lay, pts, lns)
     sols = solve_normalised(aset, nd, Q, perm, tries=tries)
     ok = np.flatnonzero(sols.ok)
-    cams = _cams_from(sols.R2[ok], sols.t2[ok], sols.R3[ok], sols.t3[ok])
+    cams = camera_array(sols.R2[ok], sols.t2[ok], sols.R3[ok], sols.t3[ok])
     if not lay.n_points:  # no point to fix the sign of t: score both (scoring's cheirality)
         mirror = cams.copy()
         mirror[:, :, :, 3] *= -1
@@ -321,7 +313,7 @@ def _optimal_models(problem, x, l, ip, il, seed, deadline):
                               time_limit_s=left, real_only=True)
         for sol in res.solutions:
             if sol.real and sol.cheiral is not False:
-                c = _cams_from(sol.R2[None], sol.t2[None], sol.R3[None], sol.t3[None])[0]
+                c = camera_array(sol.R2[None], sol.t2[None], sol.R3[None], sol.t3[None])[0]
                 cams.append(c)
                 owner.append(s)
                 if sol.cheiral is None:  # no point decides the sign of t: score both

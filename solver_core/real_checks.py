@@ -217,6 +217,7 @@ def data_array(corr, N):
 
 
 def camera_array(R2, t2, R3, t3):
+    """(N, 3, 3, 4) cameras [I|0], [R2|t2], [R3|t3] of N configurations."""
     N = len(R2)
     cams = np.zeros((N, 3, 3, 4))
     cams[:, 0, :, :3] = np.eye(3)
