@@ -35,7 +35,6 @@ Prints one JSON object (and writes it to --out).
 
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -97,21 +96,6 @@ def overhead(stack, payloads):
                                  for i, n in enumerate(names)},
             "solve_s_median": _pct([s for _, s in rows], 50),
             "wall_s_median": _pct([w for w, _ in rows], 50)}
-
-
-class _TreeStack(Stack):
-    """A Stack whose processes run the checkout at `root` (its service/, worker/ and
-    solver_core/ first on the path), not this one."""
-
-    def __init__(self, root, *args, **kw):
-        super().__init__(*args, **kw)
-        self.root = str(root)
-        self.env["PYTHONPATH"] = self.root
-
-    def _popen(self, args, log):
-        out = open(self.dir / log, "ab")
-        return subprocess.Popen(args, cwd=self.root, env=self.env, stdin=subprocess.DEVNULL,
-                                stdout=out, stderr=subprocess.STDOUT)
 
 
 def overhead_paired(stack, base, payloads, warmup=20):
@@ -421,8 +405,8 @@ def main():
     if args.overhead_baseline and "overhead" in args.parts:
         env = {"TRIFOCAL_WORKER_MODE": "simple"}
         with Stack(work / "paired-this", workers=1, appendfsync="everysec", env=env) as a, \
-                _TreeStack(Path(args.overhead_baseline).resolve(), work / "paired-base",
-                           workers=1, appendfsync="everysec", env=env) as b:
+                Stack(work / "paired-base", workers=1, appendfsync="everysec", env=env,
+                      root=Path(args.overhead_baseline).resolve()) as b:
             _wait_warm(a)
             _wait_warm(b)
             n = len(over_pay)

@@ -60,7 +60,7 @@ def raw_json(content, status_code=200, headers=None) -> Response:
     if raws:
         # each placeholder is "<nonce>:<index>": split at its opening, then the index
         # ends at the next quote (bytes.split: a regex of the fresh nonce was compiled
-        # anew per response, ~0.1 ms)
+        # anew per response, ~40 µs against ~2 µs)
         first, *rest = body.split(b'"' + nonce.encode() + b":")
         out = [first]
         for part in rest:

@@ -265,11 +265,10 @@ def real_warning_tests(R2, R3, t, correspondences):
     """(centre ratios (N,), epipole flags (N, C, 3, 3): [n, c, v, w] feature c of view v
     at / through the epipole of view w) of N real configurations (real_checks)."""
     N = len(R2)
-    C = len(correspondences)
-    ratios, close = np.empty(N), np.zeros((N, C, 3, 3), bool)
-    data = (real_checks.data_array(correspondences, N) if C
-            else np.zeros((N, 0, 3, 3)))
-    codes = real_checks.kind_codes_of(correspondences) if C else np.zeros(0, np.int64)
-    real_checks.warning_tests_into(codes, data, real_checks.camera_array(
-        np.real(R2), np.real(t[:, :3]), np.real(R3), np.real(t[:, 3:])), ratios, close)
+    ratios = np.empty(N)
+    close = np.zeros((N, len(correspondences), 3, 3), bool)
+    real_checks.warning_tests_into(
+        real_checks.kind_codes_of(correspondences),
+        real_checks.data_array(correspondences, N),
+        real_checks.camera_array(R2, t[:, :3], R3, t[:, 3:]), ratios, close)
     return ratios, close

@@ -2,12 +2,16 @@
 residuals, cheirality counts, the centres' collinearity ratio and the epipole tests.
 
 The definitions are cameras.py's (tight_residuals, cheirality_many, centre_ratios,
-epipole_warnings), evaluated one configuration at a time instead of vectorised over N.
-numpy's vectorised form costs ~0.1 ms of dispatch per array operation whatever N is,
-so the anchor method's one to three solutions spent ~2.7 ms in these checks against
-~0.2 ms in their paths (cProfile of 200 single-instance solves); the kernels take
-~10 µs a configuration. cameras.py calls them for real arrays and keeps numpy for
-complex ones; tests/unit/test_real_checks.py checks that both give the same numbers.
+epipole_warnings), evaluated one configuration at a time instead of vectorised over N;
+the tight residual is the anchor solvers' own kernel (real_tracker.tight_residual).
+numpy's vectorised form pays a fixed cost per array operation whatever N is, and the
+anchor method checks one to three configurations: for one configuration of four
+correspondences, per call through cameras.py (2-core machine, one run, alternating),
+the tight check took 246-273 µs in numpy against 108-110 µs here, the epipole tests
+334-404 µs against 25-27 µs; a single anchor-method solve of 3PPP+1PPL went from
+5.2-7.6 ms to 2.7 ms (one run each, with this module's first form). cameras.py calls
+these for real arrays and keeps numpy for complex ones; tests/unit/test_real_checks.py
+checks that both give the same numbers.
 
 Layout: codes (C,) real_tracker.KIND_CODES of the correspondences; data (N, C, 3, 3)
 their views' vectors (as given: the kernels normalise where the definition does);
@@ -17,11 +21,13 @@ cams (N, 3, 3, 4) the configurations [I|0], [R2|t2], [R3|t3].
 import numpy as np
 from numba import njit
 
+from .real_tracker import KIND_CODES, tight_residual
 from .tolerances import AT_INFINITY_W_TOL, EPIPOLE_TOL
 
-PPP, PPL, PLP, LLL, PLL = 0, 1, 2, 3, 4  # real_tracker.KIND_CODES
-# which views of each kind hold a point (the others a line)
-POINT_VIEWS = np.array([[1, 1, 1], [1, 1, 0], [1, 0, 1], [0, 0, 0], [1, 0, 0]], np.int64)
+# which views of each kind hold a point (the others a line), by its code
+POINT_VIEWS = np.zeros((len(KIND_CODES), 3), np.int64)
+for _kind, _code in KIND_CODES.items():
+    POINT_VIEWS[_code] = [ch == "P" for ch in _kind]
 
 
 @njit(cache=True, nogil=True)
@@ -38,16 +44,6 @@ def _unit3(x):
 
 
 @njit(cache=True, nogil=True)
-def _two_view(P, x, Q, y):
-    M = np.zeros((6, 6))
-    M[:3, :4] = P
-    M[:3, 4] = x
-    M[3:, :4] = Q
-    M[3:, 5] = y
-    return M
-
-
-@njit(cache=True, nogil=True)
 def _finite(a):
     for v in a.ravel():
         if not np.isfinite(v):
@@ -57,62 +53,20 @@ def _finite(a):
 
 @njit(cache=True, nogil=True)
 def tight_residuals_into(codes, data, cams, out):
-    """out[n] ← cameras.tight_residuals of configuration n (inf where a camera or a
-    datum is not finite: no SVD of NaN)."""
-    N, C = data.shape[0], data.shape[1]
-    P = np.empty((3, 3, 4))
-    x = np.empty((3, 3))
-    for n in range(N):
+    """out[n] ← cameras.tight_residuals of configuration n (real_tracker.tight_residual;
+    inf where a camera or a datum is not finite: no SVD of NaN)."""
+    flat = np.empty(24)
+    for n in range(data.shape[0]):
         if not (_finite(cams[n]) and _finite(data[n])):
             out[n] = np.inf
             continue
-        for b in range(3):
-            P[b] = cams[n, b] / np.sqrt(np.sum(cams[n, b] * cams[n, b]))
-        worst = 0.0
-        for c in range(C):
-            for b in range(3):
-                x[b] = _unit3(data[n, c, b])
-            k = codes[c]
-            if k == PPP:
-                M = np.zeros((9, 7))
-                for b in range(3):
-                    M[3 * b:3 * b + 3, :4] = P[b]
-                    M[3 * b:3 * b + 3, 4 + b] = x[b]
-                r = _ratio(M, 6)
-                r = max(r, _ratio(_two_view(P[0], x[0], P[1], x[1]), 5))
-                r = max(r, _ratio(_two_view(P[0], x[0], P[2], x[2]), 5))
-                r = max(r, _ratio(_two_view(P[1], x[1], P[2], x[2]), 5))
-            elif k == PPL or k == PLP:
-                i2, i3 = (1, 2) if k == PPL else (2, 1)
-                M = np.zeros((7, 6))
-                M[0:3, :4] = P[0]
-                M[0:3, 4] = x[0]
-                M[3:6, :4] = P[i2]
-                M[3:6, 5] = x[i2]
-                for j in range(4):
-                    M[6, j] = (x[i3, 0] * P[i3, 0, j] + x[i3, 1] * P[i3, 1, j]
-                               + x[i3, 2] * P[i3, 2, j])
-                r = _ratio(M, 5)
-            elif k == LLL:
-                M = np.zeros((4, 3))
-                for b in range(3):
-                    for j in range(4):
-                        M[j, b] = x[b, 0] * P[b, 0, j] + x[b, 1] * P[b, 1, j] + x[b, 2] * P[b, 2, j]
-                r = _ratio(M, 2)
-            else:  # PLL: the trilinear form of T (cameras.tight_residuals)
-                R2, t2 = cams[n, 1, :, :3], cams[n, 1, :, 3]
-                R3, t3 = cams[n, 2, :, :3], cams[n, 2, :, 3]
-                val, nT = 0.0, 0.0
-                for i in range(3):
-                    for j in range(3):
-                        for m in range(3):
-                            T = R2[j, i] * t3[m] - t2[j] * R3[m, i]
-                            val += T * x[0, i] * x[1, j] * x[2, m]
-                            nT += T * T
-                r = abs(val) / np.sqrt(nT) if nT > 0 else np.inf
-            if r > worst:
-                worst = r
-        out[n] = worst
+        for b in (1, 2):  # real_tracker's layout: R2, t2, R3, t3
+            o = 12 * (b - 1)
+            for i in range(3):
+                for j in range(3):
+                    flat[o + 3 * i + j] = cams[n, b, i, j]
+                flat[o + 9 + i] = cams[n, b, i, 3]
+        out[n] = tight_residual(codes, data[n], flat)
 
 
 @njit(cache=True, nogil=True)
@@ -201,8 +155,6 @@ def warning_tests_into(codes, data, cams, ratios, close):
 
 
 def kind_codes_of(corr):
-    from .real_tracker import KIND_CODES
-
     return np.array([KIND_CODES[k] for k, _ in corr], np.int64)
 
 

@@ -37,7 +37,10 @@ def redis_binary() -> str:
 
 class Stack:
     def __init__(self, directory: Path, workers: int = 1, env: dict | None = None,
-                 quiet: bool = True, appendfsync: str = "always"):
+                 quiet: bool = True, appendfsync: str = "always", root: Path = ROOT):
+        """root: the checkout whose service, worker and solver the processes run (another
+        one for a paired benchmark against it; the same virtualenv)."""
+        self.root = Path(root)
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.redis_port, self.api_port = free_port(), free_port()
@@ -48,7 +51,7 @@ class Stack:
             "TRIFOCAL_KEY_PREFIX": f"stack-{tag}", "TRIFOCAL_QUEUE": f"stack-{tag}",
             "TRIFOCAL_WORKER_MONITORING_INTERVAL_S": "2",
             "TRIFOCAL_WORKER_MAINTENANCE_INTERVAL_S": "2",
-            "TRIFOCAL_THREADS": "1", "PYTHONPATH": str(ROOT),
+            "TRIFOCAL_THREADS": "1", "PYTHONPATH": str(self.root),
         })
         self.env.update(env or {})
         self.n_workers = workers
@@ -64,7 +67,7 @@ class Stack:
     # -- processes
     def _popen(self, args, log):
         out = open(self.dir / log, "ab")
-        return subprocess.Popen(args, cwd=ROOT, env=self.env, stdin=subprocess.DEVNULL,
+        return subprocess.Popen(args, cwd=self.root, env=self.env, stdin=subprocess.DEVNULL,
                                 stdout=out, stderr=subprocess.STDOUT)
 
     def start_redis(self):
