@@ -386,6 +386,9 @@ def real_randomizer(problem_name):
 
 # "depths": solver_core.depth_tracker (3PPP+1PPL: congruence of the four points in the
 # three camera frames; 12 unknowns, no non-configuration solutions but mirror images);
+# "triangle": solver_core.triangle_tracker (3PPP+1LLL: the three points' depths and two
+# points of the line on A's rays, the rigid motions from the congruent triangles; 10
+# unknowns, no mirror images);
 # "pose": solver_core.pose_tracker (rotations, translations and one depth per point
 # track, two per line track; no real solutions but configurations up to cheirality);
 # "detour": the pose rows along a complex path around the real folds
@@ -399,10 +402,12 @@ def real_randomizer(problem_name):
 # 5LLL+1PLL 0.7 % vs 0.9 %; 3PPP+1PPL pose 3.0 % vs depths 2.9 % (3.7× the time per path).
 # Detour against pose (2000-3000 same-family pairs of 120 scenes, seed 4242):
 # 1PPP+4LLL 1.9 % vs 0.0 %, 5LLL+1PLL 1.55 % vs 0.05 % (5× the time per path),
-# 3PPP+1LLL 5.0 % vs 1.9 % (3.2× the time per path: no gain per reached target)
-FORMULATIONS = {"3PPP+1PPL": "depths", "1PPP+4PPL": "pose", "3PPP+1LLL": "pose",
+# 3PPP+1LLL 5.0 % vs 1.9 % (3.2× the time per path: no gain per reached target).
+# Triangle against pose, 3PPP+1LLL (2100 same-family pairs of 120 scenes, seed 4242, one
+# run): 1.7 % vs 2.1 % reached, 82 vs 182 µs a path
+FORMULATIONS = {"3PPP+1PPL": "depths", "1PPP+4PPL": "pose", "3PPP+1LLL": "triangle",
                 "1PPP+4LLL": "detour", "5LLL+1PLL": "detour"}
-FORMULATION_NAMES = ("depths", "pose", "detour", "tensor")
+FORMULATION_NAMES = ("depths", "triangle", "pose", "detour", "tensor")
 POSE_FORMULATIONS = ("pose", "detour")  # pose_tracker's rows
 
 
@@ -441,6 +446,10 @@ def tracker_options(problem, form=None):
         from .depth_tracker import LOOSE
 
         return LOOSE
+    if form == "triangle":
+        from .triangle_tracker import LOOSE as LOOSE_TRIANGLE
+
+        return LOOSE_TRIANGLE
     if form in POSE_FORMULATIONS:
         from .pose_tracker import LOOSE as LOOSE_POSE
 
@@ -460,6 +469,12 @@ def start_points(problem, data, truth_frame, form=None):
         from .depth_tracker import start_depths
 
         z = np.array([start_depths(data[i], *(a[i] for a in truth_frame)) for i in range(S)])
+        return z, np.zeros((S, 3, 11))
+    if form == "triangle":
+        from .triangle_tracker import start_triangle
+
+        z = np.array([start_triangle(data[i], *(a[i] for a in truth_frame))
+                      for i in range(S)])
         return z, np.zeros((S, 3, 11))
     if form in POSE_FORMULATIONS:
         from .pose_tracker import start_pose
@@ -510,6 +525,14 @@ def track_pairs_cams(problem, targets, anchor_data, anchor_x, anchor_chart, pair
         ok = codes == 0
         out[~ok] = cams_join(*endpoint_cameras(NO_SOLUTION_X[None]))
         return out, ok
+    if form == "triangle":
+        from .triangle_tracker import euler_only, track_pairs_triangle
+
+        track_pairs_triangle(targets, anchor_data, anchor_x, pairs, euler_only(options),
+                             out, codes)
+        ok = codes == 0
+        out[~ok] = cams_join(*endpoint_cameras(NO_SOLUTION_X[None]))
+        return out, ok
     from .real_tracker import track_pairs
 
     x = np.zeros((len(pairs), 14))
@@ -546,6 +569,15 @@ def solve_samples_cams(problem, targets, anchor_data, anchor_x, anchor_chart, or
         cams = np.zeros((S, 24))
         solve_samples_depths(kind_codes(problem), targets, anchor_data, anchor_x, order,
                              options.vector(), TIGHT_TOL, cams, info)
+        ok = info[:, 1] >= 0
+        cams[~ok] = cams_join(*endpoint_cameras(NO_SOLUTION_X[None]))
+        return cams, info
+    if form == "triangle":
+        from .triangle_tracker import euler_only, solve_samples_triangle
+
+        cams = np.zeros((S, 24))
+        solve_samples_triangle(kind_codes(problem), targets, anchor_data, anchor_x, order,
+                               euler_only(options), TIGHT_TOL, cams, info)
         ok = info[:, 1] >= 0
         cams[~ok] = cams_join(*endpoint_cameras(NO_SOLUTION_X[None]))
         return cams, info

@@ -74,7 +74,6 @@ from .real_tracker import (
 from .tracker import lu_factor, lu_solve
 
 NPOSE = 12  # c_B, c_C, t_B, t_C
-WS_EVAL = 126  # evaluate's float workspace
 LINE_HALF_WIDTH = 0.5  # w: A's line points f ± w·d (normalised image units, ±27°)
 
 KIND_PPP, KIND_PPL, KIND_PLP, KIND_LLL, KIND_PLL = (KIND_CODES[k] for k in
@@ -210,21 +209,9 @@ def line_points(l, dl, p, dp):
 @njit(cache=True, nogil=True)
 def evaluate(kinds, offs, a, b, s, z, F, J, Hs, ws):
     """F ← the rows at (z, s), J ← ∂F/∂z (nz × nz), Hs ← ∂F/∂s; returns max |Y| (the
-    rows' scale). ws: float workspace (≥ WS_EVAL)."""
+    rows' scale). ws: eval_work()'s arrays."""
     nz = F.shape[0]
-    R = ws[0:18].reshape((2, 3, 3))
-    dR = ws[18:72].reshape((2, 3, 3, 3))
-    X = ws[72:78].reshape((2, 3))  # the track's 3D points in A
-    dXs = ws[78:84].reshape((2, 3))  # ∂X/∂s
-    dXo = ws[84:90].reshape((2, 3))  # ∂X/∂(its own unknown)
-    p = ws[90:96].reshape((2, 3))
-    dp = ws[96:102].reshape((2, 3))
-    xv = ws[102:105]
-    dxv = ws[105:108]
-    Y = ws[108:111]
-    dYs = ws[111:114]
-    dYo = ws[114:117]
-    dYc = ws[117:126].reshape((3, 3))
+    R, dR, X, dXs, dXo, p, dp, xv, dxv, Y, dYs, dYo, dYc = ws
     own0 = 0
     own1 = 0
     for v in range(2):
@@ -347,11 +334,24 @@ def _tangent(kinds, offs, a, b, s, z, F, J, Hs, piv, ws, out):
 
 
 @njit(cache=True, nogil=True)
+def eval_work(like):
+    """evaluate's work arrays in like's dtype: R, dR (the Cayley rotations and their
+    derivatives), a track's points X, ∂X/∂s, ∂X/∂own, A's line points p, dp, and the
+    view's vectors. Shaped arrays: their views cost nothing, where reshaped slices of one
+    flat workspace cost ~40 ns each (measured: 0.4-0.5 µs of an evaluation)."""
+    dt = like.dtype
+    return (np.empty((2, 3, 3), dt), np.empty((2, 3, 3, 3), dt), np.empty((2, 3), dt),
+            np.empty((2, 3), dt), np.empty((2, 3), dt), np.empty((2, 3), dt),
+            np.empty((2, 3), dt), np.empty(3, dt), np.empty(3, dt), np.empty(3, dt),
+            np.empty(3, dt), np.empty(3, dt), np.empty((3, 3), dt))
+
+
+@njit(cache=True, nogil=True)
 def _work_arrays(like, nz):
     """A path's work arrays in like's dtype (real, or complex on a detour): F, Hs, J,
     evaluate's workspace, the predictor's stages k1-k4, zp, zt and the Newton step dz."""
     dt = like.dtype
-    return (np.empty(nz, dt), np.empty(nz, dt), np.empty((nz, nz), dt), np.empty(WS_EVAL, dt),
+    return (np.empty(nz, dt), np.empty(nz, dt), np.empty((nz, nz), dt), eval_work(like),
             np.empty(nz, dt), np.empty(nz, dt), np.empty(nz, dt), np.empty(nz, dt),
             np.empty(nz, dt), np.empty(nz, dt), np.empty(nz, dt))
 
@@ -771,5 +771,5 @@ def residual_of(kinds, data, z):
     offs = np.empty(len(kinds), np.int64)
     nz = unknown_offsets(kinds, offs)
     F, Hs, J = np.empty(nz), np.empty(nz), np.empty((nz, nz))
-    size = evaluate(kinds, offs, data, data, 0.0, z, F, J, Hs, np.empty(WS_EVAL))
+    size = evaluate(kinds, offs, data, data, 0.0, z, F, J, Hs, eval_work(z))
     return float(np.max(np.abs(F)) / size)

@@ -159,6 +159,28 @@ def test_the_predictor_option_reaches_the_kernel(problem, form):
     assert not np.array_equal(steps["rk4"], steps["euler"]), steps
 
 
+def test_the_triangle_tracker_follows_the_truth_and_refuses_other_predictors():
+    """3PPP+1LLL in triangle coordinates (Euler only): from each noise-free sample to its
+    0.3-px-noisy one, the endpoint is the noisy instance's continuation of the truth on
+    at least 80 % of the samples where that is defined; RK4 is refused, not ignored."""
+    import dataclasses
+
+    problem = "3PPP+1LLL"
+    S0 = an.scene_samples(problem, ("object", "forward"), 6, seed=33, noise_px=0.0)
+    S1 = an.scene_samples(problem, ("object", "forward"), 6, seed=33, noise_px=0.3)
+    x, chart = an.start_points(problem, S0.data, S0.truth_frame, "triangle")
+    pairs = np.stack([np.arange(len(S0)), np.arange(len(S0))], 1)
+    cams, ok = an.track_pairs_cams(problem, S1.data, S0.data, x, chart, pairs, None,
+                                   "triangle")
+    same = an.same_configuration(*an.cams_split(cams), S1.truth_frame, 1e-6)
+    defined = S1.truth_defined
+    assert defined.sum() >= 6
+    assert (ok & same)[defined].sum() >= 0.8 * defined.sum(), (ok, same, defined)
+    rk4 = dataclasses.replace(an.tracker_options(problem, "triangle"), predictor="rk4")
+    with pytest.raises(ValueError, match="euler"):
+        an.track_pairs_cams(problem, S1.data, S0.data, x, chart, pairs, rk4, "triangle")
+
+
 def test_an_unknown_predictor_is_refused():
     import dataclasses
 

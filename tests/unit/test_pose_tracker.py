@@ -17,7 +17,7 @@ def _evaluate(kinds, a, b, s, z):
     offs = np.empty(len(kinds), np.int64)
     nz = pt.unknown_offsets(kinds, offs)
     F, Hs, J = np.empty(nz), np.empty(nz), np.empty((nz, nz))
-    pt.evaluate(kinds, offs, a, b, s, z, F, J, Hs, np.empty(pt.WS_EVAL))
+    pt.evaluate(kinds, offs, a, b, s, z, F, J, Hs, pt.eval_work(np.empty(1)))
     return F, J, Hs
 
 
@@ -158,7 +158,7 @@ def _evaluate_complex(kinds, a, b, s, z):
     F, Hs = np.empty(nz, complex), np.empty(nz, complex)
     J = np.empty((nz, nz), complex)
     pt.evaluate(kinds, offs, a.astype(complex), b.astype(complex), s, z.astype(complex), F,
-                J, Hs, np.empty(pt.WS_EVAL, complex))
+                J, Hs, pt.eval_work(np.empty(1, complex)))
     return F, J, Hs
 
 
