@@ -362,7 +362,7 @@ POLAR_DET_MIN = 1e-6  # |det H| / |H|_F³ below this: H is left to the SVD
 
 
 @njit(cache=True, nogil=True)
-def _polar(H, R):
+def polar_factor(H, R):
     """R ← the orthogonal polar factor of the 3 × 3 H (= U Vᵀ of its SVD, the Procrustes
     rotation; improper where det H < 0) by scaled Newton, X ← (γX + X⁻ᵀ/γ)/2; False
     (R unset) where H is too close to singular or it has not converged."""
@@ -418,7 +418,7 @@ def _polar(H, R):
 @njit(cache=True, nogil=True)
 def procrustes(P, Q):
     """(R, t, det sign, fit residual): Q ≈ R P + t over the rows, R orthogonal (U Vᵀ of
-    the SVD of the cross-covariance H: its polar factor, by _polar where H is well
+    the SVD of the cross-covariance H: its polar factor, by polar_factor where H is well
     conditioned)."""
     cp = np.zeros(3)
     cq = np.zeros(3)
@@ -434,7 +434,7 @@ def procrustes(P, Q):
             for c in range(3):
                 H[r, c] += (Q[i, r] - cq[r]) * (P[i, c] - cp[c])
     R = np.empty((3, 3))
-    if not _polar(H, R):
+    if not polar_factor(H, R):
         U, _, Vt = np.linalg.svd(H)
         R = U @ Vt
     det = (R[0, 0] * (R[1, 1] * R[2, 2] - R[1, 2] * R[2, 1])

@@ -37,7 +37,7 @@ from .depth_tracker import (
     POLISH_STEPS,
     POLISH_STOP,
     SUCCESSES_BEFORE_INCREASE,
-    _polar,
+    polar_factor,
 )
 from .depth_tracker import LOOSE as DEPTH_LOOSE
 from .pose_tracker import line_points
@@ -581,7 +581,7 @@ def cameras_of_triangle(b, z, cams):
         if not err <= ORTHO_TOL:
             return CHECK_FIT
         Ro = np.empty((3, 3))
-        if not _polar(R, Ro):
+        if not polar_factor(R, Ro):
             return CHECK_FIT
         Rs[v - 1] = Ro
         for c in range(3):
