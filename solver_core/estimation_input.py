@@ -55,7 +55,7 @@ ESTIMATION_PROBLEMS = {
     "5LLL+1PLL": (0, 6),
 }
 # the default choice, best first: measured anchor success per path (results/anchor.md)
-# falls from 30-42 % (3PPP+1PPL) to 13-16 % (3PPP+1LLL, 1000 scenes a family) and 0.3-8 %
+# falls from 30-42 % (3PPP+1PPL) to 13-14 % (3PPP+1LLL, 1000 scenes a family) and 0.3-8 %
 # (line-only problems)
 PREFERENCE = ("3PPP+1PPL", "3PPP+1LLL", "1PPP+4LLL", "5LLL+1PLL", "1PPP+4PPL")
 SOLVERS = ("anchor", "optimal", "elimination", "auto")

@@ -1,6 +1,7 @@
-"""Real path tracker in pose coordinates: the anchor solvers' formulation for problems
-with lines (3PPP+1LLL, 1PPP+4LLL, 5LLL+1PLL; any layout of PPP, PPL, PLP, PLL and LLL
-tracks).
+"""Real path tracker in pose coordinates: the anchor solvers' formulation for 1PPP+4PPL
+and the problems with lines (1PPP+4LLL and 5LLL+1PLL on detours; 3PPP+1LLL's set before
+the triangle formulation, solver_core.triangle_tracker; any layout of PPP, PPL, PLP, PLL
+and LLL tracks).
 
 Why not the tensor rows of real_tracker: a system linear in T has real solutions that
 are not configurations, and about half of the failed paths measured stopped where one
