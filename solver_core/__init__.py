@@ -12,7 +12,7 @@ __version__ = "0.1.0"
 # in a directory named by the hash of all these files instead: any change to one of
 # them compiles everything afresh (once), and a checkout never runs stale kernels.
 KERNEL_MODULES = ("anchors", "bundle", "clock", "depth_tracker", "pose_tracker", "real_checks",
-                  "real_tracker", "refine", "scoring", "system", "tracker")
+                  "real_tracker", "refine", "scoring", "system", "tracker", "triangle_tracker")
 
 
 def kernel_source_hash() -> str:
