@@ -273,7 +273,7 @@ def _eliminate_block(A, n, w, umin, umax):
             if t > best:
                 best = t
                 p = r
-        if best == 0.0:
+        if not best > 0.0:  # 0, or NaN: singular (a NaN pivot divided by zero below)
             return 0.0, umax
         if p != k:
             for c in range(k, w):
@@ -322,7 +322,7 @@ def eliminate_neg(JB, JC, S, rhs, out):
             if t > best:
                 best = t
                 p = r
-        if best == 0.0:
+        if not best > 0.0:  # 0, or NaN: singular (a NaN pivot divided by zero below)
             return 0.0
         if p != k:
             for c in range(k, 4):

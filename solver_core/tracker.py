@@ -197,7 +197,7 @@ def lu_factor(A, piv):
                 t = A[k, c]
                 A[k, c] = A[p, c]
                 A[p, c] = t
-        if best == 0.0:
+        if not best > 0.0:  # 0, or NaN: singular (a NaN pivot divided by zero below)
             return 0.0
         umin = min(umin, best)
         umax = max(umax, best)

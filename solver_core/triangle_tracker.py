@@ -127,7 +127,7 @@ def _inverse3(M, out):
     c01 = M[1, 2] * M[2, 0] - M[1, 0] * M[2, 2]
     c02 = M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]
     det = M[0, 0] * c00 + M[0, 1] * c01 + M[0, 2] * c02
-    if det == 0.0:
+    if not abs(det) > 0.0:  # 0 or NaN
         return 0.0
     inv = 1.0 / det
     out[0, 0] = c00 * inv
@@ -350,7 +350,7 @@ def solve_blocks(J, r1, r2, A, S, o1, o2):
                 if t > best:
                     best = t
                     p = r
-            if best == 0.0:
+            if not best > 0.0:  # 0, or NaN: singular (a NaN pivot divided by zero below)
                 return 0.0
             if p != kk:
                 for c in range(kk, NW):
@@ -376,7 +376,7 @@ def solve_blocks(J, r1, r2, A, S, o1, o2):
             if t > best:
                 best = t
                 p = r
-        if best == 0.0:
+        if not best > 0.0:  # 0, or NaN: singular (a NaN pivot divided by zero below)
             return 0.0
         if p != kk:
             for c in range(kk, NSH + 2):

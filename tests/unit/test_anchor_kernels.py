@@ -186,3 +186,19 @@ def test_an_unknown_predictor_is_refused():
 
     with pytest.raises(ValueError, match="predictor"):
         dataclasses.replace(an.tracker_options("3PPP+1PPL"), predictor="rk2").vector()
+
+
+@pytest.mark.parametrize("problem", list(an.ANCHOR_PROBLEMS))
+def test_non_finite_sample_data_end_as_failed_paths_not_exceptions(problem):
+    """Every formulation's kernel (depths, triangle, pose, detour) returns a Code for a
+    sample with a NaN entry, and no configuration: a NaN pivot used to pass the
+    elimination's zero test and raise ZeroDivisionError out of the kernel, which took
+    the whole batch of samples with it."""
+    aset = an.load_anchor_set(problem)
+    S = an.scene_samples(problem, ("object",), 3, seed=5)
+    bad = S.data.copy()
+    bad[:, 1, 2, 0] = np.nan
+    order = np.tile(np.arange(2), (len(S), 1))
+    cams, info = an.solve_samples_cams(problem, bad, aset.data, aset.x, aset.chart, order,
+                                       None, aset.formulation)
+    assert (info[:, 1] == -1).all() and (info[:, 0] == 2).all()

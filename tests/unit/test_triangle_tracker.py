@@ -107,3 +107,29 @@ def test_solve_samples_returns_tight_configurations_of_the_noisy_samples():
     same = an.same_configuration(*an.cams_split(cams), S1.truth_frame, 1e-6)
     assert (ok & same)[S1.truth_defined].sum() >= 0.8 * S1.truth_defined.sum()
     assert not (ok & ~same).any()
+
+
+def test_a_degenerate_triangle_or_non_finite_data_gives_no_configuration(scenes):
+    """A sample whose three points are collinear in A (M_A singular) is refused at the
+    start (CODE_SINGULAR_START), and a target with a NaN ends as a failed path: neither
+    raises, and neither returns a configuration."""
+    from solver_core.real_tracker import CODE_SINGULAR_START, CODE_SUCCESS
+
+    S, x = scenes
+    a = np.ascontiguousarray(S.data[0])
+    z, info = np.empty(tt.NZ), np.empty(4)
+    flat, z0 = a.copy(), x[0].copy()
+    mid = flat[0, 0] + z0[0] * flat[1, 0]  # Y_0A + Y_1A (λ_0A = 1)
+    flat[2, 0] = mid / np.linalg.norm(mid)
+    z0[1] = np.linalg.norm(mid) / 2  # Y_2A halfway between Y_0A and Y_1A: collinear
+    code = tt.track_triangle_loose(flat, flat, z0, tt.LOOSE.vector(), z, info)
+    assert code == CODE_SINGULAR_START
+    bad = np.ascontiguousarray(S.data[1]).copy()
+    bad[1, 2, 0] = np.nan
+    b = np.empty_like(bad)
+    aligned(a, bad, b)
+    assert tt.track_triangle_loose(a, b, x[0], tt.LOOSE.vector(), z, info) != CODE_SUCCESS
+    cams, info = an.solve_samples_cams(PROBLEM, bad[None], S.data[:1], x[:1],
+                                       np.zeros((1, 3, 11)), np.zeros((1, 1), np.int64),
+                                       None, "triangle")
+    assert info[0, 1] == -1
