@@ -261,14 +261,14 @@ def evaluate_depths(a, b, s, z, F, J, Hs, Y, dY):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _eliminate_block(A, n, w, umin, umax):
-    """Gaussian elimination with partial pivoting of A's first n columns in place (rows
-    0..5, the updates over its w columns): (min, max) of the pivots' sizes and umin,
-    umax; min 0 if a pivot is 0."""
+def eliminate_block(A, rows, n, w, umin, umax):
+    """Gaussian elimination with partial pivoting of A's first n columns in place (its
+    first `rows` rows, the updates over its w columns): (min, max) of the pivots' sizes
+    and umin, umax; min 0 if a pivot is 0 or NaN."""
     for k in range(n):
         p = k
         best = abs(A[k, k])
-        for r in range(k + 1, 6):
+        for r in range(k + 1, rows):
             t = abs(A[r, k])
             if t > best:
                 best = t
@@ -283,7 +283,7 @@ def _eliminate_block(A, n, w, umin, umax):
         umin = min(umin, best)
         umax = max(umax, best)
         inv = 1.0 / A[k, k]
-        for r in range(k + 1, 6):
+        for r in range(k + 1, rows):
             f = A[r, k] * inv
             if f != 0.0:
                 for c in range(k + 1, w):
@@ -301,10 +301,10 @@ def eliminate_neg(JB, JC, S, rhs, out):
     for r in range(6):
         JB[r, NB] = rhs[r]
         JC[r, NC] = rhs[6 + r]
-    umin, umax = _eliminate_block(JB, 4, NB + 1, np.inf, 0.0)
+    umin, umax = eliminate_block(JB, 6, 4, NB + 1, np.inf, 0.0)
     if umin == 0.0:
         return 0.0
-    umin, umax = _eliminate_block(JC, 5, NC + 1, umin, umax)
+    umin, umax = eliminate_block(JC, 6, 5, NC + 1, umin, umax)
     if umin == 0.0:
         return 0.0
     for c in range(3):

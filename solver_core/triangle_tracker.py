@@ -37,6 +37,7 @@ from .depth_tracker import (
     POLISH_STEPS,
     POLISH_STOP,
     SUCCESSES_BEFORE_INCREASE,
+    eliminate_block,
     polar_factor,
 )
 from .depth_tracker import LOOSE as DEPTH_LOOSE
@@ -342,55 +343,15 @@ def solve_blocks(J, r1, r2, A, S, o1, o2):
                 Ab[r, NOWN + c] = J[r0 + r, c]
             Ab[r, NW - 2] = r1[r0 + r]
             Ab[r, NW - 1] = r2[r0 + r]
-        for kk in range(NOWN):
-            p = kk
-            best = abs(Ab[kk, kk])
-            for r in range(kk + 1, 5):
-                t = abs(Ab[r, kk])
-                if t > best:
-                    best = t
-                    p = r
-            if not best > 0.0:  # 0, or NaN: singular (a NaN pivot divided by zero below)
-                return 0.0
-            if p != kk:
-                for c in range(kk, NW):
-                    t = Ab[kk, c]
-                    Ab[kk, c] = Ab[p, c]
-                    Ab[p, c] = t
-            umin = min(umin, best)
-            umax = max(umax, best)
-            inv = 1.0 / Ab[kk, kk]
-            for r in range(kk + 1, 5):
-                f = Ab[r, kk] * inv
-                if f != 0.0:
-                    for c in range(kk + 1, NW):
-                        Ab[r, c] -= f * Ab[kk, c]
+        umin, umax = eliminate_block(Ab, 5, NOWN, NW, umin, umax)
+        if umin == 0.0:
+            return 0.0
         for r in range(2):
             for c in range(NSH + 2):
                 S[2 * bk + r, c] = Ab[NOWN + r, NOWN + c]
-    for kk in range(NSH):
-        p = kk
-        best = abs(S[kk, kk])
-        for r in range(kk + 1, NSH):
-            t = abs(S[r, kk])
-            if t > best:
-                best = t
-                p = r
-        if not best > 0.0:  # 0, or NaN: singular (a NaN pivot divided by zero below)
-            return 0.0
-        if p != kk:
-            for c in range(kk, NSH + 2):
-                t = S[kk, c]
-                S[kk, c] = S[p, c]
-                S[p, c] = t
-        umin = min(umin, best)
-        umax = max(umax, best)
-        inv = 1.0 / S[kk, kk]
-        for r in range(kk + 1, NSH):
-            f = S[r, kk] * inv
-            if f != 0.0:
-                for c in range(kk + 1, NSH + 2):
-                    S[r, c] -= f * S[kk, c]
+    umin, umax = eliminate_block(S, NSH, NSH, NSH + 2, umin, umax)
+    if umin == 0.0:
+        return 0.0
     for q in range(2):
         o = o1 if q == 0 else o2
         rc = NSH + q
